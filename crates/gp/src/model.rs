@@ -1,0 +1,780 @@
+//! Fitting, the log marginal likelihood, and prediction.
+
+use dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Mat, MatMut, MatRef, Par};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::optimize::{minimize, LbfgsbSettings, Termination};
+use crate::{GpError, InputScaler, InputScaling, Inputs, Kernel};
+
+/// The observation-noise variance σn², in the units of the targets squared.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseVariance {
+    /// Held at this value.
+    Fixed(f64),
+    /// A hyperparameter. Bounds default to 1e-10 … 10 times the target variance; the
+    /// start defaults to 1 % of the target variance.
+    Fit {
+        initial: Option<f64>,
+        bounds: Option<(f64, f64)>,
+    },
+}
+
+/// What [`GaussianProcess::fit`] does.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GpSettings {
+    /// The kernel, with its starting hyperparameters and bounds.
+    pub kernel: Kernel,
+    pub noise: NoiseVariance,
+    pub input_scaling: InputScaling,
+    /// Fit to (y − mean)/std rather than y.
+    pub normalize_targets: bool,
+    /// Maximise the likelihood; if false, the kernel's hyperparameters are used as given.
+    pub optimize: bool,
+    /// Starts beside the first one, drawn log-uniformly within the bounds.
+    pub restarts: usize,
+    pub seed: u64,
+    /// Start length scales at the median distance between training inputs and amplitudes
+    /// at the target variance, instead of the kernel's own values.
+    pub data_driven_start: bool,
+    pub optimizer: LbfgsbSettings,
+}
+
+impl Default for GpSettings {
+    fn default() -> Self {
+        Self {
+            kernel: Kernel::from_spec("rbf").expect("valid spec"),
+            noise: NoiseVariance::Fit {
+                initial: None,
+                bounds: None,
+            },
+            input_scaling: InputScaling::MinMax,
+            normalize_targets: true,
+            optimize: true,
+            restarts: 0,
+            seed: 0,
+            data_driven_start: true,
+            optimizer: LbfgsbSettings::default(),
+        }
+    }
+}
+
+/// How the hyperparameter search went.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OptimizationReport {
+    pub starts: usize,
+    /// Starts whose likelihood could not be evaluated at all (skipped).
+    pub failed_starts: usize,
+    /// Index of the start that won (0 = the data-driven start).
+    pub best_start: usize,
+    /// The log marginal likelihood each start ended at (`None` for failed ones).
+    pub start_lml: Vec<Option<f64>>,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub termination: Option<Termination>,
+    /// Hyperparameters (by name) that ended on a bound, with "lower" or "upper".
+    pub at_bounds: Vec<(String, String)>,
+}
+
+/// Mean and (if asked) variance of the latent function at query points, in target units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Prediction {
+    pub mean: Vec<f64>,
+    pub variance: Option<Vec<f64>>,
+}
+
+/// A fitted exact Gaussian process.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(try_from = "StoredModel", into = "StoredModel")]
+pub struct GaussianProcess {
+    kernel: Kernel,
+    /// σn² on the normalised target scale.
+    noise_variance: f64,
+    noise_fitted: bool,
+    noise_bounds: (f64, f64),
+    jitter: f64,
+    scaler: InputScaler,
+    target_mean: f64,
+    target_scale: f64,
+    /// Scaled training inputs.
+    train_x: Inputs,
+    /// Normalised training targets.
+    train_y: Vec<f64>,
+    lml: f64,
+    report: Option<OptimizationReport>,
+    factor: Factor,
+}
+
+#[derive(Serialize, Deserialize)]
+struct StoredModel {
+    kernel: Kernel,
+    noise_variance: f64,
+    noise_fitted: bool,
+    noise_bounds: (f64, f64),
+    jitter: f64,
+    scaler: InputScaler,
+    target_mean: f64,
+    target_scale: f64,
+    train_x: Inputs,
+    train_y: Vec<f64>,
+    log_marginal_likelihood: f64,
+    optimization: Option<OptimizationReport>,
+}
+
+impl TryFrom<StoredModel> for GaussianProcess {
+    type Error = String;
+    fn try_from(s: StoredModel) -> Result<Self, String> {
+        if s.train_x.len() != s.train_y.len() || s.train_x.is_empty() {
+            return Err("training inputs and targets do not match".into());
+        }
+        if s.scaler.offset.len() != s.train_x.dim() || s.scaler.scale.len() != s.train_x.dim() {
+            return Err("input scaler does not match the inputs".into());
+        }
+        if !(s.noise_variance >= 0.0 && s.jitter >= 0.0 && s.target_scale > 0.0) {
+            return Err("noise, jitter and target scale must be positive".into());
+        }
+        let kernel = s.kernel.for_input_dim(s.train_x.dim());
+        let factor = Factor::exact(&kernel, &s.train_x, &s.train_y, s.noise_variance + s.jitter)
+            .ok_or("the stored model's kernel matrix is not positive definite")?;
+        Ok(GaussianProcess {
+            kernel,
+            noise_variance: s.noise_variance,
+            noise_fitted: s.noise_fitted,
+            noise_bounds: s.noise_bounds,
+            jitter: s.jitter,
+            scaler: s.scaler,
+            target_mean: s.target_mean,
+            target_scale: s.target_scale,
+            train_x: s.train_x,
+            train_y: s.train_y,
+            lml: s.log_marginal_likelihood,
+            report: s.optimization,
+            factor,
+        })
+    }
+}
+
+impl From<GaussianProcess> for StoredModel {
+    fn from(g: GaussianProcess) -> Self {
+        StoredModel {
+            kernel: g.kernel,
+            noise_variance: g.noise_variance,
+            noise_fitted: g.noise_fitted,
+            noise_bounds: g.noise_bounds,
+            jitter: g.jitter,
+            scaler: g.scaler,
+            target_mean: g.target_mean,
+            target_scale: g.target_scale,
+            train_x: g.train_x,
+            train_y: g.train_y,
+            log_marginal_likelihood: g.lml,
+            optimization: g.report,
+        }
+    }
+}
+
+/// Cholesky factor of K + (σn² + jitter) I and α = (K + σn² I)⁻¹ y.
+#[derive(Clone, Debug)]
+struct Factor {
+    n: usize,
+    /// Lower triangle, column-major n × n (upper part zero).
+    l: Vec<f64>,
+    alpha: Vec<f64>,
+    /// Σ log Lᵢᵢ = ½ log det.
+    half_log_det: f64,
+}
+
+fn cholesky_par(n: usize) -> Par {
+    // Measured on 2 cores: faer's sequential Cholesky beats its parallel one below ~3000.
+    if n >= 3000 {
+        Par::rayon(0)
+    } else {
+        Par::Seq
+    }
+}
+
+/// Lower triangle of K(X, X) + diag, column-major.
+fn kernel_lower(kernel: &Kernel, x: &Inputs, diag: f64) -> Vec<f64> {
+    let n = x.len();
+    let mut buf = vec![0.0; n * n];
+    buf.par_chunks_mut(n)
+        .with_min_len(32)
+        .enumerate()
+        .for_each(|(j, col)| {
+            let xj = x.row(j);
+            for (i, c) in col.iter_mut().enumerate().skip(j) {
+                *c = kernel.eval(x.row(i), xj, i == j);
+            }
+            col[j] += diag;
+        });
+    buf
+}
+
+impl Factor {
+    /// Factorises with exactly `diag` added, or `None` if not positive definite.
+    fn exact(kernel: &Kernel, x: &Inputs, y: &[f64], diag: f64) -> Option<Factor> {
+        let n = x.len();
+        let mut l = kernel_lower(kernel, x, diag);
+        let par = cholesky_par(n);
+        let mut mem =
+            MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+        let stack = MemStack::new(&mut mem);
+        llt::factor::cholesky_in_place(
+            MatMut::from_column_major_slice_mut(&mut l, n, n),
+            Default::default(),
+            par,
+            stack,
+            Default::default(),
+        )
+        .ok()?;
+        let lref = MatRef::from_column_major_slice(&l, n, n);
+        let mut half_log_det = 0.0;
+        for i in 0..n {
+            let d = lref[(i, i)];
+            if !(d > 0.0) || !d.is_finite() {
+                return None;
+            }
+            half_log_det += d.ln();
+        }
+        let mut alpha = y.to_vec();
+        {
+            let rhs = MatMut::from_column_major_slice_mut(&mut alpha, n, 1);
+            solve_lower_triangular_in_place(lref, rhs, Par::Seq);
+        }
+        {
+            let rhs = MatMut::from_column_major_slice_mut(&mut alpha, n, 1);
+            solve_upper_triangular_in_place(lref.transpose(), rhs, Par::Seq);
+        }
+        if alpha.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(Factor {
+            n,
+            l,
+            alpha,
+            half_log_det,
+        })
+    }
+
+    /// Factorises, adding jitter in growing steps (relative to the mean diagonal) when
+    /// the matrix is not numerically positive definite. Returns the factor and jitter.
+    fn with_jitter(
+        kernel: &Kernel,
+        x: &Inputs,
+        y: &[f64],
+        noise: f64,
+    ) -> Result<(Factor, f64), GpError> {
+        if let Some(f) = Factor::exact(kernel, x, y, noise) {
+            return Ok((f, 0.0));
+        }
+        let n = x.len();
+        let mean_diag =
+            (0..n).map(|i| kernel.eval(x.row(i), x.row(i), true)).sum::<f64>() / n as f64 + noise;
+        let mut jitter = 0.0;
+        for k in -10..=-2 {
+            jitter = mean_diag.abs().max(1e-300) * 10f64.powi(k);
+            if let Some(f) = Factor::exact(kernel, x, y, noise + jitter) {
+                return Ok((f, jitter));
+            }
+        }
+        Err(GpError::NotPositiveDefinite { jitter })
+    }
+
+    fn lml(&self, y: &[f64]) -> f64 {
+        let fit: f64 = y.iter().zip(&self.alpha).map(|(a, b)| a * b).sum();
+        -0.5 * fit - self.half_log_det - 0.5 * self.n as f64 * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    fn lref(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.l, self.n, self.n)
+    }
+
+    /// Lower triangle of K⁻¹, column-major, from the factor.
+    fn inverse_lower(&self) -> Vec<f64> {
+        let n = self.n;
+        let par = cholesky_par(n);
+        let mut out = vec![0.0; n * n];
+        let mut mem = MemBuffer::new(llt::inverse::inverse_scratch::<f64>(n, par));
+        let stack = MemStack::new(&mut mem);
+        llt::inverse::inverse(
+            MatMut::from_column_major_slice_mut(&mut out, n, n),
+            self.lref(),
+            par,
+            stack,
+        );
+        out
+    }
+}
+
+/// The likelihood of one hyperparameter vector on fixed (scaled, normalised) data.
+struct Problem<'a> {
+    kernel: &'a Kernel,
+    x: &'a Inputs,
+    y: &'a [f64],
+    /// `Some(σn²)` if the noise is fixed; otherwise its log is the last θ.
+    fixed_noise: Option<f64>,
+}
+
+impl Problem<'_> {
+    fn split(&self, theta: &[f64]) -> Result<(Kernel, f64), GpError> {
+        let p = self.kernel.n_params();
+        let expected = p + usize::from(self.fixed_noise.is_none());
+        if theta.len() != expected {
+            return Err(GpError::ThetaLength {
+                expected,
+                got: theta.len(),
+            });
+        }
+        let mut k = self.kernel.clone();
+        k.set_theta(&theta[..p])?;
+        let noise = self.fixed_noise.unwrap_or_else(|| theta[p].exp());
+        Ok((k, noise))
+    }
+
+    /// Log marginal likelihood and its gradient with respect to θ:
+    /// ∂/∂θⱼ = ½ tr((ααᵀ − K⁻¹) ∂K/∂θⱼ), accumulated pair by pair so that no ∂K
+    /// matrix is ever formed.
+    fn lml_and_gradient(&self, theta: &[f64]) -> Result<(f64, Vec<f64>, f64), GpError> {
+        let (kernel, noise) = self.split(theta)?;
+        let (factor, jitter) = Factor::with_jitter(&kernel, self.x, self.y, noise)?;
+        let lml = factor.lml(self.y);
+        let w = factor.inverse_lower();
+        let n = factor.n;
+        let p = kernel.n_params();
+        let alpha = &factor.alpha;
+        let x = self.x;
+        let (kgrad, trace_w) = (0..n)
+            .into_par_iter()
+            .with_min_len(16)
+            .fold(
+                || (vec![0.0; p], vec![0.0; p], 0.0),
+                |(mut acc, mut g, mut tr), j| {
+                    let col = &w[j * n..(j + 1) * n];
+                    let xj = x.row(j);
+                    for i in j..n {
+                        kernel.eval_with_gradient(x.row(i), xj, i == j, &mut g);
+                        let weight = if i == j { 1.0 } else { 2.0 };
+                        let c = weight * (alpha[i] * alpha[j] - col[i]);
+                        for (a, gv) in acc.iter_mut().zip(&g) {
+                            *a += c * gv;
+                        }
+                    }
+                    tr += col[j];
+                    (acc, g, tr)
+                },
+            )
+            .map(|(acc, _, tr)| (acc, tr))
+            .reduce(
+                || (vec![0.0; p], 0.0),
+                |(mut a, ta), (b, tb)| {
+                    for (x, y) in a.iter_mut().zip(&b) {
+                        *x += y;
+                    }
+                    (a, ta + tb)
+                },
+            );
+        let mut grad: Vec<f64> = kgrad.into_iter().map(|v| 0.5 * v).collect();
+        if self.fixed_noise.is_none() {
+            let aa: f64 = alpha.iter().map(|a| a * a).sum();
+            grad.push(0.5 * noise * (aa - trace_w));
+        }
+        Ok((lml, grad, jitter))
+    }
+}
+
+/// Median Euclidean distance between pairs of points (at most ~2000 points are used,
+/// evenly spaced, so that this stays cheap for large n).
+pub fn median_pairwise_distance(x: &Inputs) -> f64 {
+    let n = x.len();
+    let step = n.div_ceil(2000).max(1);
+    let idx: Vec<usize> = (0..n).step_by(step).collect();
+    let mut d = Vec::with_capacity(idx.len() * idx.len() / 2);
+    for (a, &i) in idx.iter().enumerate() {
+        for &j in &idx[a + 1..] {
+            let s: f64 = x
+                .row(i)
+                .iter()
+                .zip(x.row(j))
+                .map(|(p, q)| (p - q) * (p - q))
+                .sum();
+            d.push(s.sqrt());
+        }
+    }
+    if d.is_empty() {
+        return 1.0;
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    if *m > 0.0 {
+        *m
+    } else {
+        1.0
+    }
+}
+
+impl GaussianProcess {
+    /// Fits a GP to `targets` at `inputs`.
+    pub fn fit(inputs: &Inputs, targets: &[f64], settings: &GpSettings) -> Result<Self, GpError> {
+        Self::fit_observed(inputs, targets, settings, &|_, _| {})
+    }
+
+    /// As [`GaussianProcess::fit`], calling `on_start(done, total)` as optimiser starts
+    /// finish (from worker threads), for progress display.
+    pub fn fit_observed(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Self, GpError> {
+        let n = inputs.len();
+        if n == 0 {
+            return Err(GpError::Empty);
+        }
+        if targets.len() != n {
+            return Err(GpError::LengthMismatch {
+                inputs: n,
+                targets: targets.len(),
+            });
+        }
+        inputs.check_finite()?;
+        if let Some(i) = targets.iter().position(|v| !v.is_finite()) {
+            return Err(GpError::NonFinite {
+                what: "target",
+                index: i,
+            });
+        }
+        let scaler = InputScaler::fit(settings.input_scaling, inputs);
+        let x = scaler.transform(inputs);
+        let (target_mean, target_scale) = if settings.normalize_targets {
+            let mean = targets.iter().sum::<f64>() / n as f64;
+            let var = targets.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
+            let std = var.sqrt();
+            (mean, if std > 0.0 && std.is_finite() { std } else { 1.0 })
+        } else {
+            (0.0, 1.0)
+        };
+        let y: Vec<f64> = targets
+            .iter()
+            .map(|v| (v - target_mean) / target_scale)
+            .collect();
+        let y_var = {
+            let m = y.iter().sum::<f64>() / n as f64;
+            let v = y.iter().map(|a| (a - m) * (a - m)).sum::<f64>() / n as f64;
+            if v > 0.0 {
+                v
+            } else {
+                1.0
+            }
+        };
+        let s2 = target_scale * target_scale;
+
+        let mut kernel = settings.kernel.clone().for_input_dim(x.dim());
+        if settings.data_driven_start {
+            let length = median_pairwise_distance(&x);
+            let names = kernel.param_names();
+            let mut theta = kernel.theta();
+            for ((t, name), (lo, hi)) in theta.iter_mut().zip(&names).zip(kernel.theta_bounds()) {
+                if Kernel::is_length(name) {
+                    *t = length.ln().clamp(lo, hi);
+                } else if Kernel::is_amplitude(name) {
+                    *t = y_var.ln().clamp(lo, hi);
+                }
+            }
+            kernel.set_theta(&theta)?;
+        }
+
+        let (fixed_noise, noise_bounds, noise_start) = match &settings.noise {
+            NoiseVariance::Fixed(v) => {
+                if !(*v >= 0.0) || !v.is_finite() {
+                    return Err(GpError::InvalidSettings(format!(
+                        "fixed noise variance {v} must be finite and ≥ 0"
+                    )));
+                }
+                (Some(v / s2), (v / s2, v / s2), v / s2)
+            }
+            NoiseVariance::Fit { initial, bounds } => {
+                let (lo, hi) = bounds.map_or((1e-10 * y_var, 10.0 * y_var), |(a, b)| (a / s2, b / s2));
+                if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
+                    return Err(GpError::InvalidSettings(format!(
+                        "noise variance bounds ({lo}, {hi}) must satisfy 0 < lower ≤ upper < ∞ (after scaling)"
+                    )));
+                }
+                let start = initial.map_or(1e-2 * y_var, |v| v / s2).clamp(lo, hi);
+                (None, (lo, hi), start)
+            }
+        };
+
+        let problem = Problem {
+            kernel: &kernel,
+            x: &x,
+            y: &y,
+            fixed_noise,
+        };
+        let mut bounds = kernel.theta_bounds();
+        let mut start0 = kernel.theta();
+        if fixed_noise.is_none() {
+            bounds.push((noise_bounds.0.ln(), noise_bounds.1.ln()));
+            start0.push(noise_start.ln());
+        }
+
+        let (theta, report) = if settings.optimize && !bounds.is_empty() {
+            let mut rng = StdRng::seed_from_u64(settings.seed);
+            let mut starts = vec![start0];
+            for _ in 0..settings.restarts {
+                starts.push(
+                    bounds
+                        .iter()
+                        .map(|&(lo, hi)| if hi > lo { rng.random_range(lo..hi) } else { lo })
+                        .collect(),
+                );
+            }
+            let total = starts.len();
+            let done = std::sync::atomic::AtomicUsize::new(0);
+            let results: Vec<_> = starts
+                .par_iter()
+                .with_max_len(1)
+                .map(|s| {
+                    let r = minimize(
+                        |t| {
+                            problem
+                                .lml_and_gradient(t)
+                                .ok()
+                                .map(|(l, g, _)| (-l, g.into_iter().map(|v| -v).collect()))
+                        },
+                        s,
+                        &bounds,
+                        &settings.optimizer,
+                    );
+                    let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                    on_start(k, total);
+                    r
+                })
+                .collect();
+            let start_lml: Vec<Option<f64>> =
+                results.iter().map(|r| r.as_ref().map(|m| -m.value)).collect();
+            let failed = results.iter().filter(|r| r.is_none()).count();
+            let (best_start, best) = results
+                .iter()
+                .enumerate()
+                .filter_map(|(i, r)| r.as_ref().map(|m| (i, m)))
+                // Ties go to the earliest start, so the result does not depend on scheduling.
+                .min_by(|a, b| a.1.value.total_cmp(&b.1.value).then(a.0.cmp(&b.0)))
+                .ok_or(GpError::OptimisationFailed { starts: total })?;
+            let names = {
+                let mut v = kernel.param_names();
+                if fixed_noise.is_none() {
+                    v.push("noise_variance".into());
+                }
+                v
+            };
+            let at_bounds = best
+                .x
+                .iter()
+                .zip(&bounds)
+                .zip(&names)
+                .filter_map(|((&t, &(lo, hi)), name)| {
+                    let tol = 1e-6 * (hi - lo).abs().max(1.0);
+                    if hi - lo <= 0.0 {
+                        None
+                    } else if t - lo <= tol {
+                        Some((name.clone(), "lower".to_string()))
+                    } else if hi - t <= tol {
+                        Some((name.clone(), "upper".to_string()))
+                    } else {
+                        None
+                    }
+                })
+                .collect();
+            let report = OptimizationReport {
+                starts: total,
+                failed_starts: failed,
+                best_start,
+                start_lml,
+                iterations: best.iterations,
+                evaluations: results.iter().flatten().map(|m| m.evaluations).sum(),
+                termination: Some(best.termination),
+                at_bounds,
+            };
+            (best.x.clone(), Some(report))
+        } else {
+            (start0, None)
+        };
+
+        let (kernel, noise) = problem.split(&theta)?;
+        let (factor, jitter) = Factor::with_jitter(&kernel, &x, &y, noise)?;
+        let lml = factor.lml(&y);
+        Ok(GaussianProcess {
+            kernel,
+            noise_variance: noise,
+            noise_fitted: fixed_noise.is_none(),
+            noise_bounds,
+            jitter,
+            scaler,
+            target_mean,
+            target_scale,
+            train_x: x,
+            train_y: y,
+            lml,
+            report,
+            factor,
+        })
+    }
+
+    /// The fitted kernel (hyperparameters act on scaled inputs and normalised targets).
+    pub fn kernel(&self) -> &Kernel {
+        &self.kernel
+    }
+    /// σn² on the normalised target scale.
+    pub fn noise_variance(&self) -> f64 {
+        self.noise_variance
+    }
+    /// σn² in target units squared.
+    pub fn noise_variance_in_target_units(&self) -> f64 {
+        self.noise_variance * self.target_scale * self.target_scale
+    }
+    /// Bounds of σn² on the normalised scale (equal when the noise was fixed).
+    pub fn noise_bounds(&self) -> (f64, f64) {
+        self.noise_bounds
+    }
+    /// Jitter added to the diagonal beyond σn² to make the factorisation succeed.
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+    /// Log marginal likelihood of the normalised targets (the quantity maximised, and
+    /// what scikit-learn reports with `normalize_y=True`).
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        self.lml
+    }
+    pub fn optimization(&self) -> Option<&OptimizationReport> {
+        self.report.as_ref()
+    }
+    pub fn scaler(&self) -> &InputScaler {
+        &self.scaler
+    }
+    pub fn n_train(&self) -> usize {
+        self.train_x.len()
+    }
+    pub fn input_dim(&self) -> usize {
+        self.train_x.dim()
+    }
+    /// θ of the fitted model: kernel θ, then ln σn² if the noise was fitted.
+    pub fn theta(&self) -> Vec<f64> {
+        let mut t = self.kernel.theta();
+        if self.noise_fitted {
+            t.push(self.noise_variance.ln());
+        }
+        t
+    }
+
+    /// Log marginal likelihood and its gradient at θ on this model's training data
+    /// (as scikit-learn's `log_marginal_likelihood(theta, eval_gradient=True)`).
+    pub fn log_marginal_likelihood_at(&self, theta: &[f64]) -> Result<(f64, Vec<f64>), GpError> {
+        let problem = Problem {
+            kernel: &self.kernel,
+            x: &self.train_x,
+            y: &self.train_y,
+            fixed_noise: (!self.noise_fitted).then_some(self.noise_variance),
+        };
+        problem.lml_and_gradient(theta).map(|(l, g, _)| (l, g))
+    }
+
+    fn prepare(&self, x: &Inputs) -> Result<Inputs, GpError> {
+        if x.dim() != self.input_dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.input_dim(),
+                got: x.dim(),
+            });
+        }
+        x.check_finite()?;
+        Ok(self.scaler.transform(x))
+    }
+
+    /// Posterior mean and (if `with_variance`) variance of the latent function at `x`,
+    /// in target units. Queries are processed in parallel batches of bounded memory.
+    pub fn predict(&self, x: &Inputs, with_variance: bool) -> Result<Prediction, GpError> {
+        let q = self.prepare(x)?;
+        let m = q.len();
+        let n = self.n_train();
+        // Keep each batch's n × b cross-covariance near 4 MB.
+        let batch = (524_288 / n.max(1)).clamp(16, 4096);
+        let mut mean = vec![0.0; m];
+        let mut variance = if with_variance { vec![0.0; m] } else { Vec::new() };
+        let lref = self.factor.lref();
+        let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
+            let b = mean.len();
+            let mut kstar = vec![0.0; n * b];
+            for (c, col) in kstar.chunks_mut(n).enumerate() {
+                let qr = q.row(start + c);
+                for (i, v) in col.iter_mut().enumerate() {
+                    *v = self.kernel.eval(self.train_x.row(i), qr, false);
+                }
+                mean[c] = col
+                    .iter()
+                    .zip(&self.factor.alpha)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+                    * self.target_scale
+                    + self.target_mean;
+            }
+            if !var.is_empty() {
+                solve_lower_triangular_in_place(
+                    lref,
+                    MatMut::from_column_major_slice_mut(&mut kstar, n, b),
+                    Par::Seq,
+                );
+                for (c, col) in kstar.chunks(n).enumerate() {
+                    let qr = q.row(start + c);
+                    let prior = self.kernel.eval(qr, qr, false);
+                    let explained: f64 = col.iter().map(|v| v * v).sum();
+                    // Rounding can push a tiny posterior variance below zero.
+                    var[c] = (prior - explained).max(0.0) * self.target_scale * self.target_scale;
+                }
+            }
+        };
+        if with_variance {
+            mean.par_chunks_mut(batch)
+                .zip(variance.par_chunks_mut(batch))
+                .enumerate()
+                .for_each(|(k, (mc, vc))| work(k * batch, mc, vc));
+        } else {
+            mean.par_chunks_mut(batch)
+                .enumerate()
+                .for_each(|(k, mc)| work(k * batch, mc, &mut []));
+        }
+        Ok(Prediction {
+            mean,
+            variance: with_variance.then_some(variance),
+        })
+    }
+
+    /// Posterior mean and full covariance at `x` (m × m: meant for modest m).
+    pub fn predict_covariance(&self, x: &Inputs) -> Result<(Vec<f64>, Mat<f64>), GpError> {
+        let q = self.prepare(x)?;
+        let n = self.n_train();
+        let m = q.len();
+        let mut v = self.kernel.cross_matrix(&self.train_x, &q);
+        let mean: Vec<f64> = (0..m)
+            .map(|c| {
+                (0..n).map(|i| v[(i, c)] * self.factor.alpha[i]).sum::<f64>() * self.target_scale
+                    + self.target_mean
+            })
+            .collect();
+        solve_lower_triangular_in_place(self.factor.lref(), v.as_mut(), Par::Seq);
+        let prior = self.kernel.cross_matrix(&q, &q);
+        let explained = v.transpose() * &v;
+        let s2 = self.target_scale * self.target_scale;
+        let mut cov = Mat::from_fn(m, m, |i, j| (prior[(i, j)] - explained[(i, j)]) * s2);
+        for i in 0..m {
+            cov[(i, i)] = cov[(i, i)].max(0.0);
+        }
+        Ok((mean, cov))
+    }
+}
