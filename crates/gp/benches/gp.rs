@@ -1,1 +1,80 @@
-fn main(){}
+//! `cargo bench -p gp`: the timings recorded in `crates/gp/BENCHMARKS.md`.
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use gp::{GaussianProcess, GpSettings, Inputs, Kernel};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use std::hint::black_box;
+use std::time::Duration;
+
+/// 3-D inputs in the unit cube and a smooth target with 5 % noise.
+fn data(n: usize, seed: u64) -> (Inputs, Vec<f64>) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let rows: Vec<[f64; 3]> = (0..n)
+        .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+        .collect();
+    let y = rows
+        .iter()
+        .map(|r| (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0))
+        .collect();
+    (Inputs::from_rows(&rows), y)
+}
+
+fn settings() -> GpSettings {
+    GpSettings {
+        kernel: Kernel::from_spec("rbf").unwrap(),
+        ..GpSettings::default()
+    }
+}
+
+fn likelihood(c: &mut Criterion) {
+    let n = 1000;
+    let (x, y) = data(n, 1);
+    let model = GaussianProcess::fit(&x, &y, &GpSettings { optimize: false, ..settings() }).unwrap();
+    let theta = model.theta();
+    let mut g = c.benchmark_group("n1000");
+    g.sample_size(20);
+    g.bench_function("lml_and_gradient", |b| {
+        b.iter(|| black_box(model.log_marginal_likelihood_at(&theta).unwrap()))
+    });
+    // The reference the issue measures against: one Cholesky factorisation of K + σ²I.
+    let kernel = model.kernel().clone();
+    let xs = model.scaler().transform(&x);
+    let mut k = kernel.matrix(&xs);
+    for i in 0..n {
+        k[(i, i)] += model.noise_variance();
+    }
+    g.bench_function("cholesky", |b| {
+        b.iter(|| black_box(k.llt(faer::Side::Lower).unwrap()))
+    });
+    g.finish();
+}
+
+fn fit(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fit_rbf_3d");
+    g.sample_size(10);
+    g.measurement_time(Duration::from_secs(20));
+    for n in [100, 1000, 2000] {
+        let (x, y) = data(n, 2);
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| black_box(GaussianProcess::fit(&x, &y, &settings()).unwrap()))
+        });
+    }
+    g.finish();
+}
+
+fn predict(c: &mut Criterion) {
+    let (x, y) = data(100, 3);
+    let model = GaussianProcess::fit(&x, &y, &settings()).unwrap();
+    let (q, _) = data(100_000, 4);
+    let mut g = c.benchmark_group("predict_100k_n100");
+    g.sample_size(20);
+    g.bench_function("mean_and_variance", |b| {
+        b.iter(|| black_box(model.predict(&q, true).unwrap()))
+    });
+    g.bench_function("mean", |b| b.iter(|| black_box(model.predict(&q, false).unwrap())));
+    g.finish();
+}
+
+criterion_group!(benches, likelihood, fit, predict);
+criterion_main!(benches);

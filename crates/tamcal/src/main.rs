@@ -1,1 +1,515 @@
-fn main(){}
+//! The `tamcal` command: a thin layer over the library that reads arguments, prints
+//! tables or JSON on stdout, and logs on stderr.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use tamcal::calibrate::{Correction, Method, Model, TrainingData};
+use tamcal::dataset::{DataReader, Dataset, RowRange, VectorColumns};
+use tamcal::error::{Error, Result};
+use tamcal::io::{write_atomically, write_text};
+use tamcal::model_file::ModelFile;
+use tamcal::ops::{self, FitSpec};
+use tamcal::simulate::{self, Field, Sensor};
+
+#[derive(Parser)]
+#[command(
+    name = "tamcal",
+    version,
+    about = "Calibrate tri-axial magnetometers: Gaussian process regression, ellipsoid, 9-parameter and hybrid calibrators",
+    long_about = "Calibrate tri-axial magnetometers from readings taken while the sensor is rotated in a steady field.\n\n\
+Reproduce the paper on built-in simulated data:\n    tamcal paper\n\n\
+Calibrate your own sensor (CSV with columns bx,by,bz and optionally b_ref):\n    \
+tamcal fit data.csv --method hybrid --rows :80 -o model.json\n    \
+tamcal evaluate model.json data.csv --rows 80:\n    \
+tamcal apply model.json data.csv -o corrected.csv"
+)]
+struct Cli {
+    /// Print nothing on stderr but errors (no progress bar, no warnings).
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    /// More detail on stderr (fitted hyperparameters, optimiser report).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate readings of a sensor (the paper's Eq. 13; Table 1 by default).
+    ///
+    /// Example: tamcal simulate --samples 96 --seed 1 -o sim.csv
+    Simulate(SimulateArgs),
+    /// Fit a calibration model on a data file and save it as JSON.
+    ///
+    /// Example: tamcal fit sim.csv --method gpr --kernel rbf --rows :80 -o model.json
+    Fit(FitArgs),
+    /// Correct every row of a data file with a model: all input columns plus b_corr
+    /// (b_std for GP methods, cx,cy,cz for vector methods). Streams: any file size.
+    ///
+    /// Example: tamcal apply model.json sim.csv -o corrected.csv
+    Apply(ApplyArgs),
+    /// Errors of the magnitude before and after calibration against the reference.
+    ///
+    /// Example: tamcal evaluate model.json sim.csv --rows 80: --json
+    Evaluate(EvaluateArgs),
+    /// Fit every method and kernel on the same split and compare them (the paper's Table 3).
+    ///
+    /// Example: tamcal compare sim.csv --train :80 --test 80:
+    Compare(CompareArgs),
+    /// Reproduce the paper's experiments on built-in simulated data, beside its numbers.
+    ///
+    /// Example: tamcal paper --seed 1
+    Paper(PaperArgs),
+}
+
+#[derive(Args)]
+struct SimulateArgs {
+    /// Number of readings (attitudes uniform on the sphere).
+    #[arg(long, default_value_t = 96)]
+    samples: usize,
+    /// Seed of the attitudes and the noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output CSV (bx,by,bz,b_ref,tx,ty,tz).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Noise standard deviation per axis.
+    #[arg(long, default_value_t = 1.0)]
+    noise: f64,
+    /// True field magnitude.
+    #[arg(long, default_value_t = 50_000.0, conflicts_with = "field_range")]
+    field: f64,
+    /// A different field magnitude on every row, uniform in LO:HI (e.g. 45000:55000).
+    #[arg(long, value_name = "LO:HI")]
+    field_range: Option<String>,
+    /// Zero offset z.
+    #[arg(long, value_name = "X,Y,Z", default_value = "40,-9,194", allow_hyphen_values = true)]
+    offset: String,
+    /// Scale factors (diagonal of S).
+    #[arg(long, value_name = "X,Y,Z", default_value = "1.005,1.005,0.999")]
+    scale: String,
+    /// Non-orthogonality: the upper entries of N.
+    #[arg(long, value_name = "XY,XZ,YZ", default_value = "-0.0088,-0.0031,0.0171", allow_hyphen_values = true)]
+    nonorth: String,
+    /// Cubic per-axis error K3·F·(Bg/F)³ with F = 50 000.
+    #[arg(long, value_name = "K3", default_value_t = 0.0, allow_hyphen_values = true)]
+    nonlinear: f64,
+}
+
+#[derive(Args, Clone)]
+struct DataArgs {
+    /// Reference field magnitude for every row, in the data's units (instead of a b_ref column).
+    #[arg(long)]
+    field: Option<f64>,
+    /// The three columns holding the vector.
+    #[arg(long, value_name = "X,Y,Z", default_value = "bx,by,bz")]
+    columns: VectorColumns,
+}
+
+#[derive(Args)]
+struct FitArgs {
+    /// Data file (CSV with a header).
+    data: String,
+    #[arg(long, value_enum, default_value = "gpr")]
+    method: Method,
+    /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, joined by + or *.
+    #[arg(long, default_value = "rbf")]
+    kernel: String,
+    /// Training rows START:END (0-based, END exclusive), e.g. :80.
+    #[arg(long, default_value = ":")]
+    rows: RowRange,
+    #[command(flatten)]
+    data_args: DataArgs,
+    /// Random restarts of the hyperparameter search.
+    #[arg(long, default_value_t = 2)]
+    restarts: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Lower bound of the GP noise σ in the data's units (default: from an ellipsoid fit's residual; 0: no bound).
+    #[arg(long)]
+    sensor_noise: Option<f64>,
+    /// Parametric base of the hybrid.
+    #[arg(long, value_enum, default_value = "ellipsoid")]
+    base: Method,
+    /// Set outliers aside (Huber then Tukey weights; for gpr, rows an ellipsoid fit rejects).
+    #[arg(long)]
+    robust: bool,
+    /// Fit a simpler model (offset and one gain) instead of refusing when coverage is low.
+    #[arg(long)]
+    allow_low_coverage: bool,
+    /// Output model file.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+#[derive(Args)]
+struct ApplyArgs {
+    model: String,
+    data: String,
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    model: String,
+    data: String,
+    /// Rows to evaluate, e.g. 80:.
+    #[arg(long, default_value = ":")]
+    rows: RowRange,
+    /// Reference field magnitude, instead of the b_ref column.
+    #[arg(long)]
+    field: Option<f64>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    data: String,
+    /// Training rows; without it every row of DATA trains.
+    #[arg(long)]
+    train: Option<RowRange>,
+    /// Test rows of DATA.
+    #[arg(long, conflicts_with = "test_file")]
+    test: Option<RowRange>,
+    /// Test on every row of another file.
+    #[arg(long)]
+    test_file: Option<String>,
+    #[command(flatten)]
+    data_args: DataArgs,
+    #[arg(long, default_value_t = 2)]
+    restarts: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct PaperArgs {
+    /// Also write the results (paper.json) to this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+    /// First seed; the tables over seeds use SEED .. SEED + SEEDS.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    #[arg(long, default_value_t = 2)]
+    restarts: usize,
+}
+
+struct Log {
+    quiet: bool,
+    verbose: u8,
+}
+
+impl Log {
+    fn warn(&self, msg: &str) {
+        if !self.quiet {
+            eprintln!("warning: {msg}");
+        }
+    }
+    fn info(&self, msg: &str) {
+        if !self.quiet {
+            eprintln!("{msg}");
+        }
+    }
+    fn detail(&self, msg: &str) {
+        if !self.quiet && self.verbose > 0 {
+            eprintln!("{msg}");
+        }
+    }
+    fn progress(&self, len: u64, what: &str) -> ProgressBar {
+        if self.quiet || !std::io::stderr().is_terminal() {
+            return ProgressBar::hidden();
+        }
+        let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+        bar.set_style(
+            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(what.to_string());
+        bar
+    }
+}
+
+fn triple(s: &str, what: &str) -> Result<[f64; 3]> {
+    let v: Vec<&str> = s.split(',').collect();
+    if v.len() != 3 {
+        return Err(Error::Usage(format!("--{what} `{s}`: expected three comma-separated numbers")));
+    }
+    let mut out = [0.0; 3];
+    for (o, t) in out.iter_mut().zip(v) {
+        *o = t.trim().parse().ok().filter(|x: &f64| x.is_finite()).ok_or_else(|| {
+            Error::Usage(format!("--{what} `{s}`: `{t}` is not a number"))
+        })?;
+    }
+    Ok(out)
+}
+
+fn print_json<T: serde::Serialize>(v: &T) {
+    println!("{}", serde_json::to_string_pretty(v).expect("serialisable"));
+}
+
+fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
+    let sensor = Sensor {
+        offset: triple(&a.offset, "offset")?,
+        scale: triple(&a.scale, "scale")?,
+        nonorthogonality: triple(&a.nonorth, "nonorth")?,
+        noise: a.noise,
+        k3: a.nonlinear,
+    };
+    if !(a.noise >= 0.0) {
+        return Err(Error::Usage("--noise must be ≥ 0".into()));
+    }
+    if a.samples == 0 {
+        return Err(Error::Usage("--samples must be at least 1".into()));
+    }
+    let field = match &a.field_range {
+        Some(r) => {
+            let (lo, hi) = r
+                .split_once(':')
+                .and_then(|(l, h)| Some((l.trim().parse::<f64>().ok()?, h.trim().parse::<f64>().ok()?)))
+                .filter(|(l, h)| *l > 0.0 && h >= l && h.is_finite())
+                .ok_or_else(|| Error::Usage(format!("--field-range `{r}`: expected LO:HI with 0 < LO ≤ HI")))?;
+            Field::Uniform(lo, hi)
+        }
+        None if a.field > 0.0 && a.field.is_finite() => Field::Constant(a.field),
+        None => return Err(Error::Usage("--field must be a positive number".into())),
+    };
+    let samples = simulate::simulate(&sensor, field, a.samples, a.seed);
+    let comment = format!(
+        "tamcal simulate: seed {} field {:?} sensor {}",
+        a.seed,
+        field,
+        serde_json::to_string(&sensor).expect("serialisable")
+    );
+    write_text(&a.output, &simulate::to_csv(&samples, &comment))?;
+    log.info(&format!("wrote {} readings to {}", samples.len(), a.output.display()));
+    Ok(())
+}
+
+fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
+    let ds = Dataset::load(&a.data, &a.data_args.columns)?;
+    let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
+    spec.gp.restarts = a.restarts;
+    spec.gp.seed = a.seed;
+    spec.gp.sensor_noise = a.sensor_noise;
+    if a.sensor_noise.is_some_and(|s| !(s >= 0.0 && s.is_finite())) {
+        return Err(Error::Usage("--sensor-noise must be a number ≥ 0 (0: no bound)".into()));
+    }
+    spec.base = a.base;
+    spec.robust = a.robust;
+    spec.allow_low_coverage = a.allow_low_coverage;
+    let bar = log.progress((a.restarts + 1) as u64, "fitting");
+    let (file, _model, fitted) = ops::fit_dataset(&ds, a.rows, a.data_args.field, &spec, &|done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    for w in &fitted.warnings {
+        log.warn(w);
+    }
+    if !file.rejected_rows.is_empty() {
+        log.warn(&format!(
+            "--robust set aside {} rows (0-based data rows): {:?}",
+            file.rejected_rows.len(),
+            file.rejected_rows
+        ));
+    }
+    write_text(&a.output, &file.to_json())?;
+    let cov = 100.0 * file.coverage.fraction;
+    match &file.training_metrics {
+        Some(m) => log.info(&format!(
+            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {:.4} → {:.4}; wrote {}",
+            file.method.name(),
+            file.training.rows,
+            m.before.rmse,
+            m.after.rmse,
+            a.output.display()
+        )),
+        None => log.info(&format!("fitted {} on {} rows; wrote {}", file.method.name(), file.training.rows, a.output.display())),
+    }
+    log.detail(&serde_json::to_string_pretty(&file.params).unwrap_or_default().chars().take(4000).collect::<String>());
+    Ok(())
+}
+
+fn load_model(path: &str) -> Result<(ModelFile, Model)> {
+    ModelFile::load(path)
+}
+
+fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
+    let (file, model) = load_model(&a.model)?;
+    let input = std::fs::File::open(&a.data).map_err(|e| Error::io(&a.data, e))?;
+    let mut reader = DataReader::new(std::io::BufReader::with_capacity(1 << 20, input), &a.data, &file.input_columns)
+        .map_err(|e| match e {
+            Error::Input { location, message } if message.starts_with("no column") => Error::Input {
+                message: format!("{message}; the model {} was fitted on columns {}", a.model, file.input_columns),
+                location,
+            },
+            e => e,
+        })?;
+    let mut header: Vec<String> = reader.header().to_vec();
+    let mut added = vec!["b_corr".to_string()];
+    if file.method.has_kernel() {
+        added.push("b_std".into());
+    }
+    if matches!(file.method, Method::Ellipsoid | Method::Linear9 | Method::Hybrid) {
+        added.extend(["cx", "cy", "cz"].map(String::from));
+    }
+    for name in &added {
+        if header.contains(name) {
+            return Err(Error::Usage(format!("{}: already has a column `{name}`, which apply would write", a.data)));
+        }
+    }
+    header.extend(added.iter().cloned());
+    let shown = a.output.display().to_string();
+    let mut rows = 0usize;
+    write_atomically(&a.output, |w| {
+        let mut out = csv::Writer::from_writer(w);
+        let werr = |e: csv::Error| Error::io(&shown, std::io::Error::other(e));
+        out.write_record(&header).map_err(werr)?;
+        const BATCH: usize = 16_384;
+        let mut batch = Vec::with_capacity(BATCH);
+        let mut readings = Vec::with_capacity(BATCH);
+        loop {
+            let row = reader.next_row()?;
+            let end = row.is_none();
+            if let Some(r) = row {
+                readings.push(r.vector);
+                batch.push(r.fields);
+            }
+            if batch.len() == BATCH || (end && !batch.is_empty()) {
+                let c = model.correct(&readings)?;
+                for (i, rec) in batch.iter().enumerate() {
+                    let mut fields: Vec<String> = rec.iter().map(String::from).collect();
+                    fields.push(c.magnitude[i].to_string());
+                    if let Some(s) = &c.std {
+                        fields.push(s[i].to_string());
+                    }
+                    if let Some(v) = &c.vector {
+                        fields.extend(v[i].iter().map(f64::to_string));
+                    }
+                    out.write_record(&fields).map_err(werr)?;
+                }
+                rows += batch.len();
+                batch.clear();
+                readings.clear();
+            }
+            if end {
+                break;
+            }
+        }
+        if rows == 0 {
+            return Err(Error::input(&a.data, 1, None, "the file has a header but no data rows"));
+        }
+        out.flush().map_err(|e| Error::io(&shown, e))
+    })?;
+    log.info(&format!("corrected {rows} rows with the {} model; wrote {}", file.method.name(), a.output.display()));
+    Ok(())
+}
+
+fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
+    let (file, model) = load_model(&a.model)?;
+    let ds = Dataset::load(&a.data, &file.input_columns)?.rows(a.rows)?;
+    let e = ops::evaluate(&model, &ds, a.field)?;
+    if a.json {
+        print_json(&e);
+    } else {
+        print!("{}", tamcal::tables::evaluation(&e));
+    }
+    Ok(())
+}
+
+fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
+    let ds = Dataset::load(&a.data, &a.data_args.columns)?;
+    let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
+    let test = match (&a.test_file, a.test) {
+        (Some(path), _) => Dataset::load(path, &a.data_args.columns)?,
+        (None, Some(r)) => ds.rows(r)?,
+        (None, None) => train.clone(),
+    };
+    if a.test.is_none() && a.test_file.is_none() {
+        log.warn("no --test or --test-file: scoring on the training rows, which flatters every method");
+    }
+    let train_ref = train.reference(a.data_args.field)?.ok_or_else(|| {
+        Error::Usage(format!("{}: compare needs a reference: a b_ref column or --field F", a.data))
+    })?;
+    let test_ref = test.reference(a.data_args.field)?.ok_or_else(|| {
+        Error::Usage(format!("{}: compare needs a reference: a b_ref column or --field F", test.path))
+    })?;
+    let mut base = FitSpec::default();
+    base.gp.restarts = a.restarts;
+    base.gp.seed = a.seed;
+    let specs = ops::comparison_specs(&base);
+    let bar = log.progress(specs.len() as u64, "fitting");
+    let (cmp, failures) = ops::compare(
+        &specs,
+        TrainingData { readings: &train.readings, reference: Some(&train_ref) },
+        &test.readings,
+        &test_ref,
+        &|done, _| bar.set_position(done as u64),
+    )?;
+    bar.finish_and_clear();
+    for (spec, e) in &failures {
+        log.warn(&format!("{} {}: not fitted: {e}", spec.method.name(), spec.gp.kernel));
+    }
+    if a.json {
+        print_json(&cmp);
+    } else {
+        print!("{}", tamcal::tables::comparison(&cmp));
+    }
+    Ok(())
+}
+
+fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
+    let options = tamcal::paper::PaperOptions { seed: a.seed, seeds: a.seeds, restarts: a.restarts };
+    let bar = log.progress(2 * a.seeds.max(1) + 2, "paper");
+    let results = tamcal::paper::run(&options, &|done, _, what| {
+        bar.set_message(what.to_string());
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        let json = serde_json::to_string_pretty(&results).expect("serialisable");
+        write_text(&dir.join("paper.json"), &json)?;
+        log.info(&format!("wrote {}", dir.join("paper.json").display()));
+    }
+    if a.json {
+        print_json(&results);
+    } else {
+        print!("{}", tamcal::tables::paper(&results));
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let log = Log { quiet: cli.quiet, verbose: cli.verbose };
+    let result = match &cli.command {
+        Command::Simulate(a) => cmd_simulate(a, &log),
+        Command::Fit(a) => cmd_fit(a, &log),
+        Command::Apply(a) => cmd_apply(a, &log),
+        Command::Evaluate(a) => cmd_evaluate(a),
+        Command::Compare(a) => cmd_compare(a, &log),
+        Command::Paper(a) => cmd_paper(a, &log),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code() as u8)
+        }
+    }
+}

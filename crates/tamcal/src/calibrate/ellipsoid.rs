@@ -1,0 +1,329 @@
+//! Ellipsoid calibration: B̂ = A(Bs − b), A symmetric positive definite.
+
+use serde::{Deserialize, Serialize};
+
+use super::{check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, ParametricOptions, TrainingData};
+use crate::coverage::sphere_centre;
+use crate::error::{Error, Result};
+use crate::linalg::{det, inverse, mul_vec, norm, solve_spd, sqrt_spd, sub, Mat3, Vec3};
+use crate::lsq::{levenberg_marquardt, robust_fit, LsqFit};
+
+/// What the ellipsoid was fitted against.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EllipsoidMode {
+    /// Σ(|A(Bs − b)| − b_ref)²: the reference of each row.
+    Reference,
+    /// No reference: an unknown constant magnitude F, with A scaled to det(A) = 1 so that
+    /// corrected readings keep the sensor's mean gain (as `magcal`'s expected field).
+    UnknownField,
+    /// Low coverage (`--allow-low-coverage`): offset and one gain only, A = aI.
+    Sphere,
+}
+
+/// Standard errors of the ellipsoid parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EllipsoidStderr {
+    pub offset: Vec3,
+    pub matrix: Mat3,
+    pub field: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EllipsoidModel {
+    /// b, in the data's units.
+    pub offset: Vec3,
+    /// A (symmetric).
+    pub matrix: Mat3,
+    /// The field strength: fitted in `unknown-field` mode, else the mean reference.
+    pub field: f64,
+    pub mode: EllipsoidMode,
+    /// RMS of the magnitude residuals on the training rows (√(RSS/(n − p))).
+    pub residual_rms: f64,
+    pub stderr: Option<EllipsoidStderr>,
+}
+
+impl EllipsoidModel {
+    pub fn apply(&self, r: &Vec3) -> Vec3 {
+        mul_vec(&self.matrix, &sub(r, &self.offset))
+    }
+}
+
+impl Correction for EllipsoidModel {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+        let vector: Vec<Vec3> = readings.iter().map(|r| self.apply(r)).collect();
+        Ok(Corrected {
+            magnitude: vector.iter().map(norm).collect(),
+            std: None,
+            vector: Some(vector),
+        })
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct EllipsoidCalibrator {
+    pub options: ParametricOptions,
+}
+
+/// A symmetric matrix from its upper triangle (a00, a01, a02, a11, a12, a22).
+fn sym(p: &[f64]) -> Mat3 {
+    [[p[0], p[1], p[2]], [p[1], p[3], p[4]], [p[2], p[4], p[5]]]
+}
+
+/// Where each of the six free entries sits in A.
+const SYM_INDEX: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+
+/// The algebraic (linear least-squares) ellipsoid through the readings: xᵀMx + 2gᵀx = 1 on
+/// centred, scaled data, then centre and shape. Returns (b, A₀) with |A₀(x − b)| ≈ 1, or
+/// `None` when the readings do not outline an ellipsoid.
+pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Option<(Vec3, Mat3)> {
+    let n = readings.len() as f64;
+    let mu: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
+    let s = (readings.iter().map(|r| norm(&sub(r, &mu)).powi(2)).sum::<f64>() / n).sqrt();
+    if !(s > 0.0) || readings.len() < 9 {
+        return None;
+    }
+    let mut ata = [0.0; 81];
+    let mut atb = [0.0; 9];
+    for (k, r) in readings.iter().enumerate() {
+        let w = weights.map_or(1.0, |w| w[k]);
+        let p: Vec3 = std::array::from_fn(|i| (r[i] - mu[i]) / s);
+        let row = [
+            p[0] * p[0],
+            p[1] * p[1],
+            p[2] * p[2],
+            2.0 * p[1] * p[2],
+            2.0 * p[0] * p[2],
+            2.0 * p[0] * p[1],
+            2.0 * p[0],
+            2.0 * p[1],
+            2.0 * p[2],
+        ];
+        for i in 0..9 {
+            atb[i] += w * row[i];
+            for j in 0..9 {
+                ata[i * 9 + j] += w * row[i] * row[j];
+            }
+        }
+    }
+    let v = solve_spd(&ata, &atb, 9)?;
+    let m = [[v[0], v[5], v[4]], [v[5], v[1], v[3]], [v[4], v[3], v[2]]];
+    let g = [v[6], v[7], v[8]];
+    let minv = inverse(&m)?;
+    let c = mul_vec(&minv, &g).map(|x| -x);
+    let k = 1.0 + c.iter().zip(mul_vec(&m, &c)).map(|(a, b)| a * b).sum::<f64>();
+    if !(k > 0.0) {
+        return None;
+    }
+    let shape = m.map(|row| row.map(|x| x / k));
+    let a0 = sqrt_spd(&shape)?.map(|row| row.map(|x| x / s));
+    let b = std::array::from_fn(|i| mu[i] + s * c[i]);
+    Some((b, a0))
+}
+
+/// A start when the algebraic fit fails: the fitted sphere.
+fn sphere_start(readings: &[Vec3]) -> (Vec3, Mat3) {
+    let c = sphere_centre(readings);
+    let r = readings.iter().map(|x| norm(&sub(x, &c))).sum::<f64>() / readings.len() as f64;
+    let a = 1.0 / r.max(f64::MIN_POSITIVE);
+    (c, [[a, 0.0, 0.0], [0.0, a, 0.0], [0.0, 0.0, a]])
+}
+
+pub(crate) struct EllipsoidFit {
+    pub model: EllipsoidModel,
+    pub lsq: LsqFit,
+}
+
+/// Fits the ellipsoid in the given mode; shared with `linear9` (its start) and `gpr`
+/// (its sensor-noise estimate).
+pub(crate) fn fit_ellipsoid(
+    readings: &[Vec3],
+    reference: Option<&[f64]>,
+    sphere_only: bool,
+    robust: bool,
+) -> Result<EllipsoidFit> {
+    let m = readings.len();
+    let (b0, a0) = if sphere_only {
+        sphere_start(readings)
+    } else {
+        algebraic_fit(readings, None).unwrap_or_else(|| sphere_start(readings))
+    };
+    let mode = match (sphere_only, reference.is_some()) {
+        (true, _) => EllipsoidMode::Sphere,
+        (false, true) => EllipsoidMode::Reference,
+        (false, false) => EllipsoidMode::UnknownField,
+    };
+    let mean_ref = reference.map(|r| r.iter().sum::<f64>() / r.len() as f64);
+    let spread = readings.iter().map(|x| norm(&sub(x, &b0))).sum::<f64>() / m as f64;
+    // Parameters: A (6 entries, or one gain for the sphere), then b (3). A sphere without
+    // a reference has A = I and the unknown field F as its last parameter instead, since
+    // a gain and F cannot both be told from magnitudes alone.
+    let gain = mean_ref.unwrap_or(1.0);
+    let free_field = sphere_only && reference.is_none();
+    let mut x0: Vec<f64> = if free_field {
+        Vec::new()
+    } else if sphere_only {
+        vec![a0[0][0] * gain]
+    } else {
+        [a0[0][0], a0[0][1], a0[0][2], a0[1][1], a0[1][2], a0[2][2]]
+            .into_iter()
+            .map(|v| v * gain)
+            .collect()
+    };
+    let na = x0.len();
+    x0.extend_from_slice(&b0);
+    if free_field {
+        x0.push(spread);
+    }
+    let amat = |p: &[f64]| -> Mat3 {
+        if free_field {
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        } else if sphere_only {
+            [[p[0], 0.0, 0.0], [0.0, p[0], 0.0], [0.0, 0.0, p[0]]]
+        } else {
+            sym(&p[..6])
+        }
+    };
+    let residuals = |p: &[f64], out: &mut [f64]| {
+        let a = amat(p);
+        let b = [p[na], p[na + 1], p[na + 2]];
+        let target_const = if free_field { p[na + 3] } else { 1.0 };
+        for (i, (x, o)) in readings.iter().zip(out.iter_mut()).enumerate() {
+            let t = reference.map_or(target_const, |r| r[i]);
+            *o = norm(&mul_vec(&a, &sub(x, &b))) - t;
+        }
+    };
+    let a_scale = x0[..na].iter().map(|v| v.abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
+    let mut scale: Vec<f64> = vec![a_scale; na];
+    scale.extend([spread.max(f64::MIN_POSITIVE); 3]);
+    if free_field {
+        scale.push(spread.max(f64::MIN_POSITIVE));
+    }
+    let lsq = if robust {
+        robust_fit(&residuals, m, &x0, &scale)
+    } else {
+        levenberg_marquardt(&residuals, m, &x0, &scale, &vec![1.0; m])
+    };
+    let p = &lsq.params;
+    let mut a = amat(p);
+    let b = [p[na], p[na + 1], p[na + 2]];
+    let se = lsq.stderr();
+    let mut se_a: Mat3 = std::array::from_fn(|i| {
+        std::array::from_fn(|j| match (free_field, sphere_only) {
+            (true, _) => 0.0,
+            (false, true) => if i == j { se[0] } else { 0.0 },
+            (false, false) => se[SYM_INDEX[i][j]],
+        })
+    });
+    let mut field = mean_ref.unwrap_or(if free_field { p[na + 3] } else { 1.0 });
+    let mut field_se = free_field.then(|| se[na + 3]);
+    if mode == EllipsoidMode::UnknownField {
+        let d = det(&a);
+        if !(d > 0.0) {
+            return Err(Error::Unsupported(
+                "the readings do not determine an ellipsoid (the fitted shape is degenerate): rotate the sensor through more attitudes".into(),
+            ));
+        }
+        let c = d.powf(-1.0 / 3.0);
+        a = a.map(|row| row.map(|v| v * c));
+        se_a = se_a.map(|row| row.map(|v| v * c));
+        field = c;
+        field_se = None;
+    }
+    if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || !(sqrt_spd(&a).is_some()) {
+        return Err(Error::Unsupported(
+            "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid; rotate the sensor through more attitudes".into(),
+        ));
+    }
+    let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
+    let dof = used.saturating_sub(lsq.params.len()).max(1);
+    let rss: f64 = lsq.residuals.iter().zip(&lsq.weights).map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 }).sum();
+    let rel = if mode == EllipsoidMode::UnknownField { field } else { 1.0 };
+    let model = EllipsoidModel {
+        offset: b,
+        matrix: a,
+        field,
+        mode,
+        residual_rms: (rss / dof as f64).sqrt() * rel,
+        stderr: lsq.covariance.as_ref().map(|_| EllipsoidStderr {
+            offset: [se[na], se[na + 1], se[na + 2]],
+            matrix: se_a,
+            field: field_se,
+        }),
+    };
+    Ok(EllipsoidFit { model, lsq })
+}
+
+/// Training rows a robust fit gave zero weight.
+pub(crate) fn rejected(lsq: &LsqFit) -> Vec<usize> {
+    lsq.weights.iter().enumerate().filter(|(_, &w)| w == 0.0).map(|(i, _)| i).collect()
+}
+
+impl Calibrator for EllipsoidCalibrator {
+    fn method(&self) -> Method {
+        Method::Ellipsoid
+    }
+
+    fn fit(&self, data: &TrainingData) -> Result<Fitted> {
+        let (coverage, warnings, low) =
+            check_training(data, 10, "ellipsoid", self.options.allow_low_coverage)?;
+        let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
+        Ok(Fitted {
+            rejected_rows: rejected(&fit.lsq),
+            model: Model::Ellipsoid(fit.model),
+            coverage,
+            warnings,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sphere_points(n: usize) -> Vec<Vec3> {
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let phi = 2.399_963_229_728_653 * i as f64;
+                [r * phi.cos(), r * phi.sin(), z]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn pure_offset_is_recovered_exactly() {
+        let b = [12.0, -7.0, 3.5];
+        let readings: Vec<Vec3> = sphere_points(60).iter().map(|u| std::array::from_fn(|i| 50.0 * u[i] + b[i])).collect();
+        let refs = vec![50.0; 60];
+        let fit = fit_ellipsoid(&readings, Some(&refs), false, false).unwrap().model;
+        for i in 0..3 {
+            assert!((fit.offset[i] - b[i]).abs() < 1e-8);
+            for j in 0..3 {
+                assert!((fit.matrix[i][j] - f64::from(u8::from(i == j))).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn pure_scale_is_inverted_and_unknown_field_has_unit_determinant() {
+        let s = [1.2, 0.9, 1.05];
+        let readings: Vec<Vec3> = sphere_points(80).iter().map(|u| std::array::from_fn(|i| 40.0 * s[i] * u[i])).collect();
+        let refs = vec![40.0; 80];
+        let fit = fit_ellipsoid(&readings, Some(&refs), false, false).unwrap().model;
+        for i in 0..3 {
+            assert!((fit.matrix[i][i] - 1.0 / s[i]).abs() < 1e-9);
+            assert!(fit.offset[i].abs() < 1e-8);
+        }
+        let free = fit_ellipsoid(&readings, None, false, false).unwrap().model;
+        assert_eq!(free.mode, EllipsoidMode::UnknownField);
+        assert!((det(&free.matrix) - 1.0).abs() < 1e-9);
+        // det(A) = 1 with A = diag(c/sᵢ): F = 40·c = 40·(s₁s₂s₃)^(1/3).
+        let expect = 40.0 * (s[0] * s[1] * s[2]).powf(1.0 / 3.0);
+        assert!((free.field - expect).abs() < 1e-7, "{} vs {expect}", free.field);
+        for r in &readings {
+            assert!((norm(&free.apply(r)) - free.field).abs() < 1e-7);
+        }
+    }
+}

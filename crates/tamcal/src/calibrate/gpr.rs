@@ -1,0 +1,221 @@
+//! The paper's method: a GP maps the three measured components (min-max scaled with the
+//! training minimum and maximum) to the magnitude error e = |Bs| − b_ref; the corrected
+//! magnitude is |Bs| − ê.
+//!
+//! With a constant reference, e is an exact function of the input, and a GP whose noise
+//! may go to zero learns it and "corrects" every reading to the training field, whatever
+//! field it is later read in. The noise standard deviation is therefore bounded below by
+//! the sensor's noise, by default estimated from the residual of an ellipsoid fit.
+
+use std::collections::BTreeMap;
+
+use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance};
+use serde::{Deserialize, Serialize};
+
+use super::ellipsoid::fit_ellipsoid;
+use super::{check_training, magnitudes, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData};
+use crate::error::{Error, Result};
+use crate::linalg::Vec3;
+
+/// GP settings shared by `gpr` and `hybrid`.
+#[derive(Clone, Debug)]
+pub struct GpOptions {
+    /// Kernel description, e.g. `rbf`, `matern32`, `rbf+linear`.
+    pub kernel: String,
+    pub restarts: usize,
+    pub seed: u64,
+    /// Lower bound of the noise standard deviation in the data's units: `None` to estimate
+    /// it from an ellipsoid fit, `Some(0.0)` for no bound (the unconstrained fit).
+    pub sensor_noise: Option<f64>,
+    pub robust: bool,
+}
+
+impl Default for GpOptions {
+    fn default() -> Self {
+        GpOptions {
+            kernel: "rbf".into(),
+            restarts: 2,
+            seed: 0,
+            sensor_noise: None,
+            robust: false,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SensorNoiseSource {
+    /// Given with `--sensor-noise`.
+    User,
+    /// RMS residual of an ellipsoid fit on the training rows.
+    EllipsoidResidual,
+    /// No bound (`--sensor-noise 0`, or the estimate was impossible).
+    None,
+}
+
+/// The lower bound put on the GP's noise, and whether the fit ended on it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensorNoise {
+    /// σ in the data's units (the bound is σ²), if bounded.
+    pub sigma: Option<f64>,
+    pub source: SensorNoiseSource,
+    /// The fitted noise is at the bound.
+    pub active: bool,
+    /// The ellipsoid-residual estimate, kept for the record even when not used as bound.
+    pub estimate: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GprModel {
+    pub kernel: String,
+    /// Hyperparameters by name. They act on min-max-scaled inputs and on targets
+    /// normalised to zero mean and unit variance.
+    pub hyperparameters: BTreeMap<String, f64>,
+    /// Fitted noise standard deviation in the data's units.
+    pub noise_std: f64,
+    pub log_marginal_likelihood: f64,
+    pub sensor_noise: SensorNoise,
+    pub at_bounds: Vec<(String, String)>,
+    pub jitter: f64,
+    pub gp: GaussianProcess,
+}
+
+impl Correction for GprModel {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+        let x = Inputs::new(readings.iter().flatten().copied().collect(), 3)?;
+        let p = self.gp.predict(&x, true)?;
+        let raw = magnitudes(readings);
+        Ok(Corrected {
+            magnitude: raw.iter().zip(&p.mean).map(|(b, e)| b - e).collect(),
+            std: p.variance.map(|v| v.into_iter().map(f64::sqrt).collect()),
+            vector: None,
+        })
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct GprCalibrator {
+    pub options: GpOptions,
+}
+
+/// Fits a GP with the noise variance bounded below by `min_noise_var` (target units²).
+pub(crate) fn fit_gp(
+    inputs: &Inputs,
+    targets: &[f64],
+    options: &GpOptions,
+    scaling: InputScaling,
+    min_noise_var: Option<f64>,
+    on_start: &(dyn Fn(usize, usize) + Sync),
+) -> Result<GaussianProcess> {
+    let kernel = Kernel::from_spec(&options.kernel)
+        .map_err(|e| Error::Usage(format!("--kernel {}: {e}", options.kernel)))?;
+    let n = targets.len() as f64;
+    let mean = targets.iter().sum::<f64>() / n;
+    let var = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / n).max(f64::MIN_POSITIVE);
+    let noise = match min_noise_var {
+        Some(lo) if lo > 0.0 => NoiseVariance::Fit {
+            initial: Some((1e-2 * var).max(lo)),
+            bounds: Some((lo, (10.0 * var).max(100.0 * lo))),
+        },
+        _ => NoiseVariance::Fit { initial: None, bounds: None },
+    };
+    let settings = GpSettings {
+        kernel,
+        noise,
+        input_scaling: scaling,
+        normalize_targets: true,
+        restarts: options.restarts,
+        seed: options.seed,
+        ..GpSettings::default()
+    };
+    Ok(GaussianProcess::fit_observed(inputs, targets, &settings, on_start)?)
+}
+
+pub(crate) fn hyperparameters(gp: &GaussianProcess) -> BTreeMap<String, f64> {
+    let k = gp.kernel();
+    let mut map: BTreeMap<String, f64> = k.param_names().into_iter().zip(k.param_values()).collect();
+    map.insert("noise_variance".into(), gp.noise_variance());
+    map
+}
+
+impl GprCalibrator {
+    pub fn fit_observed(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
+        let reference = data.reference.ok_or_else(|| {
+            Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data, or --field F in the data's units".into())
+        })?;
+        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", true)?;
+        let o = &self.options;
+        // The ellipsoid residual includes whatever the linear model cannot describe, so it
+        // bounds the sensor noise from above: a conservative floor.
+        let estimate = if data.readings.len() >= 12 {
+            fit_ellipsoid(data.readings, Some(reference), false, o.robust)
+                .ok()
+                .map(|f| f.model.residual_rms)
+                .filter(|s| s.is_finite() && *s > 0.0)
+        } else {
+            None
+        };
+        let mut rejected_rows = Vec::new();
+        let mut keep: Vec<usize> = (0..data.readings.len()).collect();
+        if o.robust {
+            if let Ok(f) = fit_ellipsoid(data.readings, Some(reference), false, true) {
+                rejected_rows = super::ellipsoid::rejected(&f.lsq);
+                keep.retain(|i| !rejected_rows.contains(i));
+            }
+        }
+        let (sigma, source) = match o.sensor_noise {
+            Some(s) if s > 0.0 => (Some(s), SensorNoiseSource::User),
+            Some(_) => (None, SensorNoiseSource::None),
+            None => match estimate {
+                Some(s) => (Some(s), SensorNoiseSource::EllipsoidResidual),
+                None => {
+                    warnings.push("could not estimate the sensor noise from an ellipsoid fit (too few or degenerate rows): the GP noise is unbounded; give --sensor-noise σ".into());
+                    (None, SensorNoiseSource::None)
+                }
+            },
+        };
+        if data.reference_is_constant() {
+            warnings.push("the reference is constant over the training rows: gpr's target |Bs| − b_ref is then an exact function of its own input, and the model can learn to map any reading to this constant; it will not transfer to another field strength (hybrid, ellipsoid and linear9 do)".into());
+        }
+        let readings: Vec<Vec3> = keep.iter().map(|&i| data.readings[i]).collect();
+        let refs: Vec<f64> = keep.iter().map(|&i| reference[i]).collect();
+        let x = Inputs::new(readings.iter().flatten().copied().collect(), 3)?;
+        let e: Vec<f64> = magnitudes(&readings).iter().zip(&refs).map(|(b, r)| b - r).collect();
+        let gp = fit_gp(&x, &e, o, InputScaling::MinMax, sigma.map(|s| s * s), on_start)?;
+        let noise_var = gp.noise_variance_in_target_units();
+        let active = sigma.is_some_and(|s| noise_var <= s * s * (1.0 + 1e-6));
+        let at_bounds = gp.optimization().map(|r| r.at_bounds.clone()).unwrap_or_default();
+        let model = GprModel {
+            kernel: Kernel::from_spec(&o.kernel)?.spec(),
+            hyperparameters: hyperparameters(&gp),
+            noise_std: noise_var.sqrt(),
+            log_marginal_likelihood: gp.log_marginal_likelihood(),
+            sensor_noise: SensorNoise { sigma, source, active, estimate },
+            at_bounds,
+            jitter: gp.jitter(),
+            gp,
+        };
+        let corrected = model.correct(&readings)?.magnitude;
+        let rmse = (corrected.iter().zip(&refs).map(|(c, r)| (c - r).powi(2)).sum::<f64>() / refs.len() as f64).sqrt();
+        if let Some(s) = estimate {
+            if rmse < 0.5 * s {
+                warnings.push(format!(
+                    "the in-sample error after calibration ({rmse:.3}) is far below the sensor noise ({s:.3}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor"
+                ));
+            }
+        }
+        if model.jitter > 0.0 {
+            warnings.push(format!("the kernel matrix needed jitter {:.1e} on its diagonal (near-duplicate readings)", model.jitter));
+        }
+        Ok(Fitted { model: Model::Gpr(model), coverage, warnings, rejected_rows })
+    }
+}
+
+impl Calibrator for GprCalibrator {
+    fn method(&self) -> Method {
+        Method::Gpr
+    }
+    fn fit(&self, data: &TrainingData) -> Result<Fitted> {
+        self.fit_observed(data, &|_, _| {})
+    }
+}

@@ -1,0 +1,140 @@
+//! A parametric vector model first, then a GP on what it leaves: the relative magnitude
+//! error |B̂|/b_ref − 1 as a function of the direction B̂/|B̂|. Taking direction and a
+//! relative error makes the learnt correction a property of the sensor, independent of
+//! the field strength it was trained in.
+
+use std::collections::BTreeMap;
+
+use gp::{GaussianProcess, InputScaling, Inputs};
+use serde::{Deserialize, Serialize};
+
+use super::ellipsoid::{fit_ellipsoid, rejected};
+use super::gpr::{fit_gp, hyperparameters, GpOptions};
+use super::linear9::fit_linear9;
+use super::{check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData};
+use crate::error::{Error, Result};
+use crate::linalg::{norm, Vec3};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct HybridModel {
+    /// `ellipsoid` or `linear9`.
+    pub base_method: Method,
+    pub base: serde_json::Value,
+    pub kernel: String,
+    pub hyperparameters: BTreeMap<String, f64>,
+    /// Fitted noise of the relative error (dimensionless).
+    pub noise_std: f64,
+    pub log_marginal_likelihood: f64,
+    pub gp: GaussianProcess,
+    #[serde(skip)]
+    base_model: Option<Box<Model>>,
+}
+
+impl HybridModel {
+    fn base_model(&self) -> Result<Model> {
+        match &self.base_model {
+            Some(m) => Ok((**m).clone()),
+            None => Model::from_params(self.base_method, self.base.clone()).map_err(Error::Unsupported),
+        }
+    }
+}
+
+impl Correction for HybridModel {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+        let base = self.base_model()?.correct(readings)?;
+        let vectors = base.vector.ok_or_else(|| Error::Unsupported("hybrid base has no vector".into()))?;
+        let dirs: Vec<f64> = vectors
+            .iter()
+            .flat_map(|v| {
+                let n = norm(v).max(f64::MIN_POSITIVE);
+                v.map(|c| c / n)
+            })
+            .collect();
+        let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
+        let var = p.variance.unwrap_or_default();
+        let mut magnitude = Vec::with_capacity(vectors.len());
+        let mut std = Vec::with_capacity(vectors.len());
+        let mut vector = Vec::with_capacity(vectors.len());
+        for (i, v) in vectors.iter().enumerate() {
+            let m = norm(v);
+            let g = 1.0 + p.mean[i];
+            let c = m / g;
+            magnitude.push(c);
+            // d(m/g)/dê = −m/g²: first-order propagation of the GP's standard deviation.
+            std.push(m / (g * g) * var.get(i).copied().unwrap_or(0.0).sqrt());
+            vector.push(v.map(|x| x / g));
+        }
+        Ok(Corrected { magnitude, std: Some(std), vector: Some(vector) })
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct HybridCalibrator {
+    pub base: Method,
+    pub gp: GpOptions,
+    pub allow_low_coverage: bool,
+}
+
+impl Default for HybridCalibrator {
+    fn default() -> Self {
+        HybridCalibrator { base: Method::Ellipsoid, gp: GpOptions::default(), allow_low_coverage: false }
+    }
+}
+
+impl HybridCalibrator {
+    pub fn fit_observed(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
+        let (coverage, warnings, low) = check_training(data, 12, "hybrid", self.allow_low_coverage)?;
+        let robust = self.gp.robust;
+        let (base, rejected_rows) = match self.base {
+            Method::Ellipsoid => {
+                let f = fit_ellipsoid(data.readings, data.reference, low, robust)?;
+                let r = rejected(&f.lsq);
+                (Model::Ellipsoid(f.model), r)
+            }
+            Method::Linear9 => {
+                let (m, r) = fit_linear9(data.readings, data.reference, robust)?;
+                (Model::Linear9(m), r)
+            }
+            other => return Err(Error::Usage(format!("--base {} : the hybrid's base must be ellipsoid or linear9", other.name()))),
+        };
+        let field = match &base {
+            Model::Ellipsoid(m) => m.field,
+            Model::Linear9(m) => m.field,
+            _ => unreachable!("base is parametric"),
+        };
+        let corrected = base.correct(data.readings)?;
+        let vectors = corrected.vector.expect("parametric models give vectors");
+        let keep: Vec<usize> = (0..vectors.len()).filter(|i| !rejected_rows.contains(i)).collect();
+        let mut dirs = Vec::with_capacity(3 * keep.len());
+        let mut target = Vec::with_capacity(keep.len());
+        for &i in &keep {
+            let m = norm(&vectors[i]);
+            dirs.extend(vectors[i].map(|c| c / m));
+            let r = data.reference.map_or(field, |r| r[i]);
+            target.push(m / r - 1.0);
+        }
+        let x = Inputs::new(dirs, 3)?;
+        let min_var = self.gp.sensor_noise.filter(|s| *s > 0.0).map(|s| (s / field).powi(2));
+        let gp = fit_gp(&x, &target, &self.gp, InputScaling::None, min_var, on_start)?;
+        let model = HybridModel {
+            base_method: self.base,
+            base: base.params(),
+            kernel: gp::Kernel::from_spec(&self.gp.kernel)?.spec(),
+            hyperparameters: hyperparameters(&gp),
+            noise_std: gp.noise_variance_in_target_units().sqrt(),
+            log_marginal_likelihood: gp.log_marginal_likelihood(),
+            gp,
+            base_model: Some(Box::new(base)),
+        };
+        Ok(Fitted { model: Model::Hybrid(model), coverage, warnings, rejected_rows })
+    }
+}
+
+impl Calibrator for HybridCalibrator {
+    fn method(&self) -> Method {
+        Method::Hybrid
+    }
+    fn fit(&self, data: &TrainingData) -> Result<Fitted> {
+        self.fit_observed(data, &|_, _| {})
+    }
+}

@@ -1,0 +1,241 @@
+//! The calibrators, behind one trait, and the models they produce.
+//!
+//! A [`Calibrator`] fits on training readings (and a reference magnitude where it needs
+//! one) and returns a [`Fitted`] model; a model corrects readings through [`Correction`].
+
+mod ellipsoid;
+mod gpr;
+mod hybrid;
+mod linear9;
+
+pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
+pub use gpr::{GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource};
+pub use hybrid::{HybridCalibrator, HybridModel};
+pub use linear9::{Linear9Calibrator, Linear9Model};
+
+use serde::{Deserialize, Serialize};
+
+use crate::coverage::{self, Coverage};
+use crate::error::{Error, Result};
+use crate::linalg::{norm, Vec3};
+
+/// The calibration methods tamcal has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The paper's method: a GP from the three components to |Bs| − b_ref.
+    Gpr,
+    /// B̂ = A(Bs − b), A symmetric positive definite (what magcal, ArduPilot, PX4 fit).
+    Ellipsoid,
+    /// The paper's own sensor model: offset, scale and non-orthogonality (Eq. 13).
+    Linear9,
+    /// A parametric model, then a GP on the relative magnitude error by direction.
+    Hybrid,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Gpr => "gpr",
+            Method::Ellipsoid => "ellipsoid",
+            Method::Linear9 => "linear9",
+            Method::Hybrid => "hybrid",
+        }
+    }
+    /// Whether the method has a GP (and so a kernel and a `b_std`).
+    pub fn has_kernel(self) -> bool {
+        matches!(self, Method::Gpr | Method::Hybrid)
+    }
+}
+
+/// Training readings and, if known, the reference magnitude of each.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainingData<'a> {
+    pub readings: &'a [Vec3],
+    pub reference: Option<&'a [f64]>,
+}
+
+impl TrainingData<'_> {
+    /// Whether the reference is one constant value over every row.
+    pub fn reference_is_constant(&self) -> bool {
+        self.reference.is_some_and(|r| {
+            let hi = r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let lo = r.iter().copied().fold(f64::INFINITY, f64::min);
+            hi - lo <= 1e-12 * hi.abs()
+        })
+    }
+}
+
+/// What a model makes of readings.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Corrected {
+    pub magnitude: Vec<f64>,
+    /// Standard deviation of the corrected magnitude (methods with a GP).
+    pub std: Option<Vec<f64>>,
+    /// The corrected vectors (methods with a vector model).
+    pub vector: Option<Vec<Vec3>>,
+}
+
+/// Corrects readings.
+pub trait Correction {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected>;
+}
+
+/// A fitted model of any method.
+#[derive(Clone, Debug)]
+pub enum Model {
+    Gpr(GprModel),
+    Ellipsoid(EllipsoidModel),
+    Linear9(Linear9Model),
+    Hybrid(HybridModel),
+}
+
+impl Model {
+    pub fn method(&self) -> Method {
+        match self {
+            Model::Gpr(_) => Method::Gpr,
+            Model::Ellipsoid(_) => Method::Ellipsoid,
+            Model::Linear9(_) => Method::Linear9,
+            Model::Hybrid(_) => Method::Hybrid,
+        }
+    }
+
+    /// The kernel's short description, for methods with a GP.
+    pub fn kernel(&self) -> Option<String> {
+        match self {
+            Model::Gpr(m) => Some(m.kernel.clone()),
+            Model::Hybrid(m) => Some(m.kernel.clone()),
+            _ => None,
+        }
+    }
+
+    /// Log marginal likelihood of the GP, for methods with one.
+    pub fn lml(&self) -> Option<f64> {
+        match self {
+            Model::Gpr(m) => Some(m.gp.log_marginal_likelihood()),
+            Model::Hybrid(m) => Some(m.gp.log_marginal_likelihood()),
+            _ => None,
+        }
+    }
+
+    /// The method's parameters as the model file stores them.
+    pub fn params(&self) -> serde_json::Value {
+        let v = match self {
+            Model::Gpr(m) => serde_json::to_value(m),
+            Model::Ellipsoid(m) => serde_json::to_value(m),
+            Model::Linear9(m) => serde_json::to_value(m),
+            Model::Hybrid(m) => serde_json::to_value(m),
+        };
+        v.expect("models serialise to JSON")
+    }
+
+    /// Rebuilds a model from its method and stored parameters.
+    pub fn from_params(method: Method, params: serde_json::Value) -> Result<Model, String> {
+        let e = |e: serde_json::Error| format!("params of the {} model: {e}", method.name());
+        Ok(match method {
+            Method::Gpr => Model::Gpr(serde_json::from_value(params).map_err(e)?),
+            Method::Ellipsoid => Model::Ellipsoid(serde_json::from_value(params).map_err(e)?),
+            Method::Linear9 => Model::Linear9(serde_json::from_value(params).map_err(e)?),
+            Method::Hybrid => Model::Hybrid(serde_json::from_value(params).map_err(e)?),
+        })
+    }
+}
+
+impl Correction for Model {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+        match self {
+            Model::Gpr(m) => m.correct(readings),
+            Model::Ellipsoid(m) => m.correct(readings),
+            Model::Linear9(m) => m.correct(readings),
+            Model::Hybrid(m) => m.correct(readings),
+        }
+    }
+}
+
+/// A model and what the fit noticed on the way.
+#[derive(Clone, Debug)]
+pub struct Fitted {
+    pub model: Model,
+    pub coverage: Coverage,
+    /// Things the user should know (low coverage, constant reference, …).
+    pub warnings: Vec<String>,
+    /// Training rows (0-based, within the training rows) set aside by `--robust`.
+    pub rejected_rows: Vec<usize>,
+}
+
+/// Fits a model on training data.
+pub trait Calibrator {
+    fn method(&self) -> Method;
+    fn fit(&self, data: &TrainingData) -> Result<Fitted>;
+}
+
+/// Options every parametric fit shares.
+#[derive(Clone, Debug, Default)]
+pub struct ParametricOptions {
+    /// Iteratively reweighted fit that sets outliers aside.
+    pub robust: bool,
+    /// Fit a simpler model (offset and one gain) instead of refusing when coverage is low.
+    pub allow_low_coverage: bool,
+}
+
+/// Checks what every method needs: enough rows, finite values, a reference that is
+/// positive, and readings spread over the sphere. Returns the coverage and the warnings.
+pub(crate) fn check_training(
+    data: &TrainingData,
+    min_rows: usize,
+    method: &str,
+    allow_low_coverage: bool,
+) -> Result<(Coverage, Vec<String>, bool)> {
+    let n = data.readings.len();
+    if n < min_rows {
+        return Err(Error::Unsupported(format!(
+            "{method} needs at least {min_rows} training readings, got {n}: record more attitudes"
+        )));
+    }
+    if let Some(r) = data.reference {
+        if r.len() != n {
+            return Err(Error::Usage(format!("{} reference values for {n} readings", r.len())));
+        }
+        if let Some(i) = r.iter().position(|v| !(*v > 0.0 && v.is_finite())) {
+            return Err(Error::Unsupported(format!(
+                "training row {i}: reference magnitude {} must be a positive number",
+                r[i]
+            )));
+        }
+    }
+    let first = data.readings[0];
+    if data.readings.iter().all(|r| *r == first) {
+        return Err(Error::Unsupported(format!(
+            "all {n} training readings are identical: the sensor was not rotated; rotate it through many attitudes while recording"
+        )));
+    }
+    let cov = coverage::coverage(data.readings, None);
+    let mut warnings = Vec::new();
+    let pct = 100.0 * cov.fraction;
+    let mut low = false;
+    if cov.thickness < coverage::FLAT_BELOW || cov.fraction < coverage::REFUSE_BELOW {
+        let what = if cov.thickness < coverage::FLAT_BELOW {
+            format!("the readings lie close to one plane (thickness {:.3})", cov.thickness)
+        } else {
+            format!("coverage {pct:.0} % of the sphere")
+        };
+        if !allow_low_coverage {
+            return Err(Error::Unsupported(format!(
+                "{what}: too little to determine a {method} model. Rotate the sensor through more attitudes (aim for over {:.0} % of the sphere), or pass --allow-low-coverage to fit a simpler model (offset and one gain)",
+                100.0 * coverage::WARN_BELOW
+            )));
+        }
+        low = true;
+        warnings.push(format!("{what}: fitting a simpler model because of --allow-low-coverage"));
+    } else if cov.fraction < coverage::WARN_BELOW {
+        warnings.push(format!(
+            "coverage {pct:.0} % of the sphere is low: the calibration is only trustworthy near the attitudes recorded; rotate the sensor through more attitudes"
+        ));
+    }
+    Ok((cov, warnings, low))
+}
+
+/// |v| of each reading.
+pub fn magnitudes(readings: &[Vec3]) -> Vec<f64> {
+    readings.iter().map(norm).collect()
+}

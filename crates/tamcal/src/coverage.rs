@@ -1,0 +1,162 @@
+//! How much of the sphere of directions the readings cover.
+//!
+//! The sphere is cut into [`CELLS`] cells of equal area: [`BANDS`] bands of equal height
+//! in z (equal-height bands of a sphere have equal area, Archimedes) times [`SECTORS`]
+//! sectors of longitude. Coverage is the fraction of cells holding at least one reading's
+//! direction, seen from the centre of a sphere fitted to the readings. Thirty-two cells
+//! keep the number meaningful for the small sets calibrations use: 80 uniformly random
+//! attitudes occupy on average 1 − e^(−80/32) ≈ 92 % of them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::linalg::{norm, solve_spd, sub, symmetric_eigen, Vec3};
+
+pub const BANDS: usize = 4;
+pub const SECTORS: usize = 8;
+pub const CELLS: usize = BANDS * SECTORS;
+/// Below this a fit is still made but a warning is given.
+pub const WARN_BELOW: f64 = 0.5;
+/// Below this the vector methods refuse unless `--allow-low-coverage` is given.
+pub const REFUSE_BELOW: f64 = 0.25;
+/// Below this ratio of the thinnest to the widest spread of the directions, the readings
+/// lie close to one plane and no 3-D model is determined.
+pub const FLAT_BELOW: f64 = 0.05;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Coverage {
+    /// Fraction of the cells that hold a reading, 0…1.
+    pub fraction: f64,
+    pub cells: usize,
+    pub occupied_cells: usize,
+    /// √(λmin/λmax) of the scatter of the directions: 0 for readings in one plane,
+    /// 1 for readings spread evenly in every direction.
+    pub thickness: f64,
+    /// The centre the directions are seen from.
+    pub centre: Vec3,
+}
+
+/// The cell (0…CELLS) of a unit direction.
+pub fn cell_of(dir: &Vec3) -> usize {
+    let band = (((dir[2].clamp(-1.0, 1.0) + 1.0) / 2.0 * BANDS as f64) as usize).min(BANDS - 1);
+    let lon = dir[1].atan2(dir[0]) + std::f64::consts::PI;
+    let sector = ((lon / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1);
+    band * SECTORS + sector
+}
+
+/// Centre of the best-fitting sphere, |x|² = 2c·x + k by linear least squares, or the
+/// mean of the readings when the sphere is not determined.
+pub fn sphere_centre(readings: &[Vec3]) -> Vec3 {
+    let n = readings.len() as f64;
+    let mean: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
+    let spread = readings.iter().map(|r| norm(&sub(r, &mean))).sum::<f64>() / n;
+    if readings.len() < 4 || spread == 0.0 {
+        return mean;
+    }
+    // Centred and scaled for conditioning.
+    let mut ata = [0.0; 16];
+    let mut atb = [0.0; 4];
+    for r in readings {
+        let p: Vec3 = std::array::from_fn(|i| (r[i] - mean[i]) / spread);
+        let row = [2.0 * p[0], 2.0 * p[1], 2.0 * p[2], 1.0];
+        let b = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
+        for i in 0..4 {
+            atb[i] += row[i] * b;
+            for j in 0..4 {
+                ata[i * 4 + j] += row[i] * row[j];
+            }
+        }
+    }
+    match solve_spd(&ata, &atb, 4) {
+        Some(s) if s.iter().all(|v| v.is_finite()) && norm(&[s[0], s[1], s[2]]) < 1e3 => {
+            std::array::from_fn(|i| mean[i] + s[i] * spread)
+        }
+        _ => mean,
+    }
+}
+
+/// Coverage of `readings` seen from `centre` (by default the fitted sphere's centre).
+pub fn coverage(readings: &[Vec3], centre: Option<Vec3>) -> Coverage {
+    let centre = centre.unwrap_or_else(|| sphere_centre(readings));
+    let mut occupied = [false; CELLS];
+    let mut scatter = [[0.0; 3]; 3];
+    let mut dirs = Vec::with_capacity(readings.len());
+    for r in readings {
+        let d = sub(r, &centre);
+        let n = norm(&d);
+        if n > 0.0 {
+            let u = d.map(|c| c / n);
+            occupied[cell_of(&u)] = true;
+            dirs.push(u);
+        }
+    }
+    let m = dirs.len().max(1) as f64;
+    let mean: Vec3 = std::array::from_fn(|i| dirs.iter().map(|u| u[i]).sum::<f64>() / m);
+    for u in &dirs {
+        let d = sub(u, &mean);
+        for i in 0..3 {
+            for j in 0..3 {
+                scatter[i][j] += d[i] * d[j] / m;
+            }
+        }
+    }
+    let (vals, _) = symmetric_eigen(&scatter);
+    let thickness = if vals[2] > 0.0 {
+        (vals[0].max(0.0) / vals[2]).sqrt()
+    } else {
+        0.0
+    };
+    let occupied_cells = occupied.iter().filter(|&&o| o).count();
+    Coverage {
+        fraction: occupied_cells as f64 / CELLS as f64,
+        cells: CELLS,
+        occupied_cells,
+        thickness,
+        centre,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_have_equal_area() {
+        // A fine uniform (Fibonacci) point set falls evenly into equal-area cells.
+        let n = 32_000;
+        let mut counts = [0usize; CELLS];
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        for i in 0..n {
+            let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            counts[cell_of(&[r * phi.cos(), r * phi.sin(), z])] += 1;
+        }
+        for c in counts {
+            assert!((c as f64 / 1000.0 - 1.0).abs() < 0.02, "{c}");
+        }
+    }
+
+    #[test]
+    fn full_sphere_half_sphere_ring() {
+        let offset = [100.0, -50.0, 20.0];
+        let mut full = Vec::new();
+        let mut ring = Vec::new();
+        for i in 0..400 {
+            let z = 1.0 - (2.0 * i as f64 + 1.0) / 400.0;
+            let r = (1.0 - z * z).sqrt();
+            let phi = 2.399_963 * i as f64;
+            full.push([offset[0] + 40.0 * r * phi.cos(), offset[1] + 40.0 * r * phi.sin(), offset[2] + 40.0 * z]);
+            let t = i as f64 * 0.1;
+            ring.push([offset[0] + 40.0 * t.cos(), offset[1] + 40.0 * t.sin(), offset[2]]);
+        }
+        let c = coverage(&full, None);
+        assert_eq!(c.fraction, 1.0);
+        assert!(c.thickness > 0.9);
+        for i in 0..3 {
+            assert!((c.centre[i] - offset[i]).abs() < 1e-9);
+        }
+        let upper: Vec<_> = full.iter().copied().filter(|p| p[2] > offset[2]).collect();
+        assert_eq!(coverage(&upper, Some(offset)).fraction, 0.5);
+        assert!(coverage(&ring, None).thickness < FLAT_BELOW);
+    }
+}

@@ -1,0 +1,389 @@
+//! Reading measurement files: CSV with a header, columns found by name.
+
+use std::ops::Range;
+
+use crate::error::{Error, Result};
+
+/// Names of the three vector columns (by default `bx,by,bz`).
+pub const DEFAULT_COLUMNS: [&str; 3] = ["bx", "by", "bz"];
+/// Name of the optional reference-magnitude column.
+pub const REFERENCE_COLUMN: &str = "b_ref";
+
+/// Which columns hold the vector, as given on the command line (`--columns bx,by,bz`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VectorColumns(pub [String; 3]);
+
+impl Default for VectorColumns {
+    fn default() -> Self {
+        VectorColumns(DEFAULT_COLUMNS.map(String::from))
+    }
+}
+
+impl std::str::FromStr for VectorColumns {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+        match parts.as_slice() {
+            [x, y, z] if !x.is_empty() && !y.is_empty() && !z.is_empty() => {
+                Ok(VectorColumns([x.to_string(), y.to_string(), z.to_string()]))
+            }
+            _ => Err(format!("expected three column names X,Y,Z, got `{s}`")),
+        }
+    }
+}
+
+impl std::fmt::Display for VectorColumns {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0.join(","))
+    }
+}
+
+/// `START:END`, 0-based, END exclusive, either side may be empty (`:80`, `80:`, `10:20`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RowRange {
+    pub start: Option<usize>,
+    pub end: Option<usize>,
+}
+
+impl std::str::FromStr for RowRange {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (a, b) = s
+            .split_once(':')
+            .ok_or_else(|| format!("row range `{s}` must be START:END, e.g. `:80` or `80:`"))?;
+        let num = |t: &str| -> Result<Option<usize>, String> {
+            let t = t.trim();
+            if t.is_empty() {
+                Ok(None)
+            } else {
+                t.parse()
+                    .map(Some)
+                    .map_err(|_| format!("row range `{s}`: `{t}` is not a row number"))
+            }
+        };
+        let r = RowRange {
+            start: num(a)?,
+            end: num(b)?,
+        };
+        if let (Some(a), Some(b)) = (r.start, r.end) {
+            if a >= b {
+                return Err(format!("row range `{s}` is empty: START must be below END"));
+            }
+        }
+        Ok(r)
+    }
+}
+
+impl std::fmt::Display for RowRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.start.map(|v| v.to_string()).unwrap_or_default();
+        let e = self.end.map(|v| v.to_string()).unwrap_or_default();
+        write!(f, "{s}:{e}")
+    }
+}
+
+impl RowRange {
+    pub const ALL: RowRange = RowRange {
+        start: None,
+        end: None,
+    };
+
+    /// The rows of a file of `n` data rows that this range selects.
+    pub fn resolve(&self, n: usize, path: &str) -> Result<Range<usize>> {
+        let start = self.start.unwrap_or(0);
+        let end = self.end.unwrap_or(n);
+        if end > n || start >= end {
+            return Err(Error::Usage(format!(
+                "row range {self} is outside {path}, which has {n} data rows (rows 0 to {})",
+                n.saturating_sub(1)
+            )));
+        }
+        Ok(start..end)
+    }
+}
+
+/// Column positions found in a header.
+#[derive(Clone, Debug)]
+pub(crate) struct Layout {
+    pub vector: [usize; 3],
+    pub reference: Option<usize>,
+    pub header: Vec<String>,
+}
+
+/// A CSV reader that checks every row as it goes; used whole by [`Dataset::load`] and in
+/// batches by streaming `apply`.
+pub struct DataReader<R: std::io::Read> {
+    path: String,
+    inner: csv::Reader<R>,
+    layout: Layout,
+    record: csv::StringRecord,
+    rows_read: usize,
+}
+
+/// One checked row: its raw fields, its line, the vector and the reference if present.
+pub struct Row {
+    pub fields: csv::StringRecord,
+    pub line: u64,
+    pub vector: [f64; 3],
+    pub reference: Option<f64>,
+}
+
+fn csv_error(path: &str, e: csv::Error, header: &[String]) -> Error {
+    let line = e.position().map_or(0, |p| p.line());
+    match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => Error::input(
+            path,
+            line,
+            None,
+            format!(
+                "this row has {len} fields but the header has {expected_len} ({}): every row needs a value in every column",
+                header.join(",")
+            ),
+        ),
+        csv::ErrorKind::Utf8 { err, .. } => Error::input(
+            path,
+            line,
+            Some((err.field() + 1, header.get(err.field()).map_or("?", |s| s.as_str()))),
+            "not valid UTF-8 text",
+        ),
+        csv::ErrorKind::Io(_) => Error::input(path, line, None, format!("cannot read: {e}")),
+        _ => Error::input(path, line, None, e.to_string()),
+    }
+}
+
+/// Parses one numeric field; the message says why a value is refused.
+pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
+    let t = text.trim();
+    if t.is_empty() {
+        return Err("empty value where a number is needed".into());
+    }
+    match t.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => {
+            let lower = t.to_ascii_lowercase();
+            if lower.contains("nan") || lower.contains("inf") {
+                Err(format!("`{t}` is not a finite number"))
+            } else {
+                Err(format!("`{t}` is too large for a 64-bit floating-point number"))
+            }
+        }
+        Err(_) => Err(format!("`{t}` is not a number")),
+    }
+}
+
+impl<R: std::io::Read> DataReader<R> {
+    /// Reads and checks the header. `path` is only used in messages.
+    pub fn new(reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
+        let mut inner = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .flexible(false)
+            .has_headers(true)
+            .from_reader(reader);
+        let headers = inner.headers().map_err(|e| csv_error(path, e, &[]))?.clone();
+        let header_line = headers.position().map_or(1, |p| p.line());
+        let mut header: Vec<String> = headers.iter().map(|h| h.trim().to_string()).collect();
+        if let Some(first) = header.first_mut() {
+            // A UTF-8 byte-order mark written by spreadsheet programs.
+            if let Some(rest) = first.strip_prefix('\u{feff}') {
+                *first = rest.to_string();
+            }
+        }
+        if header.len() <= 1 && header.first().is_none_or(|h| h.is_empty()) {
+            return Err(Error::input(
+                path,
+                header_line,
+                None,
+                format!("no header: the file is empty; it needs a header line naming the columns, e.g. `{}`", columns),
+            ));
+        }
+        for (i, h) in header.iter().enumerate() {
+            if let Some(j) = header[..i].iter().position(|g| g == h) {
+                return Err(Error::input(
+                    path,
+                    header_line,
+                    Some((i + 1, h)),
+                    format!("column name `{h}` appears twice (also column {}): rename one", j + 1),
+                ));
+            }
+        }
+        let find = |name: &str| header.iter().position(|h| h == name);
+        let mut vector = [0; 3];
+        for (slot, name) in vector.iter_mut().zip(&columns.0) {
+            *slot = match find(name) {
+                Some(i) => i,
+                None => {
+                    let hint = if header.len() == 1
+                        && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
+                    {
+                        " (the header has a single column: is the file separated by something other than commas? tamcal reads comma-separated files)".to_string()
+                    } else {
+                        format!(" (the header has: {}; choose other columns with --columns X,Y,Z)", header.join(","))
+                    };
+                    return Err(Error::input(
+                        path,
+                        header_line,
+                        None,
+                        format!("no column `{name}` in the header{hint}"),
+                    ));
+                }
+            };
+        }
+        let reference = find(REFERENCE_COLUMN);
+        Ok(DataReader {
+            path: path.to_string(),
+            inner,
+            layout: Layout {
+                vector,
+                reference,
+                header,
+            },
+            record: csv::StringRecord::new(),
+            rows_read: 0,
+        })
+    }
+
+    pub fn header(&self) -> &[String] {
+        &self.layout.header
+    }
+    pub fn has_reference(&self) -> bool {
+        self.layout.reference.is_some()
+    }
+    pub fn rows_read(&self) -> usize {
+        self.rows_read
+    }
+
+    /// The next data row, checked, or `None` at the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<Row>> {
+        let more = self
+            .inner
+            .read_record(&mut self.record)
+            .map_err(|e| csv_error(&self.path, e, &self.layout.header))?;
+        if !more {
+            return Ok(None);
+        }
+        let line = self.record.position().map_or(0, |p| p.line());
+        let field = |i: usize| -> Result<f64> {
+            parse_number(&self.record[i]).map_err(|m| {
+                Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
+            })
+        };
+        let vector = [
+            field(self.layout.vector[0])?,
+            field(self.layout.vector[1])?,
+            field(self.layout.vector[2])?,
+        ];
+        let reference = match self.layout.reference {
+            Some(i) => {
+                let v = field(i)?;
+                if v <= 0.0 {
+                    return Err(Error::input(
+                        &self.path,
+                        line,
+                        Some((i + 1, REFERENCE_COLUMN)),
+                        format!("reference magnitude {v} must be above zero"),
+                    ));
+                }
+                Some(v)
+            }
+            None => None,
+        };
+        self.rows_read += 1;
+        Ok(Some(Row {
+            fields: self.record.clone(),
+            line,
+            vector,
+            reference,
+        }))
+    }
+}
+
+/// A measurement file held in memory.
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    /// As given by the user, for messages.
+    pub path: String,
+    pub header: Vec<String>,
+    pub columns: VectorColumns,
+    /// Raw fields of every row, passed through by `apply`.
+    pub records: Vec<csv::StringRecord>,
+    pub lines: Vec<u64>,
+    pub readings: Vec<[f64; 3]>,
+    /// The `b_ref` column, if the file has one.
+    pub b_ref: Option<Vec<f64>>,
+}
+
+impl Dataset {
+    pub fn load(path: &str, columns: &VectorColumns) -> Result<Self> {
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        Self::from_reader(std::io::BufReader::new(file), path, columns)
+    }
+
+    pub fn from_reader(reader: impl std::io::Read, path: &str, columns: &VectorColumns) -> Result<Self> {
+        let mut r = DataReader::new(reader, path, columns)?;
+        let mut ds = Dataset {
+            path: path.to_string(),
+            header: r.header().to_vec(),
+            columns: columns.clone(),
+            records: Vec::new(),
+            lines: Vec::new(),
+            readings: Vec::new(),
+            b_ref: r.has_reference().then(Vec::new),
+        };
+        while let Some(row) = r.next_row()? {
+            ds.records.push(row.fields);
+            ds.lines.push(row.line);
+            ds.readings.push(row.vector);
+            if let (Some(v), Some(b)) = (row.reference, ds.b_ref.as_mut()) {
+                b.push(v);
+            }
+        }
+        if ds.readings.is_empty() {
+            return Err(Error::input(
+                path,
+                ds_header_line(&ds),
+                None,
+                "the file has a header but no data rows",
+            ));
+        }
+        Ok(ds)
+    }
+
+    pub fn len(&self) -> usize {
+        self.readings.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.readings.is_empty()
+    }
+
+    /// The rows in `range` (see [`RowRange::resolve`]).
+    pub fn rows(&self, range: RowRange) -> Result<Dataset> {
+        let r = range.resolve(self.len(), &self.path)?;
+        Ok(Dataset {
+            path: self.path.clone(),
+            header: self.header.clone(),
+            columns: self.columns.clone(),
+            records: self.records[r.clone()].to_vec(),
+            lines: self.lines[r.clone()].to_vec(),
+            readings: self.readings[r.clone()].to_vec(),
+            b_ref: self.b_ref.as_ref().map(|b| b[r].to_vec()),
+        })
+    }
+
+    /// The reference magnitude of every row: `field` if given, else the `b_ref` column,
+    /// else `None` (methods that can, then fit an unknown constant magnitude).
+    pub fn reference(&self, field: Option<f64>) -> Result<Option<Vec<f64>>> {
+        match field {
+            Some(f) if !(f > 0.0 && f.is_finite()) => Err(Error::Usage(format!(
+                "--field {f}: the reference field must be a positive number in the data's units"
+            ))),
+            Some(f) => Ok(Some(vec![f; self.len()])),
+            None => Ok(self.b_ref.clone()),
+        }
+    }
+}
+
+fn ds_header_line(ds: &Dataset) -> u64 {
+    ds.lines.first().map_or(1, |l| l.saturating_sub(1).max(1))
+}

@@ -1,0 +1,68 @@
+//! The paper's error measures (Eq. 10–12, and peak-to-peak) of a magnitude against a
+//! reference.
+
+use serde::{Deserialize, Serialize};
+
+/// Errors of a magnitude series against its reference, in the data's units (MAPE in %).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Mean absolute error.
+    pub mae: f64,
+    /// Root-mean-square error.
+    pub rmse: f64,
+    /// Mean absolute error relative to the reference, in percent.
+    pub mape: f64,
+    /// Peak-to-peak of the magnitude itself (max − min over the rows).
+    pub p2p: f64,
+    /// Largest absolute error.
+    pub max_abs: f64,
+}
+
+impl Metrics {
+    /// `magnitude` and `reference` have one value per row (at least one row).
+    pub fn of(magnitude: &[f64], reference: &[f64]) -> Metrics {
+        assert_eq!(magnitude.len(), reference.len());
+        assert!(!magnitude.is_empty());
+        let n = magnitude.len() as f64;
+        let (mut sa, mut s2, mut sp, mut mx) = (0.0, 0.0, 0.0, 0.0f64);
+        for (m, r) in magnitude.iter().zip(reference) {
+            let e = m - r;
+            sa += e.abs();
+            s2 += e * e;
+            sp += (e / r).abs();
+            mx = mx.max(e.abs());
+        }
+        let hi = magnitude.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lo = magnitude.iter().copied().fold(f64::INFINITY, f64::min);
+        Metrics {
+            mae: sa / n,
+            rmse: (s2 / n).sqrt(),
+            mape: 100.0 * sp / n,
+            p2p: hi - lo,
+            max_abs: mx,
+        }
+    }
+}
+
+/// Before (raw |Bs|) and after (corrected magnitude) calibration, on the same rows.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BeforeAfter {
+    pub before: Metrics,
+    pub after: Metrics,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_computed_example() {
+        // errors +1, −3 against 100 and 50: MAE 2, RMSE √5, MAPE (1% + 6%)/2, p2p 101 − 47 = 54.
+        let m = Metrics::of(&[101.0, 47.0], &[100.0, 50.0]);
+        assert!((m.mae - 2.0).abs() < 1e-15);
+        assert!((m.rmse - 5f64.sqrt()).abs() < 1e-15);
+        assert!((m.mape - 3.5).abs() < 1e-13);
+        assert_eq!(m.p2p, 54.0);
+        assert_eq!(m.max_abs, 3.0);
+    }
+}

@@ -1,0 +1,86 @@
+//! Model files: versioned JSON holding the method, its parameters, and what it was
+//! trained on.
+
+use serde::{Deserialize, Serialize};
+
+use crate::calibrate::{Method, Model};
+use crate::coverage::Coverage;
+use crate::dataset::VectorColumns;
+use crate::error::{Error, Result};
+use crate::metrics::BeforeAfter;
+
+pub const FORMAT: &str = "tamcal-model";
+pub const VERSION: u32 = 1;
+
+/// What the model was trained on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingSummary {
+    pub source: String,
+    pub rows: usize,
+    pub row_range: String,
+    /// `column b_ref`, `constant F` (from `--field`), or `none` (unknown constant fitted).
+    pub reference: String,
+    pub reference_min: Option<f64>,
+    pub reference_max: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ModelFile {
+    pub format: String,
+    pub version: u32,
+    pub tamcal_version: String,
+    pub method: Method,
+    pub kernel: Option<String>,
+    /// The vector columns the model reads.
+    pub input_columns: VectorColumns,
+    pub training: TrainingSummary,
+    pub coverage: Coverage,
+    /// Metrics on the training rows (absent without a reference).
+    pub training_metrics: Option<BeforeAfter>,
+    pub log_marginal_likelihood: Option<f64>,
+    pub warnings: Vec<String>,
+    /// Rows of the training file (0-based data rows) that `--robust` set aside.
+    pub rejected_rows: Vec<usize>,
+    pub params: serde_json::Value,
+}
+
+impl ModelFile {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("model files serialise")
+    }
+
+    /// Reads a model file's text; `path` is for messages.
+    pub fn from_json(text: &str, path: &str) -> Result<(ModelFile, Model)> {
+        let err = |message: String| Error::Model { path: path.to_string(), message };
+        let value: serde_json::Value = serde_json::from_str(text).map_err(|e| {
+            err(format!(
+                "line {}, column {}: not a readable model file ({e}); was it truncated? refit with `tamcal fit`",
+                e.line(),
+                e.column()
+            ))
+        })?;
+        match value.get("format").and_then(|f| f.as_str()) {
+            Some(FORMAT) => {}
+            Some(other) => return Err(err(format!("format `{other}` is not a tamcal model (expected `{FORMAT}`)"))),
+            None => return Err(err(format!("not a tamcal model: no \"format\": \"{FORMAT}\" field"))),
+        }
+        match value.get("version").and_then(|v| v.as_u64()) {
+            Some(v) if v == u64::from(VERSION) => {}
+            Some(v) => {
+                return Err(err(format!(
+                    "model file version {v}; this tamcal ({}) reads version {VERSION}: refit the model with this version",
+                    env!("CARGO_PKG_VERSION")
+                )))
+            }
+            None => return Err(err("no model file version".into())),
+        }
+        let file: ModelFile = serde_json::from_value(value).map_err(|e| err(format!("{e}")))?;
+        let model = Model::from_params(file.method, file.params.clone()).map_err(err)?;
+        Ok((file, model))
+    }
+
+    pub fn load(path: &str) -> Result<(ModelFile, Model)> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_json(&text, path)
+    }
+}

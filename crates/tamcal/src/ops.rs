@@ -1,0 +1,250 @@
+//! The operations the commands are made of: fit a dataset, evaluate a model, compare
+//! methods. Nothing here prints.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::calibrate::{
+    magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions, GprCalibrator, HybridCalibrator,
+    Linear9Calibrator, Method, Model, ParametricOptions, TrainingData,
+};
+use crate::dataset::{Dataset, RowRange};
+use crate::error::{Error, Result};
+use crate::linalg::Vec3;
+use crate::metrics::{BeforeAfter, Metrics};
+use crate::model_file::{ModelFile, TrainingSummary, FORMAT, VERSION};
+
+/// Everything that selects and configures a calibrator.
+#[derive(Clone, Debug)]
+pub struct FitSpec {
+    pub method: Method,
+    pub gp: GpOptions,
+    /// Base of the hybrid.
+    pub base: Method,
+    pub robust: bool,
+    pub allow_low_coverage: bool,
+}
+
+impl Default for FitSpec {
+    fn default() -> Self {
+        FitSpec {
+            method: Method::Gpr,
+            gp: GpOptions::default(),
+            base: Method::Ellipsoid,
+            robust: false,
+            allow_low_coverage: false,
+        }
+    }
+}
+
+impl FitSpec {
+    pub fn with_method(method: Method) -> Self {
+        FitSpec { method, ..FitSpec::default() }
+    }
+    pub fn with_kernel(mut self, kernel: &str) -> Self {
+        self.gp.kernel = kernel.to_string();
+        self
+    }
+
+    /// The calibrator this spec describes.
+    pub fn calibrator(&self) -> Box<dyn Calibrator> {
+        let parametric = ParametricOptions { robust: self.robust, allow_low_coverage: self.allow_low_coverage };
+        let mut gp = self.gp.clone();
+        gp.robust = self.robust;
+        match self.method {
+            Method::Gpr => Box::new(GprCalibrator { options: gp }),
+            Method::Ellipsoid => Box::new(EllipsoidCalibrator { options: parametric }),
+            Method::Linear9 => Box::new(Linear9Calibrator { options: parametric }),
+            Method::Hybrid => Box::new(HybridCalibrator { base: self.base, gp, allow_low_coverage: self.allow_low_coverage }),
+        }
+    }
+
+    /// Fits, reporting finished optimiser starts through `on_start(done, total)`.
+    pub fn fit(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
+        let mut gp = self.gp.clone();
+        gp.robust = self.robust;
+        match self.method {
+            Method::Gpr => GprCalibrator { options: gp }.fit_observed(data, on_start),
+            Method::Hybrid => HybridCalibrator { base: self.base, gp, allow_low_coverage: self.allow_low_coverage }
+                .fit_observed(data, on_start),
+            _ => self.calibrator().fit(data),
+        }
+    }
+}
+
+/// Errors of the raw and the corrected magnitude on the same rows.
+pub fn before_after(model: &Model, readings: &[Vec3], reference: &[f64]) -> Result<BeforeAfter> {
+    let c = model.correct(readings)?;
+    Ok(BeforeAfter {
+        before: Metrics::of(&magnitudes(readings), reference),
+        after: Metrics::of(&c.magnitude, reference),
+    })
+}
+
+/// Fits `spec` on the rows `range` of `ds`, and builds the model file.
+pub fn fit_dataset(
+    ds: &Dataset,
+    range: RowRange,
+    field: Option<f64>,
+    spec: &FitSpec,
+    on_start: &(dyn Fn(usize, usize) + Sync),
+) -> Result<(ModelFile, Model, Fitted)> {
+    let rows = range.resolve(ds.len(), &ds.path)?;
+    let train = ds.rows(range)?;
+    let reference = train.reference(field)?;
+    let data = TrainingData { readings: &train.readings, reference: reference.as_deref() };
+    let fitted = spec.fit(&data, on_start)?;
+    let model = fitted.model.clone();
+    let training_metrics = match &reference {
+        Some(r) => Some(before_after(&model, &train.readings, r)?),
+        None => {
+            // Without a reference, judge against the fitted constant field.
+            let f = match &model {
+                Model::Ellipsoid(m) => Some(m.field),
+                Model::Linear9(m) => Some(m.field),
+                _ => None,
+            };
+            match f {
+                Some(f) => Some(before_after(&model, &train.readings, &vec![f; train.len()])?),
+                None => None,
+            }
+        }
+    };
+    let reference_desc = match (field, &ds.b_ref) {
+        (Some(f), _) => format!("constant {f}"),
+        (None, Some(_)) => "column b_ref".to_string(),
+        (None, None) => "none: unknown constant field fitted".to_string(),
+    };
+    let file = ModelFile {
+        format: FORMAT.to_string(),
+        version: VERSION,
+        tamcal_version: env!("CARGO_PKG_VERSION").to_string(),
+        method: model.method(),
+        kernel: model.kernel(),
+        input_columns: ds.columns.clone(),
+        training: TrainingSummary {
+            source: ds.path.clone(),
+            rows: train.len(),
+            row_range: range.to_string(),
+            reference: reference_desc,
+            reference_min: reference.as_ref().map(|r| r.iter().copied().fold(f64::INFINITY, f64::min)),
+            reference_max: reference.as_ref().map(|r| r.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+        },
+        coverage: fitted.coverage.clone(),
+        training_metrics,
+        log_marginal_likelihood: model.lml(),
+        warnings: fitted.warnings.clone(),
+        rejected_rows: fitted.rejected_rows.iter().map(|i| i + rows.start).collect(),
+        params: model.params(),
+    };
+    Ok((file, model, fitted))
+}
+
+/// `evaluate --json`: exactly `{"rows", "before", "after"}`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    pub rows: usize,
+    pub before: Metrics,
+    pub after: Metrics,
+}
+
+/// The reference of evaluation rows: `--field`, else `b_ref`, else the model's fitted
+/// constant field, else an error saying what to give.
+pub fn evaluation_reference(ds: &Dataset, field: Option<f64>, model: &Model) -> Result<Vec<f64>> {
+    if let Some(r) = ds.reference(field)? {
+        return Ok(r);
+    }
+    let fitted = match model {
+        Model::Ellipsoid(m) => Some(m.field),
+        Model::Linear9(m) => Some(m.field),
+        _ => None,
+    };
+    fitted.map(|f| vec![f; ds.len()]).ok_or_else(|| {
+        Error::Usage(format!("{}: no `b_ref` column to evaluate against: give the reference with --field F", ds.path))
+    })
+}
+
+pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {
+    let reference = evaluation_reference(ds, field, model)?;
+    let ba = before_after(model, &ds.readings, &reference)?;
+    Ok(Evaluation { rows: ds.len(), before: ba.before, after: ba.after })
+}
+
+/// One method × kernel in a comparison.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CompareResult {
+    pub method: Method,
+    pub kernel: Option<String>,
+    pub after: Metrics,
+    pub fit_seconds: f64,
+    pub lml: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Comparison {
+    pub train_rows: usize,
+    pub test_rows: usize,
+    pub before: Metrics,
+    pub results: Vec<CompareResult>,
+}
+
+/// Kernels `compare` tries for the GP methods: the paper's four and the other Matérns
+/// and the rational quadratic.
+pub const GPR_KERNELS: &[&str] = &["rbf", "matern12", "matern32", "matern52", "rq", "gamma-exp", "linear"];
+pub const HYBRID_KERNELS: &[&str] = &["rbf", "matern52"];
+
+/// Every method × kernel of `compare`.
+pub fn comparison_specs(base: &FitSpec) -> Vec<FitSpec> {
+    let mut v = Vec::new();
+    for k in GPR_KERNELS {
+        v.push(FitSpec { method: Method::Gpr, ..base.clone() }.with_kernel(k));
+    }
+    v.push(FitSpec { method: Method::Ellipsoid, ..base.clone() });
+    v.push(FitSpec { method: Method::Linear9, ..base.clone() });
+    for k in HYBRID_KERNELS {
+        v.push(FitSpec { method: Method::Hybrid, ..base.clone() }.with_kernel(k));
+    }
+    v
+}
+
+/// Fits every spec on the training readings and scores it on the test readings. A spec
+/// that cannot be fitted on these data is left out of the results and its reason
+/// returned beside them.
+pub fn compare(
+    specs: &[FitSpec],
+    train: TrainingData,
+    test: &[Vec3],
+    test_reference: &[f64],
+    on_spec: &(dyn Fn(usize, usize) + Sync),
+) -> Result<(Comparison, Vec<(FitSpec, Error)>)> {
+    let mut results = Vec::new();
+    let mut failures = Vec::new();
+    for (i, spec) in specs.iter().enumerate() {
+        let t = Instant::now();
+        match spec.fit(&train, &|_, _| {}) {
+            Ok(f) => {
+                let secs = t.elapsed().as_secs_f64();
+                let c = f.model.correct(test)?;
+                results.push(CompareResult {
+                    method: spec.method,
+                    kernel: f.model.kernel(),
+                    after: Metrics::of(&c.magnitude, test_reference),
+                    fit_seconds: secs,
+                    lml: f.model.lml(),
+                });
+            }
+            Err(e) => failures.push((spec.clone(), e)),
+        }
+        on_spec(i + 1, specs.len());
+    }
+    Ok((
+        Comparison {
+            train_rows: train.readings.len(),
+            test_rows: test.len(),
+            before: Metrics::of(&magnitudes(test), test_reference),
+            results,
+        },
+        failures,
+    ))
+}

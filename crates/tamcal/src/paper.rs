@@ -1,0 +1,406 @@
+//! `tamcal paper`: the paper's experiments on simulated data, each beside the paper's own
+//! numbers, and what the paper does not show: the fit without a noise bound, other
+//! field strengths, and a non-linear sensor in a survey.
+
+use serde::{Deserialize, Serialize};
+
+use crate::calibrate::{magnitudes, Correction, Method, Model, TrainingData};
+use crate::error::Result;
+use crate::linalg::Vec3;
+use crate::metrics::Metrics;
+use crate::ops::{compare, comparison_specs, Comparison, FitSpec};
+use crate::simulate::{simulate, Field, Sample, Sensor};
+
+/// The paper's own numbers, for the tables.
+pub mod reference {
+    pub const SIM_P2P_BEFORE: f64 = 1025.1;
+    pub const SIM_P2P_AFTER: f64 = 3.45;
+    /// Kernel comparison on the experiment: (kernel, RMSE, MAE, MAPE %).
+    pub const KERNELS: &[(&str, f64, f64, f64)] = &[
+        ("rbf", 1.315, 1.145, 0.002),
+        ("gamma-exp", 41.694, 33.412, 0.067),
+        ("linear", 132.310, 113.221, 0.226),
+        ("matern32", 2.871, 2.268, 0.005),
+    ];
+    /// The experiment, RBF: (before, after) of RMSE, MAE, MAPE, p2p.
+    pub const EXPERIMENT: [(&str, f64, f64); 4] = [
+        ("rmse", 342.642, 1.3106),
+        ("mae", 294.683, 1.1395),
+        ("mape", 0.589, 0.002),
+        ("p2p", 1168.44, 2.75),
+    ];
+}
+
+pub const FIELD: f64 = 50_000.0;
+pub const TRANSFER_FIELDS: [f64; 5] = [45_000.0, 49_000.0, 50_000.0, 51_000.0, 55_000.0];
+
+#[derive(Clone, Debug)]
+pub struct PaperOptions {
+    /// First seed; the multi-seed tables use `seed .. seed + seeds`.
+    pub seed: u64,
+    pub seeds: u64,
+    pub restarts: usize,
+}
+
+impl Default for PaperOptions {
+    fn default() -> Self {
+        PaperOptions { seed: 1, seeds: 10, restarts: 2 }
+    }
+}
+
+/// The calibrators every table compares, by label.
+fn methods(restarts: usize, seed: u64) -> Vec<(&'static str, FitSpec)> {
+    let mut bounded = FitSpec::with_method(Method::Gpr);
+    bounded.gp.restarts = restarts;
+    bounded.gp.seed = seed;
+    let mut free = bounded.clone();
+    free.gp.sensor_noise = Some(0.0);
+    let mut hybrid = FitSpec::with_method(Method::Hybrid);
+    hybrid.gp.restarts = restarts;
+    hybrid.gp.seed = seed;
+    vec![
+        ("gpr", bounded),
+        ("gpr-unconstrained", free),
+        ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
+        ("linear9", FitSpec::with_method(Method::Linear9)),
+        ("hybrid", hybrid),
+    ]
+}
+
+/// §2.1 on the first seed: every row's magnitude before and after, for the figures.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Simulation {
+    pub seed: u64,
+    pub samples: usize,
+    pub train_rows: usize,
+    /// Metrics on the 16 held-out rows.
+    pub test_before: Metrics,
+    pub test_after: Metrics,
+    pub test_after_unconstrained: Metrics,
+    /// Over all 96 rows (the paper's Fig. 1 shows every attitude).
+    pub all_before: Metrics,
+    pub all_after: Metrics,
+    pub reference: Vec<f64>,
+    pub before: Vec<f64>,
+    pub after: Vec<f64>,
+    pub after_std: Vec<f64>,
+    pub lml_bounded: f64,
+    pub lml_unconstrained: f64,
+    pub sensor_noise_bound: Option<f64>,
+}
+
+/// One method over the seeds: medians, and at other field strengths.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MethodSummary {
+    pub method: String,
+    /// Median over seeds of the after-RMSE, after-p2p on the 16 held-out rows.
+    pub median_rmse: f64,
+    pub median_p2p: f64,
+    pub median_mae: f64,
+    /// Per seed, the after-RMSE.
+    pub rmse_by_seed: Vec<f64>,
+    /// Median log marginal likelihood (GP methods).
+    pub median_lml: Option<f64>,
+    /// Median after-RMSE on the same held-out attitudes of the same sensor simulated in
+    /// each of [`TRANSFER_FIELDS`].
+    pub transfer_rmse: Vec<(f64, f64)>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Protocol {
+    pub seeds: Vec<u64>,
+    pub median_before_p2p: f64,
+    pub median_before_rmse: f64,
+    pub methods: Vec<MethodSummary>,
+    /// Seeds on which the unconstrained fit reached a higher likelihood than the bounded.
+    pub unconstrained_higher_lml: usize,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SizeRow {
+    pub train_rows: usize,
+    /// Bounded gpr, unconstrained gpr, hybrid on the same 60 held-out rows.
+    pub gpr: Metrics,
+    pub gpr_unconstrained: Metrics,
+    pub hybrid: Metrics,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainingSize {
+    pub samples: usize,
+    pub test_rows: usize,
+    pub rows: Vec<SizeRow>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct KernelRow {
+    pub method: Method,
+    pub kernel: Option<String>,
+    pub median_rmse: f64,
+    pub median_mae: f64,
+    pub median_mape: f64,
+    pub median_p2p: f64,
+    /// The paper's (RMSE, MAE, MAPE) for this kernel, where it has one.
+    pub paper: Option<(f64, f64, f64)>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Kernels {
+    /// The first seed's comparison, as `compare` prints it.
+    pub first_seed: Comparison,
+    /// Medians over all seeds, ranked by median RMSE.
+    pub ranked: Vec<KernelRow>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Survey {
+    pub k3: f64,
+    pub train_samples: usize,
+    pub test_rows: usize,
+    pub field_range: (f64, f64),
+    /// (method, median after-RMSE over seeds, per seed)
+    pub methods: Vec<(String, f64, Vec<f64>)>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PaperResults {
+    pub simulation: Simulation,
+    pub protocol: Protocol,
+    pub training_size: TrainingSize,
+    pub kernels: Kernels,
+    pub survey: Survey,
+}
+
+pub fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+fn split(samples: &[Sample]) -> (Vec<Vec3>, Vec<f64>) {
+    (samples.iter().map(|s| s.measured).collect(), samples.iter().map(|s| s.reference).collect())
+}
+
+fn fit_on(spec: &FitSpec, readings: &[Vec3], reference: &[f64]) -> Result<Model> {
+    Ok(spec.fit(&TrainingData { readings, reference: Some(reference) }, &|_, _| {})?.model)
+}
+
+fn score(model: &Model, readings: &[Vec3], reference: &[f64]) -> Result<Metrics> {
+    Ok(Metrics::of(&model.correct(readings)?.magnitude, reference))
+}
+
+/// Runs every experiment. `progress(step, steps, what)` is called between steps.
+pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync)) -> Result<PaperResults> {
+    let sensor = Sensor::default();
+    let seeds: Vec<u64> = (options.seed..options.seed + options.seeds.max(1)).collect();
+    let steps = 2 * seeds.len() + 2;
+    let mut step = 0;
+    let mut tick = |what: &str| {
+        step += 1;
+        progress(step, steps, what);
+    };
+
+    // §2.1 and the protocol over seeds, with the transfer fields.
+    let labels = methods(options.restarts, options.seed);
+    let mut per_method: Vec<(Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>)> =
+        labels.iter().map(|_| (Vec::new(), Vec::new(), vec![Vec::new(); TRANSFER_FIELDS.len()])).collect();
+    let mut before_p2p = Vec::new();
+    let mut before_rmse = Vec::new();
+    let mut higher = 0;
+    let mut simulation = None;
+    for &seed in &seeds {
+        let all = simulate(&sensor, Field::Constant(FIELD), 96, seed);
+        let (x, r) = split(&all);
+        let (xtr, rtr, xte, rte) = (&x[..80], &r[..80], &x[80..], &r[80..]);
+        before_p2p.push(Metrics::of(&magnitudes(xte), rte).p2p);
+        before_rmse.push(Metrics::of(&magnitudes(xte), rte).rmse);
+        let elsewhere: Vec<(Vec<Vec3>, Vec<f64>)> = TRANSFER_FIELDS
+            .iter()
+            .map(|&f| {
+                let s = simulate(&sensor, Field::Constant(f), 96, seed);
+                let (x, r) = split(&s[80..]);
+                (x, r)
+            })
+            .collect();
+        let mut lmls = [f64::NAN; 2];
+        let mut models = Vec::new();
+        for (k, (_, spec)) in labels.iter().enumerate() {
+            let mut spec = spec.clone();
+            spec.gp.seed = seed;
+            let model = fit_on(&spec, xtr, rtr)?;
+            let m = score(&model, xte, rte)?;
+            per_method[k].0.push(m);
+            if let Some(l) = model.lml() {
+                per_method[k].1.push(l);
+                if k < 2 {
+                    lmls[k] = l;
+                }
+            }
+            for (j, (xf, rf)) in elsewhere.iter().enumerate() {
+                per_method[k].2[j].push(score(&model, xf, rf)?.rmse);
+            }
+            models.push(model);
+        }
+        if lmls[1] > lmls[0] {
+            higher += 1;
+        }
+        if simulation.is_none() {
+            let bounded = &models[0];
+            let c = bounded.correct(&x)?;
+            let noise = match bounded {
+                Model::Gpr(m) => m.sensor_noise.sigma,
+                _ => None,
+            };
+            simulation = Some(Simulation {
+                seed,
+                samples: 96,
+                train_rows: 80,
+                test_before: Metrics::of(&magnitudes(xte), rte),
+                test_after: per_method[0].0[0],
+                test_after_unconstrained: per_method[1].0[0],
+                all_before: Metrics::of(&magnitudes(&x), &r),
+                all_after: Metrics::of(&c.magnitude, &r),
+                reference: r.clone(),
+                before: magnitudes(&x),
+                after: c.magnitude,
+                after_std: c.std.unwrap_or_default(),
+                lml_bounded: lmls[0],
+                lml_unconstrained: lmls[1],
+                sensor_noise_bound: noise,
+            });
+        }
+        tick("protocol and transfer");
+    }
+    let protocol = Protocol {
+        seeds: seeds.clone(),
+        median_before_p2p: median(&before_p2p),
+        median_before_rmse: median(&before_rmse),
+        methods: labels
+            .iter()
+            .zip(&per_method)
+            .map(|((label, _), (m, l, t))| MethodSummary {
+                method: label.to_string(),
+                median_rmse: median(&m.iter().map(|m| m.rmse).collect::<Vec<_>>()),
+                median_p2p: median(&m.iter().map(|m| m.p2p).collect::<Vec<_>>()),
+                median_mae: median(&m.iter().map(|m| m.mae).collect::<Vec<_>>()),
+                rmse_by_seed: m.iter().map(|m| m.rmse).collect(),
+                median_lml: (!l.is_empty()).then(|| median(l)),
+                transfer_rmse: TRANSFER_FIELDS.iter().zip(t).map(|(f, v)| (*f, median(v))).collect(),
+            })
+            .collect(),
+        unconstrained_higher_lml: higher,
+    };
+
+    // §2.2: training-set size, 600 samples, the same last 60 held out.
+    let all = simulate(&sensor, Field::Constant(FIELD), 600, options.seed);
+    let (x, r) = split(&all);
+    let (xte, rte) = (&x[540..], &r[540..]);
+    let mut rows = Vec::new();
+    for n in (20..=300).step_by(40) {
+        let s = methods(options.restarts, options.seed);
+        rows.push(SizeRow {
+            train_rows: n,
+            gpr: score(&fit_on(&s[0].1, &x[..n], &r[..n])?, xte, rte)?,
+            gpr_unconstrained: score(&fit_on(&s[1].1, &x[..n], &r[..n])?, xte, rte)?,
+            hybrid: score(&fit_on(&s[4].1, &x[..n], &r[..n])?, xte, rte)?,
+        });
+    }
+    let training_size = TrainingSize { samples: 600, test_rows: 60, rows };
+    tick("training-set size");
+
+    // §3.2: kernels and methods on the 96-sample experiment, over the seeds.
+    let mut base = FitSpec::default();
+    base.gp.restarts = options.restarts;
+    let specs = comparison_specs(&base);
+    let mut first = None;
+    let mut by_spec: Vec<Vec<Metrics>> = vec![Vec::new(); specs.len()];
+    for &seed in &seeds {
+        let all = simulate(&sensor, Field::Constant(FIELD), 96, seed);
+        let (x, r) = split(&all);
+        let specs: Vec<FitSpec> = specs
+            .iter()
+            .map(|s| {
+                let mut s = s.clone();
+                s.gp.seed = seed;
+                s
+            })
+            .collect();
+        let (cmp, _) = compare(&specs, TrainingData { readings: &x[..80], reference: Some(&r[..80]) }, &x[80..], &r[80..], &|_, _| {})?;
+        for (k, res) in cmp.results.iter().enumerate() {
+            by_spec[k].push(res.after);
+        }
+        if first.is_none() {
+            first = Some(cmp);
+        }
+        tick("kernel comparison");
+    }
+    let first = first.expect("at least one seed");
+    let mut ranked: Vec<KernelRow> = first
+        .results
+        .iter()
+        .zip(&by_spec)
+        .map(|(res, m)| {
+            let med = |f: fn(&Metrics) -> f64| median(&m.iter().map(f).collect::<Vec<_>>());
+            KernelRow {
+                method: res.method,
+                kernel: res.kernel.clone(),
+                median_rmse: med(|m| m.rmse),
+                median_mae: med(|m| m.mae),
+                median_mape: med(|m| m.mape),
+                median_p2p: med(|m| m.p2p),
+                paper: (res.method == Method::Gpr)
+                    .then(|| {
+                        let k = res.kernel.as_deref().unwrap_or("");
+                        reference::KERNELS
+                            .iter()
+                            .find(|(name, ..)| k == format!("const*{name}"))
+                            .map(|&(_, a, b, c)| (a, b, c))
+                    })
+                    .flatten(),
+            }
+        })
+        .collect();
+    ranked.sort_by(|a, b| a.median_rmse.total_cmp(&b.median_rmse));
+    let kernels = Kernels { first_seed: first, ranked };
+
+    // A non-linear sensor in a survey: trained at 50 000 nT, used where the field varies.
+    let k3 = 2e-4;
+    let nonlinear = Sensor { k3, ..Sensor::default() };
+    let range = (45_000.0, 55_000.0);
+    let survey_methods: Vec<(&str, FitSpec)> =
+        methods(options.restarts, options.seed).into_iter().filter(|(l, _)| *l != "gpr-unconstrained").collect();
+    let mut results: Vec<Vec<f64>> = vec![Vec::new(); survey_methods.len()];
+    for &seed in &seeds {
+        let (xtr, rtr) = split(&simulate(&nonlinear, Field::Constant(FIELD), 200, seed));
+        let (xte, rte) = split(&simulate(&nonlinear, Field::Uniform(range.0, range.1), 100, seed + 10_000));
+        for (k, (_, spec)) in survey_methods.iter().enumerate() {
+            let mut spec = spec.clone();
+            spec.gp.seed = seed;
+            results[k].push(score(&fit_on(&spec, &xtr, &rtr)?, &xte, &rte)?.rmse);
+        }
+    }
+    let survey = Survey {
+        k3,
+        train_samples: 200,
+        test_rows: 100,
+        field_range: range,
+        methods: survey_methods.iter().zip(results).map(|((l, _), v)| (l.to_string(), median(&v), v)).collect(),
+    };
+    tick("survey");
+
+    Ok(PaperResults {
+        simulation: simulation.expect("at least one seed"),
+        protocol,
+        training_size,
+        kernels,
+        survey,
+    })
+}

@@ -1,0 +1,139 @@
+//! Human-readable tables (the CLI prints them; `--json` prints the structures instead).
+
+use std::fmt::Write;
+
+use crate::metrics::Metrics;
+use crate::ops::{Comparison, Evaluation};
+use crate::paper::{reference, PaperResults};
+
+fn metrics_line(label: &str, m: &Metrics) -> String {
+    format!(
+        "{label:<24} {:>11.4} {:>11.4} {:>9.4} {:>11.4} {:>11.4}",
+        m.mae, m.rmse, m.mape, m.p2p, m.max_abs
+    )
+}
+
+fn metrics_header(first: &str) -> String {
+    format!("{first:<24} {:>11} {:>11} {:>9} {:>11} {:>11}", "MAE", "RMSE", "MAPE %", "p2p", "max |e|")
+}
+
+pub fn evaluation(e: &Evaluation) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "{} rows", e.rows);
+    let _ = writeln!(s, "{}", metrics_header(""));
+    let _ = writeln!(s, "{}", metrics_line("before", &e.before));
+    let _ = writeln!(s, "{}", metrics_line("after", &e.after));
+    s
+}
+
+pub fn comparison(c: &Comparison) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "trained on {} rows, tested on {} rows", c.train_rows, c.test_rows);
+    let _ = writeln!(s, "{} {:>9} {:>12}", metrics_header("method / kernel"), "fit s", "LML");
+    let _ = writeln!(s, "{}", metrics_line("(before calibration)", &c.before));
+    for r in &c.results {
+        let label = match &r.kernel {
+            Some(k) => format!("{} {}", r.method.name(), k.replace("const*", "")),
+            None => r.method.name().to_string(),
+        };
+        let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
+        let _ = writeln!(s, "{} {:>9.3} {:>12}", metrics_line(&label, &r.after), r.fit_seconds, lml);
+    }
+    s
+}
+
+pub fn paper(p: &PaperResults) -> String {
+    let mut s = String::new();
+    let sim = &p.simulation;
+    let _ = writeln!(s, "§2.1 Simulation: Table 1 sensor, |Bg| = 50 000 nT, σ = 1 nT, 96 attitudes (seed {}), gpr with rbf, first 80 train", sim.seed);
+    let _ = writeln!(s, "{:<34} {:>12} {:>12} {:>12}", "", "tamcal", "paper", "");
+    let _ = writeln!(s, "{:<34} {:>12.2} {:>12.1}", "p2p before, all 96 rows (nT)", sim.all_before.p2p, reference::SIM_P2P_BEFORE);
+    let _ = writeln!(s, "{:<34} {:>12.2} {:>12.2}", "p2p after, all 96 rows (nT)", sim.all_after.p2p, reference::SIM_P2P_AFTER);
+    let _ = writeln!(s, "{:<34} {:>12.3}", "RMSE after, 16 held-out rows (nT)", sim.test_after.rmse);
+    let _ = writeln!(
+        s,
+        "noise bound σ = {} nT (ellipsoid residual); unconstrained fit: held-out RMSE {:.3} nT, LML {:.2} vs bounded {:.2}",
+        sim.sensor_noise_bound.map_or("-".into(), |v| format!("{v:.3}")),
+        sim.test_after_unconstrained.rmse,
+        sim.lml_unconstrained,
+        sim.lml_bounded
+    );
+    let pr = &p.protocol;
+    let _ = writeln!(
+        s,
+        "\nProtocol over seeds {}–{} (96 samples, 80 train / 16 test): median before: p2p {:.1} nT, RMSE {:.1} nT",
+        pr.seeds.first().unwrap_or(&0),
+        pr.seeds.last().unwrap_or(&0),
+        pr.median_before_p2p,
+        pr.median_before_rmse
+    );
+    let _ = writeln!(s, "{:<20} {:>10} {:>10} {:>10} {:>10}", "method", "RMSE", "MAE", "p2p", "LML");
+    for m in &pr.methods {
+        let _ = writeln!(
+            s,
+            "{:<20} {:>10.3} {:>10.3} {:>10.3} {:>10}",
+            m.method,
+            m.median_rmse,
+            m.median_mae,
+            m.median_p2p,
+            m.median_lml.map_or("-".into(), |l| format!("{l:.1}"))
+        );
+    }
+    let _ = writeln!(
+        s,
+        "the unconstrained gpr fit has the higher likelihood on {} of {} seeds",
+        pr.unconstrained_higher_lml,
+        pr.seeds.len()
+    );
+    let _ = writeln!(s, "\nTransfer: median after-RMSE (nT) on the same held-out attitudes of the same sensor in other fields (models trained at 50 000 nT)");
+    let _ = write!(s, "{:<20}", "method");
+    for (f, _) in &pr.methods[0].transfer_rmse {
+        let _ = write!(s, " {:>10}", format!("{f:.0}"));
+    }
+    let _ = writeln!(s);
+    for m in &pr.methods {
+        let _ = write!(s, "{:<20}", m.method);
+        for (_, v) in &m.transfer_rmse {
+            let _ = write!(s, " {v:>10.3}");
+        }
+        let _ = writeln!(s);
+    }
+    let ts = &p.training_size;
+    let _ = writeln!(
+        s,
+        "\n§2.2 Training-set size: {} samples, the same last {} held out (paper: MAE, RMSE, MAPE below 1 from 60 samples, stable from ~100)",
+        ts.samples, ts.test_rows
+    );
+    let _ = writeln!(s, "{:>6} {:>10} {:>10} {:>10} {:>10} {:>14} {:>10}", "train", "gpr MAE", "RMSE", "MAPE %", "p2p", "unconstr. RMSE", "hybrid");
+    for r in &ts.rows {
+        let _ = writeln!(
+            s,
+            "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>14.3} {:>10.3}",
+            r.train_rows, r.gpr.mae, r.gpr.rmse, r.gpr.mape, r.gpr.p2p, r.gpr_unconstrained.rmse, r.hybrid.rmse
+        );
+    }
+    let _ = writeln!(s, "\n§3.2 Kernels and methods, median over seeds (80 train / 16 test), ranked by RMSE; paper's experiment beside");
+    let _ = writeln!(s, "{:<26} {:>9} {:>9} {:>9} {:>9}   {:>9} {:>9} {:>9}", "method / kernel", "RMSE", "MAE", "MAPE %", "p2p", "paper RMSE", "MAE", "MAPE");
+    for r in &p.kernels.ranked {
+        let label = match &r.kernel {
+            Some(k) => format!("{} {}", r.method.name(), k.replace("const*", "")),
+            None => r.method.name().to_string(),
+        };
+        let paper = r.paper.map_or(String::new(), |(a, b, c)| format!("{a:>10.3} {b:>9.3} {c:>9.3}"));
+        let _ = writeln!(
+            s,
+            "{label:<26} {:>9.3} {:>9.3} {:>9.4} {:>9.3}   {paper}",
+            r.median_rmse, r.median_mae, r.median_mape, r.median_p2p
+        );
+    }
+    let sv = &p.survey;
+    let _ = writeln!(
+        s,
+        "\nSurvey: non-linear sensor (K3 = {:e}), trained on {} samples at 50 000 nT, tested on {} rows in fields {:.0}–{:.0} nT: median after-RMSE (nT)",
+        sv.k3, sv.train_samples, sv.test_rows, sv.field_range.0, sv.field_range.1
+    );
+    for (m, v, _) in &sv.methods {
+        let _ = writeln!(s, "{m:<20} {v:>10.3}");
+    }
+    s
+}
