@@ -351,12 +351,16 @@ impl Problem<'_> {
         let p = kernel.n_params();
         let alpha = &factor.alpha;
         let x = self.x;
-        let (kgrad, trace_w) = (0..n)
+        // Columns in fixed blocks, partial sums combined in block order: the result does
+        // not depend on how rayon schedules the blocks, so fits are reproducible.
+        const BLOCK: usize = 8;
+        let partials: Vec<(Vec<f64>, f64)> = (0..n.div_ceil(BLOCK))
             .into_par_iter()
-            .with_min_len(16)
-            .fold(
-                || (vec![0.0; p], vec![0.0; p], 0.0),
-                |(mut acc, mut g, mut tr), j| {
+            .map(|blk| {
+                let mut acc = vec![0.0; p];
+                let mut g = vec![0.0; p];
+                let mut tr = 0.0;
+                for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
                     let col = &w[j * n..(j + 1) * n];
                     let xj = x.row(j);
                     for i in j..n {
@@ -368,19 +372,18 @@ impl Problem<'_> {
                         }
                     }
                     tr += col[j];
-                    (acc, g, tr)
-                },
-            )
-            .map(|(acc, _, tr)| (acc, tr))
-            .reduce(
-                || (vec![0.0; p], 0.0),
-                |(mut a, ta), (b, tb)| {
-                    for (x, y) in a.iter_mut().zip(&b) {
-                        *x += y;
-                    }
-                    (a, ta + tb)
-                },
-            );
+                }
+                (acc, tr)
+            })
+            .collect();
+        let mut kgrad = vec![0.0; p];
+        let mut trace_w = 0.0;
+        for (acc, tr) in partials {
+            for (k, a) in kgrad.iter_mut().zip(&acc) {
+                *k += a;
+            }
+            trace_w += tr;
+        }
         let mut grad: Vec<f64> = kgrad.into_iter().map(|v| 0.5 * v).collect();
         if self.fixed_noise.is_none() {
             let aa: f64 = alpha.iter().map(|a| a * a).sum();

@@ -5,7 +5,10 @@
 //! sectors of longitude. Coverage is the fraction of cells holding at least one reading's
 //! direction, seen from the centre of a sphere fitted to the readings. Thirty-two cells
 //! keep the number meaningful for the small sets calibrations use: 80 uniformly random
-//! attitudes occupy on average 1 − e^(−80/32) ≈ 92 % of them.
+//! attitudes occupy on average 1 − e^(−80/32) ≈ 92 % of them. In large recordings a cell
+//! counts only when it holds at least 1/8 of its fair share of the readings
+//! ([`min_per_cell`]), so that a sweep passing through a cell once does not make it
+//! covered.
 
 use serde::{Deserialize, Serialize};
 
@@ -28,11 +31,18 @@ pub struct Coverage {
     pub fraction: f64,
     pub cells: usize,
     pub occupied_cells: usize,
+    /// Readings in each cell (band-major: cell = band·SECTORS + sector).
+    pub counts: Vec<usize>,
     /// √(λmin/λmax) of the scatter of the directions: 0 for readings in one plane,
     /// 1 for readings spread evenly in every direction.
     pub thickness: f64,
     /// The centre the directions are seen from.
     pub centre: Vec3,
+}
+
+/// Readings a cell needs to count as covered: 1, or 1/8 of n/CELLS for large n.
+pub fn min_per_cell(n: usize) -> usize {
+    (n / (8 * CELLS)).max(1)
 }
 
 /// The cell (0…CELLS) of a unit direction.
@@ -77,7 +87,7 @@ pub fn sphere_centre(readings: &[Vec3]) -> Vec3 {
 /// Coverage of `readings` seen from `centre` (by default the fitted sphere's centre).
 pub fn coverage(readings: &[Vec3], centre: Option<Vec3>) -> Coverage {
     let centre = centre.unwrap_or_else(|| sphere_centre(readings));
-    let mut occupied = [false; CELLS];
+    let mut counts = [0usize; CELLS];
     let mut scatter = [[0.0; 3]; 3];
     let mut dirs = Vec::with_capacity(readings.len());
     for r in readings {
@@ -85,7 +95,7 @@ pub fn coverage(readings: &[Vec3], centre: Option<Vec3>) -> Coverage {
         let n = norm(&d);
         if n > 0.0 {
             let u = d.map(|c| c / n);
-            occupied[cell_of(&u)] = true;
+            counts[cell_of(&u)] += 1;
             dirs.push(u);
         }
     }
@@ -105,11 +115,13 @@ pub fn coverage(readings: &[Vec3], centre: Option<Vec3>) -> Coverage {
     } else {
         0.0
     };
-    let occupied_cells = occupied.iter().filter(|&&o| o).count();
+    let need = min_per_cell(readings.len());
+    let occupied_cells = counts.iter().filter(|&&c| c >= need).count();
     Coverage {
         fraction: occupied_cells as f64 / CELLS as f64,
         cells: CELLS,
         occupied_cells,
+        counts: counts.to_vec(),
         thickness,
         centre,
     }

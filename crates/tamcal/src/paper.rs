@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{magnitudes, Correction, Method, Model, TrainingData};
 use crate::error::Result;
-use crate::linalg::Vec3;
+use crate::linalg::{inverse, mul_vec, norm, sub, Vec3};
 use crate::metrics::Metrics;
 use crate::ops::{compare, comparison_specs, Comparison, FitSpec};
 use crate::simulate::{simulate, Field, Sample, Sensor};
@@ -111,6 +111,9 @@ pub struct Protocol {
     pub seeds: Vec<u64>,
     pub median_before_p2p: f64,
     pub median_before_rmse: f64,
+    /// Median after-RMSE of a perfect correction (the simulated sensor's own inverse):
+    /// what the noise alone leaves on the 16 held-out rows.
+    pub median_noise_floor: f64,
     pub methods: Vec<MethodSummary>,
     /// Seeds on which the unconstrained fit reached a higher likelihood than the bounded.
     pub unconstrained_higher_lml: usize,
@@ -214,6 +217,8 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
         labels.iter().map(|_| (Vec::new(), Vec::new(), vec![Vec::new(); TRANSFER_FIELDS.len()])).collect();
     let mut before_p2p = Vec::new();
     let mut before_rmse = Vec::new();
+    let mut floor = Vec::new();
+    let truth_inverse = inverse(&sensor.gain()).expect("the simulated gain is invertible");
     let mut higher = 0;
     let mut simulation = None;
     for &seed in &seeds {
@@ -222,6 +227,11 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
         let (xtr, rtr, xte, rte) = (&x[..80], &r[..80], &x[80..], &r[80..]);
         before_p2p.push(Metrics::of(&magnitudes(xte), rte).p2p);
         before_rmse.push(Metrics::of(&magnitudes(xte), rte).rmse);
+        let perfect: Vec<f64> = xte
+            .iter()
+            .map(|v| norm(&sub(&mul_vec(&truth_inverse, v), &sensor.offset)))
+            .collect();
+        floor.push(Metrics::of(&perfect, rte).rmse);
         let elsewhere: Vec<(Vec<Vec3>, Vec<f64>)> = TRANSFER_FIELDS
             .iter()
             .map(|&f| {
@@ -283,6 +293,7 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
         seeds: seeds.clone(),
         median_before_p2p: median(&before_p2p),
         median_before_rmse: median(&before_rmse),
+        median_noise_floor: median(&floor),
         methods: labels
             .iter()
             .zip(&per_method)

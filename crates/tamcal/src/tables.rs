@@ -67,6 +67,11 @@ pub fn paper(p: &PaperResults) -> String {
         pr.median_before_p2p,
         pr.median_before_rmse
     );
+    let _ = writeln!(
+        s,
+        "noise floor (a perfect correction, the simulated sensor's own inverse): median RMSE {:.3} nT",
+        pr.median_noise_floor
+    );
     let _ = writeln!(s, "{:<20} {:>10} {:>10} {:>10} {:>10}", "method", "RMSE", "MAE", "p2p", "LML");
     for m in &pr.methods {
         let _ = writeln!(

@@ -1,0 +1,163 @@
+//! The binary end to end on simulated files: the JSON shapes the issues specify, and the
+//! numbers behind them.
+
+mod common;
+use common::*;
+
+const METRICS: [&str; 5] = ["mae", "rmse", "mape", "p2p", "max_abs"];
+
+fn keys(v: &serde_json::Value) -> Vec<String> {
+    let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
+    k.sort();
+    k
+}
+
+fn sorted(v: &[&str]) -> Vec<String> {
+    let mut k: Vec<String> = v.iter().map(|s| s.to_string()).collect();
+    k.sort();
+    k
+}
+
+#[test]
+fn fit_evaluate_apply_round_trip() {
+    let d = scratch("round_trip");
+    ok(&d, &["simulate", "--samples", "96", "--seed", "1", "-o", "sim.csv"]);
+    ok(&d, &["fit", "sim.csv", "--method", "gpr", "--kernel", "rbf", "--rows", ":80", "-o", "model.json"]);
+    let e = json(&d, &["evaluate", "model.json", "sim.csv", "--rows", "80:", "--json"]);
+    assert_eq!(keys(&e), sorted(&["rows", "before", "after"]));
+    assert_eq!(e["rows"], 16);
+    assert_eq!(keys(&e["after"]), sorted(&METRICS));
+    let before = e["before"]["rmse"].as_f64().unwrap();
+    let after = e["after"]["rmse"].as_f64().unwrap();
+    assert!(before > 100.0 && after < 3.0, "{before} → {after}");
+    // MAPE is in percent: for errors of ~300 nT at 50 000 nT it is ~0.6, not 0.006.
+    let mape = e["before"]["mape"].as_f64().unwrap();
+    assert!((0.1..2.0).contains(&mape), "{mape}");
+
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("model.json")).unwrap()).unwrap();
+    assert_eq!(m["format"], "tamcal-model");
+    assert_eq!(m["version"], 1);
+    assert_eq!(m["method"], "gpr");
+    assert_eq!(m["kernel"], "const*rbf");
+    assert!(m["log_marginal_likelihood"].is_number());
+    assert_eq!(m["training"]["rows"], 80);
+    assert!(m["params"]["sensor_noise"]["sigma"].as_f64().unwrap() > 0.5);
+    assert!(m["params"]["hyperparameters"]["rbf.length"].is_number());
+
+    ok(&d, &["apply", "model.json", "sim.csv", "-o", "out.csv"]);
+    let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), "bx,by,bz,b_ref,tx,ty,tz,b_corr,b_std");
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 96);
+    // The corrected magnitude of the held-out rows, recomputed from out.csv, gives the
+    // RMSE evaluate printed.
+    let sq: f64 = rows[80..].iter().map(|r| (r[7] - r[3]).powi(2)).sum();
+    assert!(((sq / 16.0).sqrt() - after).abs() < 1e-9);
+    assert!(rows.iter().all(|r| r[8] >= 0.0));
+}
+
+#[test]
+fn vector_methods_write_components_and_parameters() {
+    let d = scratch("vector");
+    ok(&d, &["simulate", "--samples", "96", "--seed", "2", "-o", "sim.csv"]);
+    for method in ["ellipsoid", "linear9", "hybrid"] {
+        ok(&d, &["fit", "sim.csv", "--method", method, "--rows", ":80", "-o", "m.json"]);
+        ok(&d, &["apply", "m.json", "sim.csv", "-o", "out.csv"]);
+        let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
+        let header = text.lines().next().unwrap();
+        assert!(header.ends_with("cx,cy,cz"), "{method}: {header}");
+        let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+        match method {
+            "ellipsoid" => {
+                assert_eq!(m["params"]["offset"].as_array().unwrap().len(), 3);
+                assert_eq!(m["params"]["matrix"].as_array().unwrap().len(), 3);
+                assert!((m["params"]["field"].as_f64().unwrap() - 50_000.0).abs() < 1e-9);
+                assert_eq!(m["kernel"], serde_json::Value::Null);
+            }
+            "linear9" => {
+                for k in ["offset", "scale", "nonorthogonality", "stderr"] {
+                    assert!(!m["params"][k].is_null(), "{k}");
+                }
+            }
+            _ => assert_eq!(m["params"]["base_method"], "ellipsoid"),
+        }
+        // The corrected vector's length is the corrected magnitude.
+        for l in text.lines().skip(1).take(5) {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            let n = v.len();
+            let len = (v[n - 3].powi(2) + v[n - 2].powi(2) + v[n - 1].powi(2)).sqrt();
+            let b_corr = v[7];
+            assert!((len - b_corr).abs() < 1e-6 * b_corr);
+        }
+    }
+}
+
+#[test]
+fn compare_lists_every_method_and_kernel() {
+    let d = scratch("compare");
+    ok(&d, &["simulate", "--samples", "96", "--seed", "3", "-o", "sim.csv"]);
+    let c = json(&d, &["compare", "sim.csv", "--train", ":80", "--test", "80:", "--json", "--restarts", "1"]);
+    assert_eq!(keys(&c), sorted(&["train_rows", "test_rows", "before", "results"]));
+    assert_eq!(c["train_rows"], 80);
+    assert_eq!(c["test_rows"], 16);
+    let results = c["results"].as_array().unwrap();
+    assert_eq!(results.len(), 11);
+    for r in results {
+        assert_eq!(keys(r), sorted(&["method", "kernel", "after", "fit_seconds", "lml"]));
+        let has_kernel = matches!(r["method"].as_str().unwrap(), "gpr" | "hybrid");
+        assert_eq!(r["kernel"].is_string(), has_kernel);
+        assert_eq!(r["lml"].is_number(), has_kernel);
+    }
+    // Against another file: the same sensor in a 45 000 nT field.
+    ok(&d, &["simulate", "--samples", "96", "--seed", "3", "--field", "45000", "-o", "f45.csv"]);
+    let c = json(&d, &["compare", "sim.csv", "--train", ":80", "--test-file", "f45.csv", "--json", "--restarts", "0"]);
+    assert_eq!(c["test_rows"], 96);
+    let rmse = |m: &str| {
+        c["results"].as_array().unwrap().iter().find(|r| r["method"] == m).unwrap()["after"]["rmse"].as_f64().unwrap()
+    };
+    assert!(rmse("ellipsoid") < 2.0);
+    assert!(rmse("gpr") > 10.0, "gpr learnt the 50 000 nT reference and does not transfer");
+}
+
+#[test]
+fn simulate_options_shape_the_sensor() {
+    let d = scratch("simulate");
+    ok(&d, &["simulate", "--samples", "50", "--seed", "4", "--noise", "0", "--offset", "1,2,3", "--scale", "1,1,1", "--nonorth", "0,0,0", "-o", "a.csv"]);
+    let text = std::fs::read_to_string(d.join("a.csv")).unwrap();
+    for l in text.lines().skip(2) {
+        let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+        for i in 0..3 {
+            assert!((v[i] - v[4 + i] - (i + 1) as f64).abs() < 1e-9);
+        }
+    }
+    ok(&d, &["simulate", "--samples", "50", "--seed", "4", "--field-range", "45000:55000", "-o", "b.csv"]);
+    let text = std::fs::read_to_string(d.join("b.csv")).unwrap();
+    let refs: Vec<f64> = text.lines().skip(2).map(|l| l.split(',').nth(3).unwrap().parse().unwrap()).collect();
+    assert!(refs.iter().all(|r| (45_000.0..55_000.0).contains(r)));
+    assert!(refs.iter().any(|r| (r - refs[0]).abs() > 100.0));
+}
+
+#[test]
+fn paper_is_deterministic_and_shows_the_trap() {
+    let d = scratch("paper");
+    let a = ok(&d, &["paper", "--json", "--seeds", "2", "--restarts", "1"]);
+    let b = ok(&d, &["paper", "--json", "--seeds", "2", "--restarts", "1"]);
+    let strip = |s: &str| {
+        // fit_seconds are timings, everything else must repeat exactly.
+        let mut v: serde_json::Value = serde_json::from_str(s).unwrap();
+        for r in v["kernels"]["first_seed"]["results"].as_array_mut().unwrap() {
+            r["fit_seconds"] = 0.into();
+        }
+        v
+    };
+    assert!(strip(&a) == strip(&b), "paper --json differs between two runs with the same seed");
+    let v = strip(&a);
+    let methods = v["protocol"]["methods"].as_array().unwrap();
+    let names: Vec<&str> = methods.iter().map(|m| m["method"].as_str().unwrap()).collect();
+    assert_eq!(names, ["gpr", "gpr-unconstrained", "ellipsoid", "linear9", "hybrid"]);
+    let text = ok(&d, &["paper", "--seeds", "1", "--restarts", "0"]);
+    for needle in ["§2.1", "§2.2", "§3.2", "Transfer", "1025.1", "3.45", "41.694", "gpr-unconstrained"] {
+        assert!(text.contains(needle), "{needle} missing from the paper tables");
+    }
+}
