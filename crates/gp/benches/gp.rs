@@ -11,11 +11,19 @@ use std::time::Duration;
 fn data(n: usize, seed: u64) -> (Inputs, Vec<f64>) {
     let mut rng = StdRng::seed_from_u64(seed);
     let rows: Vec<[f64; 3]> = (0..n)
-        .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+        .map(|_| {
+            [
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+            ]
+        })
         .collect();
     let y = rows
         .iter()
-        .map(|r| (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0))
+        .map(|r| {
+            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0)
+        })
         .collect();
     (Inputs::from_rows(&rows), y)
 }
@@ -30,7 +38,15 @@ fn settings() -> GpSettings {
 fn likelihood(c: &mut Criterion) {
     let n = 1000;
     let (x, y) = data(n, 1);
-    let model = GaussianProcess::fit(&x, &y, &GpSettings { optimize: false, ..settings() }).unwrap();
+    let model = GaussianProcess::fit(
+        &x,
+        &y,
+        &GpSettings {
+            optimize: false,
+            ..settings()
+        },
+    )
+    .unwrap();
     let theta = model.theta();
     let mut g = c.benchmark_group("n1000");
     g.sample_size(20);
@@ -72,7 +88,9 @@ fn predict(c: &mut Criterion) {
     g.bench_function("mean_and_variance", |b| {
         b.iter(|| black_box(model.predict(&q, true).unwrap()))
     });
-    g.bench_function("mean", |b| b.iter(|| black_box(model.predict(&q, false).unwrap())));
+    g.bench_function("mean", |b| {
+        b.iter(|| black_box(model.predict(&q, false).unwrap()))
+    });
     g.finish();
 }
 

@@ -57,12 +57,18 @@ const VARIANCE_BOUNDS: (f64, f64) = (1e-5, 1e5);
 #[serde(rename_all = "snake_case")]
 pub enum Kernel {
     /// k = c.
-    Constant { value: Hyperparameter },
+    Constant {
+        value: Hyperparameter,
+    },
     /// k = exp(−r²/2ℓ²), one length scale.
-    Rbf { length: Hyperparameter },
+    Rbf {
+        length: Hyperparameter,
+    },
     /// k = exp(−½ Σ (dᵢ/ℓᵢ)²), one length scale per input dimension. An empty list is
     /// filled with one entry per dimension by [`Kernel::for_input_dim`].
-    RbfArd { lengths: Vec<Hyperparameter> },
+    RbfArd {
+        lengths: Vec<Hyperparameter>,
+    },
     /// Matérn kernel of smoothness ν ∈ {1/2, 3/2, 5/2}.
     Matern {
         nu: MaternNu,
@@ -79,9 +85,13 @@ pub enum Kernel {
         gamma: Hyperparameter,
     },
     /// k = σ0² + x·x'.
-    Linear { sigma0_sq: Hyperparameter },
+    Linear {
+        sigma0_sq: Hyperparameter,
+    },
     /// k = σ² where the two points are the same training point, else 0.
-    White { noise: Hyperparameter },
+    White {
+        noise: Hyperparameter,
+    },
     Sum(Box<Kernel>, Box<Kernel>),
     Product(Box<Kernel>, Box<Kernel>),
 }
@@ -549,7 +559,9 @@ impl Kernel {
 
     /// The cross-covariance K(A, B), with no white-noise contribution.
     pub fn cross_matrix(&self, a: &Inputs, b: &Inputs) -> Mat<f64> {
-        Mat::from_fn(a.len(), b.len(), |i, j| self.eval(a.row(i), b.row(j), false))
+        Mat::from_fn(a.len(), b.len(), |i, j| {
+            self.eval(a.row(i), b.row(j), false)
+        })
     }
 
     /// K(X, X) and ∂K/∂θⱼ for every j: n²·(p+1) numbers, meant for tests and small n.

@@ -48,7 +48,9 @@ pub enum GpError {
     LengthMismatch { inputs: usize, targets: usize },
     #[error("{what} {index} is not a finite number")]
     NonFinite { what: &'static str, index: usize },
-    #[error("the kernel matrix is not positive definite even with jitter {jitter:e} on its diagonal")]
+    #[error(
+        "the kernel matrix is not positive definite even with jitter {jitter:e} on its diagonal"
+    )]
     NotPositiveDefinite { jitter: f64 },
     #[error("unknown kernel `{name}` in `{spec}`: use rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, const, white, joined by + and *")]
     UnknownKernel { name: String, spec: String },
@@ -70,7 +72,7 @@ pub struct Inputs {
 impl Inputs {
     /// `values` holds the points one after the other, `dim` numbers each.
     pub fn new(values: Vec<f64>, dim: usize) -> Result<Self, GpError> {
-        if dim == 0 || values.len() % dim != 0 {
+        if dim == 0 || !values.len().is_multiple_of(dim) {
             return Err(GpError::DimensionMismatch {
                 expected: dim,
                 got: values.len(),

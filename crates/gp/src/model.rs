@@ -224,8 +224,11 @@ impl Factor {
         let n = x.len();
         let mut l = kernel_lower(kernel, x, diag);
         let par = cholesky_par(n);
-        let mut mem =
-            MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+        let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+            n,
+            par,
+            Default::default(),
+        ));
         let stack = MemStack::new(&mut mem);
         llt::factor::cholesky_in_place(
             MatMut::from_column_major_slice_mut(&mut l, n, n),
@@ -276,8 +279,11 @@ impl Factor {
             return Ok((f, 0.0));
         }
         let n = x.len();
-        let mean_diag =
-            (0..n).map(|i| kernel.eval(x.row(i), x.row(i), true)).sum::<f64>() / n as f64 + noise;
+        let mean_diag = (0..n)
+            .map(|i| kernel.eval(x.row(i), x.row(i), true))
+            .sum::<f64>()
+            / n as f64
+            + noise;
         let mut jitter = 0.0;
         for k in -10..=-2 {
             jitter = mean_diag.abs().max(1e-300) * 10f64.powi(k);
@@ -460,7 +466,14 @@ impl GaussianProcess {
             let mean = targets.iter().sum::<f64>() / n as f64;
             let var = targets.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
             let std = var.sqrt();
-            (mean, if std > 0.0 && std.is_finite() { std } else { 1.0 })
+            (
+                mean,
+                if std > 0.0 && std.is_finite() {
+                    std
+                } else {
+                    1.0
+                },
+            )
         } else {
             (0.0, 1.0)
         };
@@ -504,7 +517,8 @@ impl GaussianProcess {
                 (Some(v / s2), (v / s2, v / s2), v / s2)
             }
             NoiseVariance::Fit { initial, bounds } => {
-                let (lo, hi) = bounds.map_or((1e-10 * y_var, 10.0 * y_var), |(a, b)| (a / s2, b / s2));
+                let (lo, hi) =
+                    bounds.map_or((1e-10 * y_var, 10.0 * y_var), |(a, b)| (a / s2, b / s2));
                 if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
                     return Err(GpError::InvalidSettings(format!(
                         "noise variance bounds ({lo}, {hi}) must satisfy 0 < lower ≤ upper < ∞ (after scaling)"
@@ -535,7 +549,13 @@ impl GaussianProcess {
                 starts.push(
                     bounds
                         .iter()
-                        .map(|&(lo, hi)| if hi > lo { rng.random_range(lo..hi) } else { lo })
+                        .map(|&(lo, hi)| {
+                            if hi > lo {
+                                rng.random_range(lo..hi)
+                            } else {
+                                lo
+                            }
+                        })
                         .collect(),
                 );
             }
@@ -561,8 +581,10 @@ impl GaussianProcess {
                     r
                 })
                 .collect();
-            let start_lml: Vec<Option<f64>> =
-                results.iter().map(|r| r.as_ref().map(|m| -m.value)).collect();
+            let start_lml: Vec<Option<f64>> = results
+                .iter()
+                .map(|r| r.as_ref().map(|m| -m.value))
+                .collect();
             let failed = results.iter().filter(|r| r.is_none()).count();
             let (best_start, best) = results
                 .iter()
@@ -709,7 +731,11 @@ impl GaussianProcess {
         // Keep each batch's n × b cross-covariance near 4 MB.
         let batch = (524_288 / n.max(1)).clamp(16, 4096);
         let mut mean = vec![0.0; m];
-        let mut variance = if with_variance { vec![0.0; m] } else { Vec::new() };
+        let mut variance = if with_variance {
+            vec![0.0; m]
+        } else {
+            Vec::new()
+        };
         let lref = self.factor.lref();
         let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
             let b = mean.len();
@@ -766,7 +792,10 @@ impl GaussianProcess {
         let mut v = self.kernel.cross_matrix(&self.train_x, &q);
         let mean: Vec<f64> = (0..m)
             .map(|c| {
-                (0..n).map(|i| v[(i, c)] * self.factor.alpha[i]).sum::<f64>() * self.target_scale
+                (0..n)
+                    .map(|i| v[(i, c)] * self.factor.alpha[i])
+                    .sum::<f64>()
+                    * self.target_scale
                     + self.target_mean
             })
             .collect();

@@ -271,7 +271,15 @@ fn line_search(
         let trial = phi(alpha);
         let Some(p) = trial else {
             // Unevaluable: shrink towards the last good step.
-            return zoom(phi, direction, f0, slope0, lo, (alpha, f64::INFINITY, 0.0), best);
+            return zoom(
+                phi,
+                direction,
+                f0,
+                slope0,
+                lo,
+                (alpha, f64::INFINITY, 0.0),
+                best,
+            );
         };
         let d = slope_of(&p);
         if p.f > f0 + C1 * alpha * slope0 || (i > 0 && p.f >= lo.1) {
@@ -378,7 +386,10 @@ mod tests {
             ..Default::default()
         };
         let m = minimize(rosenbrock, &[-1.2, 1.0], &[(-5.0, 5.0); 2], &settings).unwrap();
-        assert!((m.x[0] - 1.0).abs() < 1e-5 && (m.x[1] - 1.0).abs() < 1e-5, "{m:?}");
+        assert!(
+            (m.x[0] - 1.0).abs() < 1e-5 && (m.x[1] - 1.0).abs() < 1e-5,
+            "{m:?}"
+        );
     }
 
     #[test]
@@ -390,7 +401,13 @@ mod tests {
                 vec![2.0 * (x[0] - 3.0), 4.0 * (x[1] + 2.0)],
             ))
         };
-        let m = minimize(f, &[0.0, 0.0], &[(-1.0, 1.0), (-5.0, 5.0)], &Default::default()).unwrap();
+        let m = minimize(
+            f,
+            &[0.0, 0.0],
+            &[(-1.0, 1.0), (-5.0, 5.0)],
+            &Default::default(),
+        )
+        .unwrap();
         assert_eq!(m.x[0], 1.0);
         assert!((m.x[1] + 2.0).abs() < 1e-6);
         assert_eq!(m.termination, Termination::GradientSmall);

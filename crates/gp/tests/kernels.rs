@@ -62,7 +62,9 @@ fn every_kernel_gradient_matches_finite_differences() {
             let theta: Vec<f64> = kernel
                 .theta_bounds()
                 .iter()
-                .map(|&(lo, hi)| rng.random_range(lo.max(-1.5)..hi.min(1.5).max(lo.max(-1.5) + 1e-9)))
+                .map(|&(lo, hi)| {
+                    rng.random_range(lo.max(-1.5)..hi.min(1.5).max(lo.max(-1.5) + 1e-9))
+                })
                 .collect();
             kernel.set_theta(&theta).unwrap();
             let a: Vec<f64> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -75,7 +77,9 @@ fn every_kernel_gradient_matches_finite_differences() {
 
 #[test]
 fn kernel_matrix_gradients_match_elementwise_ones() {
-    let kernel = Kernel::from_spec("rbf-ard*rq+linear").unwrap().for_input_dim(2);
+    let kernel = Kernel::from_spec("rbf-ard*rq+linear")
+        .unwrap()
+        .for_input_dim(2);
     let x = Inputs::from_rows(&[[0.0, 0.1], [0.4, -0.3], [1.0, 0.7], [0.2, 0.2]]);
     let (k, grads) = kernel.matrix_with_gradient(&x);
     let mut g = vec![0.0; kernel.n_params()];

@@ -47,7 +47,9 @@ fn three_point_example_worked_by_hand() {
     let var_mid = 1.0 - (2.0 * a * p + q);
     // At x* = 0.5, k* = (e^(−1/8), e^(−1/8), e^(−9/8)): mean = c(e^(−1/8) − e^(−9/8)).
     let mean_half = c * ((-0.125f64).exp() - (-1.125f64).exp());
-    let pred = model.predict(&Inputs::from_rows(&[[1.0], [0.5]]), true).unwrap();
+    let pred = model
+        .predict(&Inputs::from_rows(&[[1.0], [0.5]]), true)
+        .unwrap();
     assert!(pred.mean[0].abs() < 1e-14);
     assert!((pred.mean[1] - mean_half).abs() < 1e-12);
     assert!((pred.variance.unwrap()[0] - var_mid).abs() < 1e-12);
@@ -110,7 +112,9 @@ fn matches_dense_textbook_formulas_on_random_data() {
         })
         .collect();
     let (kinv, log_det) = dense_inverse(&k);
-    let alpha: Vec<f64> = (0..n).map(|i| (0..n).map(|j| kinv[i][j] * y[j]).sum()).collect();
+    let alpha: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| kinv[i][j] * y[j]).sum())
+        .collect();
     let fit: f64 = y.iter().zip(&alpha).map(|(a, b)| a * b).sum();
     let lml = -0.5 * fit - 0.5 * log_det - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
     assert!((model.log_marginal_likelihood() - lml).abs() < 1e-9 * lml.abs().max(1.0));
@@ -125,7 +129,11 @@ fn matches_dense_textbook_formulas_on_random_data() {
                 g += 0.5 * (alpha[a] * alpha[b] - kinv[a][b]) * d[(b, a)];
             }
         }
-        assert!((grad[j] - g).abs() < 1e-8 * g.abs().max(1.0), "θ{j}: {} vs {g}", grad[j]);
+        assert!(
+            (grad[j] - g).abs() < 1e-8 * g.abs().max(1.0),
+            "θ{j}: {} vs {g}",
+            grad[j]
+        );
     }
 
     let queries: Vec<[f64; 2]> = (0..10)
@@ -153,10 +161,25 @@ fn matches_dense_textbook_formulas_on_random_data() {
 fn likelihood_gradient_with_fitted_noise_matches_finite_differences() {
     let mut rng = StdRng::seed_from_u64(11);
     let rows: Vec<[f64; 3]> = (0..40)
-        .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+        .map(|_| {
+            [
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+            ]
+        })
         .collect();
-    let y: Vec<f64> = rows.iter().map(|r| (3.0 * r[0]).sin() + r[1] * r[2]).collect();
-    for spec in ["rbf", "rbf-ard", "matern32+linear", "gamma-exp", "rq*matern12"] {
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| (3.0 * r[0]).sin() + r[1] * r[2])
+        .collect();
+    for spec in [
+        "rbf",
+        "rbf-ard",
+        "matern32+linear",
+        "gamma-exp",
+        "rq*matern12",
+    ] {
         let settings = GpSettings {
             kernel: Kernel::from_spec(spec).unwrap(),
             optimize: false,
@@ -198,7 +221,9 @@ fn recovers_hyperparameters_of_a_known_gp() {
     }
     let l = cov.llt(faer::Side::Lower).unwrap().L().to_owned();
     let z: Vec<f64> = (0..n).map(|_| rng.sample(StandardNormal)).collect();
-    let y: Vec<f64> = (0..n).map(|i| (0..=i).map(|j| l[(i, j)] * z[j]).sum()).collect();
+    let y: Vec<f64> = (0..n)
+        .map(|i| (0..=i).map(|j| l[(i, j)] * z[j]).sum())
+        .collect();
 
     let settings = GpSettings {
         kernel: Kernel::from_spec("rbf").unwrap(),
@@ -210,10 +235,19 @@ fn recovers_hyperparameters_of_a_known_gp() {
     let model = GaussianProcess::fit(&x, &y, &settings).unwrap();
     let names = model.kernel().param_names();
     let values = model.kernel().param_values();
-    let fitted_length = values[names.iter().position(|n| n.ends_with("rbf.length")).unwrap()];
+    let fitted_length = values[names
+        .iter()
+        .position(|n| n.ends_with("rbf.length"))
+        .unwrap()];
     let fitted_noise = model.noise_variance_in_target_units();
-    assert!((fitted_length / length - 1.0).abs() < 0.2, "length {fitted_length}");
-    assert!((fitted_noise / noise - 1.0).abs() < 0.2, "noise {fitted_noise}");
+    assert!(
+        (fitted_length / length - 1.0).abs() < 0.2,
+        "length {fitted_length}"
+    );
+    assert!(
+        (fitted_noise / noise - 1.0).abs() < 0.2,
+        "noise {fitted_noise}"
+    );
     let report = model.optimization().unwrap();
     assert_eq!(report.starts, 4);
     assert!(report.at_bounds.is_empty(), "{:?}", report.at_bounds);
@@ -237,16 +271,29 @@ fn duplicate_points_fit_with_jitter_and_tiny_noise_interpolates() {
     for (a, b) in p.mean.iter().zip(&y) {
         assert!((a - b).abs() < 1e-6, "{a} vs {b}");
     }
-    assert!(p.variance.unwrap().iter().all(|&v| (0.0..1e-6).contains(&v)));
+    assert!(p
+        .variance
+        .unwrap()
+        .iter()
+        .all(|&v| (0.0..1e-6).contains(&v)));
 }
 
 #[test]
 fn saved_model_predicts_exactly_the_same() {
     let mut rng = StdRng::seed_from_u64(5);
     let rows: Vec<[f64; 3]> = (0..60)
-        .map(|_| [rng.random_range(-5.0..5.0), rng.random_range(0.0..1.0), rng.random_range(0.0..100.0)])
+        .map(|_| {
+            [
+                rng.random_range(-5.0..5.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..100.0),
+            ]
+        })
         .collect();
-    let y: Vec<f64> = rows.iter().map(|r| r[0].sin() * 10.0 + r[2] * 0.01).collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| r[0].sin() * 10.0 + r[2] * 0.01)
+        .collect();
     let settings = GpSettings {
         kernel: Kernel::from_spec("rbf-ard+linear").unwrap(),
         restarts: 2,
@@ -256,9 +303,15 @@ fn saved_model_predicts_exactly_the_same() {
     let json = serde_json::to_string(&model).unwrap();
     let back: GaussianProcess = serde_json::from_str(&json).unwrap();
     let q = Inputs::from_rows(&rows[..20]);
-    let (a, b) = (model.predict(&q, true).unwrap(), back.predict(&q, true).unwrap());
+    let (a, b) = (
+        model.predict(&q, true).unwrap(),
+        back.predict(&q, true).unwrap(),
+    );
     assert_eq!(a, b);
-    assert_eq!(model.log_marginal_likelihood(), back.log_marginal_likelihood());
+    assert_eq!(
+        model.log_marginal_likelihood(),
+        back.log_marginal_likelihood()
+    );
     assert_eq!(model.theta(), back.theta());
 }
 
@@ -266,15 +319,39 @@ fn saved_model_predicts_exactly_the_same() {
 fn optimisation_never_lowers_the_likelihood_of_its_start() {
     let mut rng = StdRng::seed_from_u64(9);
     let rows: Vec<[f64; 3]> = (0..80)
-        .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+        .map(|_| {
+            [
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+            ]
+        })
         .collect();
-    let y: Vec<f64> = rows.iter().map(|r| (4.0 * r[0]).cos() + 0.1 * rng.random_range(-1.0..1.0) + r[1]).collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| (4.0 * r[0]).cos() + 0.1 * rng.random_range(-1.0..1.0) + r[1])
+        .collect();
     let x = Inputs::from_rows(&rows);
     for spec in ["rbf", "matern32", "rq", "gamma-exp", "rbf+linear"] {
-        let base = GpSettings { kernel: Kernel::from_spec(spec).unwrap(), restarts: 2, ..GpSettings::default() };
-        let start = GaussianProcess::fit(&x, &y, &GpSettings { optimize: false, ..base.clone() }).unwrap();
+        let base = GpSettings {
+            kernel: Kernel::from_spec(spec).unwrap(),
+            restarts: 2,
+            ..GpSettings::default()
+        };
+        let start = GaussianProcess::fit(
+            &x,
+            &y,
+            &GpSettings {
+                optimize: false,
+                ..base.clone()
+            },
+        )
+        .unwrap();
         let fitted = GaussianProcess::fit(&x, &y, &base).unwrap();
-        assert!(fitted.log_marginal_likelihood() >= start.log_marginal_likelihood(), "{spec}");
+        assert!(
+            fitted.log_marginal_likelihood() >= start.log_marginal_likelihood(),
+            "{spec}"
+        );
         assert!(fitted.theta().iter().all(|t| t.is_finite()));
         let r = fitted.optimization().unwrap();
         assert_eq!(r.failed_starts, 0);

@@ -157,9 +157,17 @@ mod tests {
             let z = 1.0 - (2.0 * i as f64 + 1.0) / 400.0;
             let r = (1.0 - z * z).sqrt();
             let phi = 2.399_963 * i as f64;
-            full.push([offset[0] + 40.0 * r * phi.cos(), offset[1] + 40.0 * r * phi.sin(), offset[2] + 40.0 * z]);
+            full.push([
+                offset[0] + 40.0 * r * phi.cos(),
+                offset[1] + 40.0 * r * phi.sin(),
+                offset[2] + 40.0 * z,
+            ]);
             let t = i as f64 * 0.1;
-            ring.push([offset[0] + 40.0 * t.cos(), offset[1] + 40.0 * t.sin(), offset[2]]);
+            ring.push([
+                offset[0] + 40.0 * t.cos(),
+                offset[1] + 40.0 * t.sin(),
+                offset[2],
+            ]);
         }
         let c = coverage(&full, None);
         assert_eq!(c.fraction, 1.0);

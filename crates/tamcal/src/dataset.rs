@@ -166,7 +166,9 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
             if lower.contains("nan") || lower.contains("inf") {
                 Err(format!("`{t}` is not a finite number"))
             } else {
-                Err(format!("`{t}` is too large for a 64-bit floating-point number"))
+                Err(format!(
+                    "`{t}` is too large for a 64-bit floating-point number"
+                ))
             }
         }
         Err(_) => Err(format!("`{t}` is not a number")),
@@ -181,7 +183,10 @@ impl<R: std::io::Read> DataReader<R> {
             .flexible(false)
             .has_headers(true)
             .from_reader(reader);
-        let headers = inner.headers().map_err(|e| csv_error(path, e, &[]))?.clone();
+        let headers = inner
+            .headers()
+            .map_err(|e| csv_error(path, e, &[]))?
+            .clone();
         let header_line = headers.position().map_or(1, |p| p.line());
         let mut header: Vec<String> = headers.iter().map(|h| h.trim().to_string()).collect();
         if let Some(first) = header.first_mut() {
@@ -204,7 +209,10 @@ impl<R: std::io::Read> DataReader<R> {
                     path,
                     header_line,
                     Some((i + 1, h)),
-                    format!("column name `{h}` appears twice (also column {}): rename one", j + 1),
+                    format!(
+                        "column name `{h}` appears twice (also column {}): rename one",
+                        j + 1
+                    ),
                 ));
             }
         }
@@ -219,7 +227,10 @@ impl<R: std::io::Read> DataReader<R> {
                     {
                         " (the header has a single column: is the file separated by something other than commas? tamcal reads comma-separated files)".to_string()
                     } else {
-                        format!(" (the header has: {}; choose other columns with --columns X,Y,Z)", header.join(","))
+                        format!(
+                            " (the header has: {}; choose other columns with --columns X,Y,Z)",
+                            header.join(",")
+                        )
                     };
                     return Err(Error::input(
                         path,
@@ -320,7 +331,11 @@ impl Dataset {
         Self::from_reader(std::io::BufReader::new(file), path, columns)
     }
 
-    pub fn from_reader(reader: impl std::io::Read, path: &str, columns: &VectorColumns) -> Result<Self> {
+    pub fn from_reader(
+        reader: impl std::io::Read,
+        path: &str,
+        columns: &VectorColumns,
+    ) -> Result<Self> {
         let mut r = DataReader::new(reader, path, columns)?;
         let mut ds = Dataset {
             path: path.to_string(),

@@ -45,7 +45,12 @@ pub enum Error {
 }
 
 impl Error {
-    pub fn input(path: &str, line: u64, column: Option<(usize, &str)>, message: impl Into<String>) -> Self {
+    pub fn input(
+        path: &str,
+        line: u64,
+        column: Option<(usize, &str)>,
+        message: impl Into<String>,
+    ) -> Self {
         Error::Input {
             location: Location {
                 path: path.to_string(),

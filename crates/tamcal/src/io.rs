@@ -44,6 +44,7 @@ pub fn write_atomically(
 pub fn write_text(path: &Path, text: &str) -> Result<()> {
     let shown = path.display().to_string();
     write_atomically(path, |w| {
-        w.write_all(text.as_bytes()).map_err(|e| Error::io(&shown, e))
+        w.write_all(text.as_bytes())
+            .map_err(|e| Error::io(&shown, e))
     })
 }

@@ -42,7 +42,8 @@ pub fn transpose(a: &Mat3) -> Mat3 {
 }
 
 pub fn det(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
@@ -112,7 +113,9 @@ pub fn sqrt_spd(m: &Mat3) -> Option<Mat3> {
     let mut r = [[0.0; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
-            r[i][j] = (0..3).map(|k| vecs[i][k] * vals[k].sqrt() * vecs[j][k]).sum();
+            r[i][j] = (0..3)
+                .map(|k| vecs[i][k] * vals[k].sqrt() * vecs[j][k])
+                .sum();
         }
     }
     Some(r)

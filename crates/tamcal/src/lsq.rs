@@ -238,7 +238,11 @@ mod tests {
         // Ordinary least squares line: se(slope) = s/√Σ(t−t̄)².
         let t: Vec<f64> = (0..10).map(|i| i as f64).collect();
         let noise = [0.3, -0.2, 0.1, 0.0, -0.4, 0.25, -0.1, 0.2, -0.15, 0.05];
-        let y: Vec<f64> = t.iter().zip(noise).map(|(t, e)| 2.0 + 0.5 * t + e).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .zip(noise)
+            .map(|(t, e)| 2.0 + 0.5 * t + e)
+            .collect();
         let f = |x: &[f64], out: &mut [f64]| {
             for i in 0..10 {
                 out[i] = x[0] + x[1] * t[i] - y[i];
@@ -248,9 +252,18 @@ mod tests {
         let tm = 4.5;
         let sxx: f64 = t.iter().map(|v| (v - tm) * (v - tm)).sum();
         let ym = y.iter().sum::<f64>() / 10.0;
-        let slope: f64 = t.iter().zip(&y).map(|(a, b)| (a - tm) * (b - ym)).sum::<f64>() / sxx;
+        let slope: f64 = t
+            .iter()
+            .zip(&y)
+            .map(|(a, b)| (a - tm) * (b - ym))
+            .sum::<f64>()
+            / sxx;
         let icpt = ym - slope * tm;
-        let rss: f64 = t.iter().zip(&y).map(|(a, b)| (b - icpt - slope * a).powi(2)).sum();
+        let rss: f64 = t
+            .iter()
+            .zip(&y)
+            .map(|(a, b)| (b - icpt - slope * a).powi(2))
+            .sum();
         let s = (rss / 8.0).sqrt();
         assert!((fit.params[1] - slope).abs() < 1e-10);
         assert!((fit.stderr()[1] - s / sxx.sqrt()).abs() < 1e-8);
@@ -259,7 +272,10 @@ mod tests {
     #[test]
     fn robust_fit_ignores_a_spike() {
         let t: Vec<f64> = (0..50).map(|i| i as f64).collect();
-        let mut y: Vec<f64> = t.iter().map(|t| 1.0 + 2.0 * t + 0.01 * (t * 7.3).sin()).collect();
+        let mut y: Vec<f64> = t
+            .iter()
+            .map(|t| 1.0 + 2.0 * t + 0.01 * (t * 7.3).sin())
+            .collect();
         y[17] += 1000.0;
         let f = |x: &[f64], out: &mut [f64]| {
             for i in 0..50 {

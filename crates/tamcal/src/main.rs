@@ -89,16 +89,31 @@ struct SimulateArgs {
     #[arg(long, value_name = "LO:HI")]
     field_range: Option<String>,
     /// Zero offset z.
-    #[arg(long, value_name = "X,Y,Z", default_value = "40,-9,194", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        default_value = "40,-9,194",
+        allow_hyphen_values = true
+    )]
     offset: String,
     /// Scale factors (diagonal of S).
     #[arg(long, value_name = "X,Y,Z", default_value = "1.005,1.005,0.999")]
     scale: String,
     /// Non-orthogonality: the upper entries of N.
-    #[arg(long, value_name = "XY,XZ,YZ", default_value = "-0.0088,-0.0031,0.0171", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "XY,XZ,YZ",
+        default_value = "-0.0088,-0.0031,0.0171",
+        allow_hyphen_values = true
+    )]
     nonorth: String,
     /// Cubic per-axis error K3·F·(Bg/F)³ with F = 50 000.
-    #[arg(long, value_name = "K3", default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "K3",
+        default_value_t = 0.0,
+        allow_hyphen_values = true
+    )]
     nonlinear: f64,
 }
 
@@ -247,13 +262,18 @@ impl Log {
 fn triple(s: &str, what: &str) -> Result<[f64; 3]> {
     let v: Vec<&str> = s.split(',').collect();
     if v.len() != 3 {
-        return Err(Error::Usage(format!("--{what} `{s}`: expected three comma-separated numbers")));
+        return Err(Error::Usage(format!(
+            "--{what} `{s}`: expected three comma-separated numbers"
+        )));
     }
     let mut out = [0.0; 3];
     for (o, t) in out.iter_mut().zip(v) {
-        *o = t.trim().parse().ok().filter(|x: &f64| x.is_finite()).ok_or_else(|| {
-            Error::Usage(format!("--{what} `{s}`: `{t}` is not a number"))
-        })?;
+        *o = t
+            .trim()
+            .parse()
+            .ok()
+            .filter(|x: &f64| x.is_finite())
+            .ok_or_else(|| Error::Usage(format!("--{what} `{s}`: `{t}` is not a number")))?;
     }
     Ok(out)
 }
@@ -280,9 +300,15 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
         Some(r) => {
             let (lo, hi) = r
                 .split_once(':')
-                .and_then(|(l, h)| Some((l.trim().parse::<f64>().ok()?, h.trim().parse::<f64>().ok()?)))
+                .and_then(|(l, h)| {
+                    Some((l.trim().parse::<f64>().ok()?, h.trim().parse::<f64>().ok()?))
+                })
                 .filter(|(l, h)| *l > 0.0 && h >= l && h.is_finite())
-                .ok_or_else(|| Error::Usage(format!("--field-range `{r}`: expected LO:HI with 0 < LO ≤ HI")))?;
+                .ok_or_else(|| {
+                    Error::Usage(format!(
+                        "--field-range `{r}`: expected LO:HI with 0 < LO ≤ HI"
+                    ))
+                })?;
             Field::Uniform(lo, hi)
         }
         None if a.field > 0.0 && a.field.is_finite() => Field::Constant(a.field),
@@ -296,7 +322,11 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
         serde_json::to_string(&sensor).expect("serialisable")
     );
     write_text(&a.output, &simulate::to_csv(&samples, &comment))?;
-    log.info(&format!("wrote {} readings to {}", samples.len(), a.output.display()));
+    log.info(&format!(
+        "wrote {} readings to {}",
+        samples.len(),
+        a.output.display()
+    ));
     Ok(())
 }
 
@@ -307,15 +337,18 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     spec.gp.seed = a.seed;
     spec.gp.sensor_noise = a.sensor_noise;
     if a.sensor_noise.is_some_and(|s| !(s >= 0.0 && s.is_finite())) {
-        return Err(Error::Usage("--sensor-noise must be a number ≥ 0 (0: no bound)".into()));
+        return Err(Error::Usage(
+            "--sensor-noise must be a number ≥ 0 (0: no bound)".into(),
+        ));
     }
     spec.base = a.base;
     spec.robust = a.robust;
     spec.allow_low_coverage = a.allow_low_coverage;
     let bar = log.progress((a.restarts + 1) as u64, "fitting");
-    let (file, _model, fitted) = ops::fit_dataset(&ds, a.rows, a.data_args.field, &spec, &|done, _| {
-        bar.set_position(done as u64)
-    })?;
+    let (file, _model, fitted) =
+        ops::fit_dataset(&ds, a.rows, a.data_args.field, &spec, &|done, _| {
+            bar.set_position(done as u64)
+        })?;
     bar.finish_and_clear();
     for w in &fitted.warnings {
         log.warn(w);
@@ -340,7 +373,13 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         )),
         None => log.info(&format!("fitted {} on {} rows; wrote {}", file.method.name(), file.training.rows, a.output.display())),
     }
-    log.detail(&serde_json::to_string_pretty(&file.params).unwrap_or_default().chars().take(4000).collect::<String>());
+    log.detail(
+        &serde_json::to_string_pretty(&file.params)
+            .unwrap_or_default()
+            .chars()
+            .take(4000)
+            .collect::<String>(),
+    );
     Ok(())
 }
 
@@ -351,25 +390,38 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let input = std::fs::File::open(&a.data).map_err(|e| Error::io(&a.data, e))?;
-    let mut reader = DataReader::new(std::io::BufReader::with_capacity(1 << 20, input), &a.data, &file.input_columns)
-        .map_err(|e| match e {
-            Error::Input { location, message } if message.starts_with("no column") => Error::Input {
-                message: format!("{message}; the model {} was fitted on columns {}", a.model, file.input_columns),
-                location,
-            },
-            e => e,
-        })?;
+    let mut reader = DataReader::new(
+        std::io::BufReader::with_capacity(1 << 20, input),
+        &a.data,
+        &file.input_columns,
+    )
+    .map_err(|e| match e {
+        Error::Input { location, message } if message.starts_with("no column") => Error::Input {
+            message: format!(
+                "{message}; the model {} was fitted on columns {}",
+                a.model, file.input_columns
+            ),
+            location,
+        },
+        e => e,
+    })?;
     let mut header: Vec<String> = reader.header().to_vec();
     let mut added = vec!["b_corr".to_string()];
     if file.method.has_kernel() {
         added.push("b_std".into());
     }
-    if matches!(file.method, Method::Ellipsoid | Method::Linear9 | Method::Hybrid) {
+    if matches!(
+        file.method,
+        Method::Ellipsoid | Method::Linear9 | Method::Hybrid
+    ) {
         added.extend(["cx", "cy", "cz"].map(String::from));
     }
     for name in &added {
         if header.contains(name) {
-            return Err(Error::Usage(format!("{}: already has a column `{name}`, which apply would write", a.data)));
+            return Err(Error::Usage(format!(
+                "{}: already has a column `{name}`, which apply would write",
+                a.data
+            )));
         }
     }
     header.extend(added.iter().cloned());
@@ -411,11 +463,20 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
             }
         }
         if rows == 0 {
-            return Err(Error::input(&a.data, 1, None, "the file has a header but no data rows"));
+            return Err(Error::input(
+                &a.data,
+                1,
+                None,
+                "the file has a header but no data rows",
+            ));
         }
         out.flush().map_err(|e| Error::io(&shown, e))
     })?;
-    log.info(&format!("corrected {rows} rows with the {} model; wrote {}", file.method.name(), a.output.display()));
+    log.info(&format!(
+        "corrected {rows} rows with the {} model; wrote {}",
+        file.method.name(),
+        a.output.display()
+    ));
     Ok(())
 }
 
@@ -440,13 +501,21 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         (None, None) => train.clone(),
     };
     if a.test.is_none() && a.test_file.is_none() {
-        log.warn("no --test or --test-file: scoring on the training rows, which flatters every method");
+        log.warn(
+            "no --test or --test-file: scoring on the training rows, which flatters every method",
+        );
     }
     let train_ref = train.reference(a.data_args.field)?.ok_or_else(|| {
-        Error::Usage(format!("{}: compare needs a reference: a b_ref column or --field F", a.data))
+        Error::Usage(format!(
+            "{}: compare needs a reference: a b_ref column or --field F",
+            a.data
+        ))
     })?;
     let test_ref = test.reference(a.data_args.field)?.ok_or_else(|| {
-        Error::Usage(format!("{}: compare needs a reference: a b_ref column or --field F", test.path))
+        Error::Usage(format!(
+            "{}: compare needs a reference: a b_ref column or --field F",
+            test.path
+        ))
     })?;
     let mut base = FitSpec::default();
     base.gp.restarts = a.restarts;
@@ -455,14 +524,21 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let bar = log.progress(specs.len() as u64, "fitting");
     let (cmp, failures) = ops::compare(
         &specs,
-        TrainingData { readings: &train.readings, reference: Some(&train_ref) },
+        TrainingData {
+            readings: &train.readings,
+            reference: Some(&train_ref),
+        },
         &test.readings,
         &test_ref,
         &|done, _| bar.set_position(done as u64),
     )?;
     bar.finish_and_clear();
     for (spec, e) in &failures {
-        log.warn(&format!("{} {}: not fitted: {e}", spec.method.name(), spec.gp.kernel));
+        log.warn(&format!(
+            "{} {}: not fitted: {e}",
+            spec.method.name(),
+            spec.gp.kernel
+        ));
     }
     if a.json {
         print_json(&cmp);
@@ -473,7 +549,11 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
 }
 
 fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
-    let options = tamcal::paper::PaperOptions { seed: a.seed, seeds: a.seeds, restarts: a.restarts };
+    let options = tamcal::paper::PaperOptions {
+        seed: a.seed,
+        seeds: a.seeds,
+        restarts: a.restarts,
+    };
     let bar = log.progress(2 * a.seeds.max(1) + 2, "paper");
     let results = tamcal::paper::run(&options, &|done, _, what| {
         bar.set_message(what.to_string());
@@ -496,7 +576,10 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let log = Log { quiet: cli.quiet, verbose: cli.verbose };
+    let log = Log {
+        quiet: cli.quiet,
+        verbose: cli.verbose,
+    };
     let result = match &cli.command {
         Command::Simulate(a) => cmd_simulate(a, &log),
         Command::Fit(a) => cmd_fit(a, &log),

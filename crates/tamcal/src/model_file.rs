@@ -51,7 +51,10 @@ impl ModelFile {
 
     /// Reads a model file's text; `path` is for messages.
     pub fn from_json(text: &str, path: &str) -> Result<(ModelFile, Model)> {
-        let err = |message: String| Error::Model { path: path.to_string(), message };
+        let err = |message: String| Error::Model {
+            path: path.to_string(),
+            message,
+        };
         let value: serde_json::Value = serde_json::from_str(text).map_err(|e| {
             err(format!(
                 "line {}, column {}: not a readable model file ({e}); was it truncated? refit with `tamcal fit`",
@@ -61,8 +64,16 @@ impl ModelFile {
         })?;
         match value.get("format").and_then(|f| f.as_str()) {
             Some(FORMAT) => {}
-            Some(other) => return Err(err(format!("format `{other}` is not a tamcal model (expected `{FORMAT}`)"))),
-            None => return Err(err(format!("not a tamcal model: no \"format\": \"{FORMAT}\" field"))),
+            Some(other) => {
+                return Err(err(format!(
+                    "format `{other}` is not a tamcal model (expected `{FORMAT}`)"
+                )))
+            }
+            None => {
+                return Err(err(format!(
+                    "not a tamcal model: no \"format\": \"{FORMAT}\" field"
+                )))
+            }
         }
         match value.get("version").and_then(|v| v.as_u64()) {
             Some(v) if v == u64::from(VERSION) => {}

@@ -6,8 +6,8 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
-    magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions, GprCalibrator, HybridCalibrator,
-    Linear9Calibrator, Method, Model, ParametricOptions, TrainingData,
+    magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions, GprCalibrator,
+    HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions, TrainingData,
 };
 use crate::dataset::{Dataset, RowRange};
 use crate::error::{Error, Result};
@@ -40,7 +40,10 @@ impl Default for FitSpec {
 
 impl FitSpec {
     pub fn with_method(method: Method) -> Self {
-        FitSpec { method, ..FitSpec::default() }
+        FitSpec {
+            method,
+            ..FitSpec::default()
+        }
     }
     pub fn with_kernel(mut self, kernel: &str) -> Self {
         self.gp.kernel = kernel.to_string();
@@ -49,25 +52,44 @@ impl FitSpec {
 
     /// The calibrator this spec describes.
     pub fn calibrator(&self) -> Box<dyn Calibrator> {
-        let parametric = ParametricOptions { robust: self.robust, allow_low_coverage: self.allow_low_coverage };
+        let parametric = ParametricOptions {
+            robust: self.robust,
+            allow_low_coverage: self.allow_low_coverage,
+        };
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
             Method::Gpr => Box::new(GprCalibrator { options: gp }),
-            Method::Ellipsoid => Box::new(EllipsoidCalibrator { options: parametric }),
-            Method::Linear9 => Box::new(Linear9Calibrator { options: parametric }),
-            Method::Hybrid => Box::new(HybridCalibrator { base: self.base, gp, allow_low_coverage: self.allow_low_coverage }),
+            Method::Ellipsoid => Box::new(EllipsoidCalibrator {
+                options: parametric,
+            }),
+            Method::Linear9 => Box::new(Linear9Calibrator {
+                options: parametric,
+            }),
+            Method::Hybrid => Box::new(HybridCalibrator {
+                base: self.base,
+                gp,
+                allow_low_coverage: self.allow_low_coverage,
+            }),
         }
     }
 
     /// Fits, reporting finished optimiser starts through `on_start(done, total)`.
-    pub fn fit(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
+    pub fn fit(
+        &self,
+        data: &TrainingData,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Fitted> {
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
             Method::Gpr => GprCalibrator { options: gp }.fit_observed(data, on_start),
-            Method::Hybrid => HybridCalibrator { base: self.base, gp, allow_low_coverage: self.allow_low_coverage }
-                .fit_observed(data, on_start),
+            Method::Hybrid => HybridCalibrator {
+                base: self.base,
+                gp,
+                allow_low_coverage: self.allow_low_coverage,
+            }
+            .fit_observed(data, on_start),
             _ => self.calibrator().fit(data),
         }
     }
@@ -93,7 +115,10 @@ pub fn fit_dataset(
     let rows = range.resolve(ds.len(), &ds.path)?;
     let train = ds.rows(range)?;
     let reference = train.reference(field)?;
-    let data = TrainingData { readings: &train.readings, reference: reference.as_deref() };
+    let data = TrainingData {
+        readings: &train.readings,
+        reference: reference.as_deref(),
+    };
     let fitted = spec.fit(&data, on_start)?;
     let model = fitted.model.clone();
     let training_metrics = match &reference {
@@ -106,7 +131,11 @@ pub fn fit_dataset(
                 _ => None,
             };
             match f {
-                Some(f) => Some(before_after(&model, &train.readings, &vec![f; train.len()])?),
+                Some(f) => Some(before_after(
+                    &model,
+                    &train.readings,
+                    &vec![f; train.len()],
+                )?),
                 None => None,
             }
         }
@@ -128,14 +157,22 @@ pub fn fit_dataset(
             rows: train.len(),
             row_range: range.to_string(),
             reference: reference_desc,
-            reference_min: reference.as_ref().map(|r| r.iter().copied().fold(f64::INFINITY, f64::min)),
-            reference_max: reference.as_ref().map(|r| r.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+            reference_min: reference
+                .as_ref()
+                .map(|r| r.iter().copied().fold(f64::INFINITY, f64::min)),
+            reference_max: reference
+                .as_ref()
+                .map(|r| r.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
         },
         coverage: fitted.coverage.clone(),
         training_metrics,
         log_marginal_likelihood: model.lml(),
         warnings: fitted.warnings.clone(),
-        rejected_rows: fitted.rejected_rows.iter().map(|i| i + rows.start).collect(),
+        rejected_rows: fitted
+            .rejected_rows
+            .iter()
+            .map(|i| i + rows.start)
+            .collect(),
         params: model.params(),
     };
     Ok((file, model, fitted))
@@ -161,14 +198,21 @@ pub fn evaluation_reference(ds: &Dataset, field: Option<f64>, model: &Model) -> 
         _ => None,
     };
     fitted.map(|f| vec![f; ds.len()]).ok_or_else(|| {
-        Error::Usage(format!("{}: no `b_ref` column to evaluate against: give the reference with --field F", ds.path))
+        Error::Usage(format!(
+            "{}: no `b_ref` column to evaluate against: give the reference with --field F",
+            ds.path
+        ))
     })
 }
 
 pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {
     let reference = evaluation_reference(ds, field, model)?;
     let ba = before_after(model, &ds.readings, &reference)?;
-    Ok(Evaluation { rows: ds.len(), before: ba.before, after: ba.after })
+    Ok(Evaluation {
+        rows: ds.len(),
+        before: ba.before,
+        after: ba.after,
+    })
 }
 
 /// One method × kernel in a comparison.
@@ -191,19 +235,45 @@ pub struct Comparison {
 
 /// Kernels `compare` tries for the GP methods: the paper's four and the other Matérns
 /// and the rational quadratic.
-pub const GPR_KERNELS: &[&str] = &["rbf", "matern12", "matern32", "matern52", "rq", "gamma-exp", "linear"];
+pub const GPR_KERNELS: &[&str] = &[
+    "rbf",
+    "matern12",
+    "matern32",
+    "matern52",
+    "rq",
+    "gamma-exp",
+    "linear",
+];
 pub const HYBRID_KERNELS: &[&str] = &["rbf", "matern52"];
 
 /// Every method × kernel of `compare`.
 pub fn comparison_specs(base: &FitSpec) -> Vec<FitSpec> {
     let mut v = Vec::new();
     for k in GPR_KERNELS {
-        v.push(FitSpec { method: Method::Gpr, ..base.clone() }.with_kernel(k));
+        v.push(
+            FitSpec {
+                method: Method::Gpr,
+                ..base.clone()
+            }
+            .with_kernel(k),
+        );
     }
-    v.push(FitSpec { method: Method::Ellipsoid, ..base.clone() });
-    v.push(FitSpec { method: Method::Linear9, ..base.clone() });
+    v.push(FitSpec {
+        method: Method::Ellipsoid,
+        ..base.clone()
+    });
+    v.push(FitSpec {
+        method: Method::Linear9,
+        ..base.clone()
+    });
     for k in HYBRID_KERNELS {
-        v.push(FitSpec { method: Method::Hybrid, ..base.clone() }.with_kernel(k));
+        v.push(
+            FitSpec {
+                method: Method::Hybrid,
+                ..base.clone()
+            }
+            .with_kernel(k),
+        );
     }
     v
 }

@@ -44,7 +44,11 @@ pub struct PaperOptions {
 
 impl Default for PaperOptions {
     fn default() -> Self {
-        PaperOptions { seed: 1, seeds: 10, restarts: 2 }
+        PaperOptions {
+            seed: 1,
+            seeds: 10,
+            restarts: 2,
+        }
     }
 }
 
@@ -174,6 +178,9 @@ pub struct PaperResults {
     pub survey: Survey,
 }
 
+/// Per method, over seeds: held-out metrics, likelihoods, RMSE in each transfer field.
+type PerMethod = (Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>);
+
 pub fn median(v: &[f64]) -> f64 {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
     if s.is_empty() {
@@ -189,11 +196,22 @@ pub fn median(v: &[f64]) -> f64 {
 }
 
 fn split(samples: &[Sample]) -> (Vec<Vec3>, Vec<f64>) {
-    (samples.iter().map(|s| s.measured).collect(), samples.iter().map(|s| s.reference).collect())
+    (
+        samples.iter().map(|s| s.measured).collect(),
+        samples.iter().map(|s| s.reference).collect(),
+    )
 }
 
 fn fit_on(spec: &FitSpec, readings: &[Vec3], reference: &[f64]) -> Result<Model> {
-    Ok(spec.fit(&TrainingData { readings, reference: Some(reference) }, &|_, _| {})?.model)
+    Ok(spec
+        .fit(
+            &TrainingData {
+                readings,
+                reference: Some(reference),
+            },
+            &|_, _| {},
+        )?
+        .model)
 }
 
 fn score(model: &Model, readings: &[Vec3], reference: &[f64]) -> Result<Metrics> {
@@ -201,7 +219,10 @@ fn score(model: &Model, readings: &[Vec3], reference: &[f64]) -> Result<Metrics>
 }
 
 /// Runs every experiment. `progress(step, steps, what)` is called between steps.
-pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync)) -> Result<PaperResults> {
+pub fn run(
+    options: &PaperOptions,
+    progress: &(dyn Fn(usize, usize, &str) + Sync),
+) -> Result<PaperResults> {
     let sensor = Sensor::default();
     let seeds: Vec<u64> = (options.seed..options.seed + options.seeds.max(1)).collect();
     let steps = 2 * seeds.len() + 2;
@@ -213,8 +234,16 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
 
     // §2.1 and the protocol over seeds, with the transfer fields.
     let labels = methods(options.restarts, options.seed);
-    let mut per_method: Vec<(Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>)> =
-        labels.iter().map(|_| (Vec::new(), Vec::new(), vec![Vec::new(); TRANSFER_FIELDS.len()])).collect();
+    let mut per_method: Vec<PerMethod> = labels
+        .iter()
+        .map(|_| {
+            (
+                Vec::new(),
+                Vec::new(),
+                vec![Vec::new(); TRANSFER_FIELDS.len()],
+            )
+        })
+        .collect();
     let mut before_p2p = Vec::new();
     let mut before_rmse = Vec::new();
     let mut floor = Vec::new();
@@ -304,7 +333,11 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
                 median_mae: median(&m.iter().map(|m| m.mae).collect::<Vec<_>>()),
                 rmse_by_seed: m.iter().map(|m| m.rmse).collect(),
                 median_lml: (!l.is_empty()).then(|| median(l)),
-                transfer_rmse: TRANSFER_FIELDS.iter().zip(t).map(|(f, v)| (*f, median(v))).collect(),
+                transfer_rmse: TRANSFER_FIELDS
+                    .iter()
+                    .zip(t)
+                    .map(|(f, v)| (*f, median(v)))
+                    .collect(),
             })
             .collect(),
         unconstrained_higher_lml: higher,
@@ -324,7 +357,11 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
             hybrid: score(&fit_on(&s[4].1, &x[..n], &r[..n])?, xte, rte)?,
         });
     }
-    let training_size = TrainingSize { samples: 600, test_rows: 60, rows };
+    let training_size = TrainingSize {
+        samples: 600,
+        test_rows: 60,
+        rows,
+    };
     tick("training-set size");
 
     // §3.2: kernels and methods on the 96-sample experiment, over the seeds.
@@ -344,7 +381,16 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
                 s
             })
             .collect();
-        let (cmp, _) = compare(&specs, TrainingData { readings: &x[..80], reference: Some(&r[..80]) }, &x[80..], &r[80..], &|_, _| {})?;
+        let (cmp, _) = compare(
+            &specs,
+            TrainingData {
+                readings: &x[..80],
+                reference: Some(&r[..80]),
+            },
+            &x[80..],
+            &r[80..],
+            &|_, _| {},
+        )?;
         for (k, res) in cmp.results.iter().enumerate() {
             by_spec[k].push(res.after);
         }
@@ -380,18 +426,31 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
         })
         .collect();
     ranked.sort_by(|a, b| a.median_rmse.total_cmp(&b.median_rmse));
-    let kernels = Kernels { first_seed: first, ranked };
+    let kernels = Kernels {
+        first_seed: first,
+        ranked,
+    };
 
     // A non-linear sensor in a survey: trained at 50 000 nT, used where the field varies.
     let k3 = 2e-4;
-    let nonlinear = Sensor { k3, ..Sensor::default() };
+    let nonlinear = Sensor {
+        k3,
+        ..Sensor::default()
+    };
     let range = (45_000.0, 55_000.0);
-    let survey_methods: Vec<(&str, FitSpec)> =
-        methods(options.restarts, options.seed).into_iter().filter(|(l, _)| *l != "gpr-unconstrained").collect();
+    let survey_methods: Vec<(&str, FitSpec)> = methods(options.restarts, options.seed)
+        .into_iter()
+        .filter(|(l, _)| *l != "gpr-unconstrained")
+        .collect();
     let mut results: Vec<Vec<f64>> = vec![Vec::new(); survey_methods.len()];
     for &seed in &seeds {
         let (xtr, rtr) = split(&simulate(&nonlinear, Field::Constant(FIELD), 200, seed));
-        let (xte, rte) = split(&simulate(&nonlinear, Field::Uniform(range.0, range.1), 100, seed + 10_000));
+        let (xte, rte) = split(&simulate(
+            &nonlinear,
+            Field::Uniform(range.0, range.1),
+            100,
+            seed + 10_000,
+        ));
         for (k, (_, spec)) in survey_methods.iter().enumerate() {
             let mut spec = spec.clone();
             spec.gp.seed = seed;
@@ -403,7 +462,11 @@ pub fn run(options: &PaperOptions, progress: &(dyn Fn(usize, usize, &str) + Sync
         train_samples: 200,
         test_rows: 100,
         field_range: range,
-        methods: survey_methods.iter().zip(results).map(|((l, _), v)| (l.to_string(), median(&v), v)).collect(),
+        methods: survey_methods
+            .iter()
+            .zip(results)
+            .map(|((l, _), v)| (l.to_string(), median(&v), v))
+            .collect(),
     };
     tick("survey");
 

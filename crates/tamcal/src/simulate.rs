@@ -57,7 +57,8 @@ impl Sensor {
     /// The noise-free reading of true field `bg`.
     pub fn read(&self, bg: &Vec3) -> Vec3 {
         let f = NONLINEAR_REFERENCE_FIELD;
-        let h: Vec3 = std::array::from_fn(|i| bg[i] + self.k3 * f * (bg[i] / f).powi(3) + self.offset[i]);
+        let h: Vec3 =
+            std::array::from_fn(|i| bg[i] + self.k3 * f * (bg[i] / f).powi(3) + self.offset[i]);
         mul_vec(&self.gain(), &h)
     }
 }
@@ -94,7 +95,8 @@ pub fn simulate(sensor: &Sensor, field: Field, samples: usize, seed: u64) -> Vec
                     break v.map(|c| c / n);
                 }
             };
-            let noise: Vec3 = std::array::from_fn(|_| sensor.noise * rng.sample::<f64, _>(StandardNormal));
+            let noise: Vec3 =
+                std::array::from_fn(|_| sensor.noise * rng.sample::<f64, _>(StandardNormal));
             let strength = match field {
                 Field::Constant(f) => f,
                 Field::Uniform(lo, hi) => {
@@ -127,7 +129,13 @@ pub fn to_csv(samples: &[Sample], comment: &str) -> String {
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{}",
-            x.measured[0], x.measured[1], x.measured[2], x.reference, x.truth[0], x.truth[1], x.truth[2]
+            x.measured[0],
+            x.measured[1],
+            x.measured[2],
+            x.reference,
+            x.truth[0],
+            x.truth[1],
+            x.truth[2]
         );
     }
     s
@@ -143,7 +151,11 @@ mod tests {
         // Bg along x: N·S·(Bg + z) = N·(1.005·50040, 1.005·(−9), 0.999·194).
         let r = s.read(&[50_000.0, 0.0, 0.0]);
         let h = [1.005 * 50_040.0, 1.005 * -9.0, 0.999 * 194.0];
-        let expect = [h[0] - 0.0088 * h[1] - 0.0031 * h[2], h[1] + 0.0171 * h[2], h[2]];
+        let expect = [
+            h[0] - 0.0088 * h[1] - 0.0031 * h[2],
+            h[1] + 0.0171 * h[2],
+            h[2],
+        ];
         for i in 0..3 {
             assert!((r[i] - expect[i]).abs() < 1e-9);
         }
@@ -161,7 +173,9 @@ mod tests {
                 assert!((x.truth[i] / na - y.truth[i] / nb).abs() < 1e-12);
             }
         }
-        assert!(b.iter().all(|x| (45_000.0..55_000.0).contains(&x.reference)));
+        assert!(b
+            .iter()
+            .all(|x| (45_000.0..55_000.0).contains(&x.reference)));
         assert_eq!(a, simulate(&s, Field::Constant(50_000.0), 50, 3));
     }
 }

@@ -14,7 +14,10 @@ fn metrics_line(label: &str, m: &Metrics) -> String {
 }
 
 fn metrics_header(first: &str) -> String {
-    format!("{first:<24} {:>11} {:>11} {:>9} {:>11} {:>11}", "MAE", "RMSE", "MAPE %", "p2p", "max |e|")
+    format!(
+        "{first:<24} {:>11} {:>11} {:>9} {:>11} {:>11}",
+        "MAE", "RMSE", "MAPE %", "p2p", "max |e|"
+    )
 }
 
 pub fn evaluation(e: &Evaluation) -> String {
@@ -28,8 +31,18 @@ pub fn evaluation(e: &Evaluation) -> String {
 
 pub fn comparison(c: &Comparison) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "trained on {} rows, tested on {} rows", c.train_rows, c.test_rows);
-    let _ = writeln!(s, "{} {:>9} {:>12}", metrics_header("method / kernel"), "fit s", "LML");
+    let _ = writeln!(
+        s,
+        "trained on {} rows, tested on {} rows",
+        c.train_rows, c.test_rows
+    );
+    let _ = writeln!(
+        s,
+        "{} {:>9} {:>12}",
+        metrics_header("method / kernel"),
+        "fit s",
+        "LML"
+    );
     let _ = writeln!(s, "{}", metrics_line("(before calibration)", &c.before));
     for r in &c.results {
         let label = match &r.kernel {
@@ -37,7 +50,13 @@ pub fn comparison(c: &Comparison) -> String {
             None => r.method.name().to_string(),
         };
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
-        let _ = writeln!(s, "{} {:>9.3} {:>12}", metrics_line(&label, &r.after), r.fit_seconds, lml);
+        let _ = writeln!(
+            s,
+            "{} {:>9.3} {:>12}",
+            metrics_line(&label, &r.after),
+            r.fit_seconds,
+            lml
+        );
     }
     s
 }
@@ -47,9 +66,25 @@ pub fn paper(p: &PaperResults) -> String {
     let sim = &p.simulation;
     let _ = writeln!(s, "§2.1 Simulation: Table 1 sensor, |Bg| = 50 000 nT, σ = 1 nT, 96 attitudes (seed {}), gpr with rbf, first 80 train", sim.seed);
     let _ = writeln!(s, "{:<34} {:>12} {:>12} {:>12}", "", "tamcal", "paper", "");
-    let _ = writeln!(s, "{:<34} {:>12.2} {:>12.1}", "p2p before, all 96 rows (nT)", sim.all_before.p2p, reference::SIM_P2P_BEFORE);
-    let _ = writeln!(s, "{:<34} {:>12.2} {:>12.2}", "p2p after, all 96 rows (nT)", sim.all_after.p2p, reference::SIM_P2P_AFTER);
-    let _ = writeln!(s, "{:<34} {:>12.3}", "RMSE after, 16 held-out rows (nT)", sim.test_after.rmse);
+    let _ = writeln!(
+        s,
+        "{:<34} {:>12.2} {:>12.1}",
+        "p2p before, all 96 rows (nT)",
+        sim.all_before.p2p,
+        reference::SIM_P2P_BEFORE
+    );
+    let _ = writeln!(
+        s,
+        "{:<34} {:>12.2} {:>12.2}",
+        "p2p after, all 96 rows (nT)",
+        sim.all_after.p2p,
+        reference::SIM_P2P_AFTER
+    );
+    let _ = writeln!(
+        s,
+        "{:<34} {:>12.3}",
+        "RMSE after, 16 held-out rows (nT)", sim.test_after.rmse
+    );
     let _ = writeln!(
         s,
         "noise bound σ = {} nT (ellipsoid residual); unconstrained fit: held-out RMSE {:.3} nT, LML {:.2} vs bounded {:.2}",
@@ -72,7 +107,11 @@ pub fn paper(p: &PaperResults) -> String {
         "noise floor (a perfect correction, the simulated sensor's own inverse): median RMSE {:.3} nT",
         pr.median_noise_floor
     );
-    let _ = writeln!(s, "{:<20} {:>10} {:>10} {:>10} {:>10}", "method", "RMSE", "MAE", "p2p", "LML");
+    let _ = writeln!(
+        s,
+        "{:<20} {:>10} {:>10} {:>10} {:>10}",
+        "method", "RMSE", "MAE", "p2p", "LML"
+    );
     for m in &pr.methods {
         let _ = writeln!(
             s,
@@ -109,22 +148,38 @@ pub fn paper(p: &PaperResults) -> String {
         "\n§2.2 Training-set size: {} samples, the same last {} held out (paper: MAE, RMSE, MAPE below 1 from 60 samples, stable from ~100)",
         ts.samples, ts.test_rows
     );
-    let _ = writeln!(s, "{:>6} {:>10} {:>10} {:>10} {:>10} {:>14} {:>10}", "train", "gpr MAE", "RMSE", "MAPE %", "p2p", "unconstr. RMSE", "hybrid");
+    let _ = writeln!(
+        s,
+        "{:>6} {:>10} {:>10} {:>10} {:>10} {:>14} {:>10}",
+        "train", "gpr MAE", "RMSE", "MAPE %", "p2p", "unconstr. RMSE", "hybrid"
+    );
     for r in &ts.rows {
         let _ = writeln!(
             s,
             "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>14.3} {:>10.3}",
-            r.train_rows, r.gpr.mae, r.gpr.rmse, r.gpr.mape, r.gpr.p2p, r.gpr_unconstrained.rmse, r.hybrid.rmse
+            r.train_rows,
+            r.gpr.mae,
+            r.gpr.rmse,
+            r.gpr.mape,
+            r.gpr.p2p,
+            r.gpr_unconstrained.rmse,
+            r.hybrid.rmse
         );
     }
     let _ = writeln!(s, "\n§3.2 Kernels and methods, median over seeds (80 train / 16 test), ranked by RMSE; paper's experiment beside");
-    let _ = writeln!(s, "{:<26} {:>9} {:>9} {:>9} {:>9}   {:>9} {:>9} {:>9}", "method / kernel", "RMSE", "MAE", "MAPE %", "p2p", "paper RMSE", "MAE", "MAPE");
+    let _ = writeln!(
+        s,
+        "{:<26} {:>9} {:>9} {:>9} {:>9}   {:>9} {:>9} {:>9}",
+        "method / kernel", "RMSE", "MAE", "MAPE %", "p2p", "paper RMSE", "MAE", "MAPE"
+    );
     for r in &p.kernels.ranked {
         let label = match &r.kernel {
             Some(k) => format!("{} {}", r.method.name(), k.replace("const*", "")),
             None => r.method.name().to_string(),
         };
-        let paper = r.paper.map_or(String::new(), |(a, b, c)| format!("{a:>10.3} {b:>9.3} {c:>9.3}"));
+        let paper = r.paper.map_or(String::new(), |(a, b, c)| {
+            format!("{a:>10.3} {b:>9.3} {c:>9.3}")
+        });
         let _ = writeln!(
             s,
             "{label:<26} {:>9.3} {:>9.3} {:>9.4} {:>9.3}   {paper}",

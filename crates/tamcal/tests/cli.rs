@@ -21,9 +21,44 @@ fn sorted(v: &[&str]) -> Vec<String> {
 #[test]
 fn fit_evaluate_apply_round_trip() {
     let d = scratch("round_trip");
-    ok(&d, &["simulate", "--samples", "96", "--seed", "1", "-o", "sim.csv"]);
-    ok(&d, &["fit", "sim.csv", "--method", "gpr", "--kernel", "rbf", "--rows", ":80", "-o", "model.json"]);
-    let e = json(&d, &["evaluate", "model.json", "sim.csv", "--rows", "80:", "--json"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "1",
+            "-o",
+            "sim.csv",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "gpr",
+            "--kernel",
+            "rbf",
+            "--rows",
+            ":80",
+            "-o",
+            "model.json",
+        ],
+    );
+    let e = json(
+        &d,
+        &[
+            "evaluate",
+            "model.json",
+            "sim.csv",
+            "--rows",
+            "80:",
+            "--json",
+        ],
+    );
     assert_eq!(keys(&e), sorted(&["rows", "before", "after"]));
     assert_eq!(e["rows"], 16);
     assert_eq!(keys(&e["after"]), sorted(&METRICS));
@@ -34,7 +69,8 @@ fn fit_evaluate_apply_round_trip() {
     let mape = e["before"]["mape"].as_f64().unwrap();
     assert!((0.1..2.0).contains(&mape), "{mape}");
 
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("model.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("model.json")).unwrap()).unwrap();
     assert_eq!(m["format"], "tamcal-model");
     assert_eq!(m["version"], 1);
     assert_eq!(m["method"], "gpr");
@@ -47,8 +83,13 @@ fn fit_evaluate_apply_round_trip() {
     ok(&d, &["apply", "model.json", "sim.csv", "-o", "out.csv"]);
     let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), "bx,by,bz,b_ref,tx,ty,tz,b_corr,b_std");
-    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(
+        lines.next().unwrap(),
+        "bx,by,bz,b_ref,tx,ty,tz,b_corr,b_std"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
     assert_eq!(rows.len(), 96);
     // The corrected magnitude of the held-out rows, recomputed from out.csv, gives the
     // RMSE evaluate printed.
@@ -60,14 +101,31 @@ fn fit_evaluate_apply_round_trip() {
 #[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
-    ok(&d, &["simulate", "--samples", "96", "--seed", "2", "-o", "sim.csv"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "2",
+            "-o",
+            "sim.csv",
+        ],
+    );
     for method in ["ellipsoid", "linear9", "hybrid"] {
-        ok(&d, &["fit", "sim.csv", "--method", method, "--rows", ":80", "-o", "m.json"]);
+        ok(
+            &d,
+            &[
+                "fit", "sim.csv", "--method", method, "--rows", ":80", "-o", "m.json",
+            ],
+        );
         ok(&d, &["apply", "m.json", "sim.csv", "-o", "out.csv"]);
         let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
         let header = text.lines().next().unwrap();
         assert!(header.ends_with("cx,cy,cz"), "{method}: {header}");
-        let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
         match method {
             "ellipsoid" => {
                 assert_eq!(m["params"]["offset"].as_array().unwrap().len(), 3);
@@ -96,34 +154,119 @@ fn vector_methods_write_components_and_parameters() {
 #[test]
 fn compare_lists_every_method_and_kernel() {
     let d = scratch("compare");
-    ok(&d, &["simulate", "--samples", "96", "--seed", "3", "-o", "sim.csv"]);
-    let c = json(&d, &["compare", "sim.csv", "--train", ":80", "--test", "80:", "--json", "--restarts", "1"]);
-    assert_eq!(keys(&c), sorted(&["train_rows", "test_rows", "before", "results"]));
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "3",
+            "-o",
+            "sim.csv",
+        ],
+    );
+    let c = json(
+        &d,
+        &[
+            "compare",
+            "sim.csv",
+            "--train",
+            ":80",
+            "--test",
+            "80:",
+            "--json",
+            "--restarts",
+            "1",
+        ],
+    );
+    assert_eq!(
+        keys(&c),
+        sorted(&["train_rows", "test_rows", "before", "results"])
+    );
     assert_eq!(c["train_rows"], 80);
     assert_eq!(c["test_rows"], 16);
     let results = c["results"].as_array().unwrap();
     assert_eq!(results.len(), 11);
     for r in results {
-        assert_eq!(keys(r), sorted(&["method", "kernel", "after", "fit_seconds", "lml"]));
+        assert_eq!(
+            keys(r),
+            sorted(&["method", "kernel", "after", "fit_seconds", "lml"])
+        );
         let has_kernel = matches!(r["method"].as_str().unwrap(), "gpr" | "hybrid");
         assert_eq!(r["kernel"].is_string(), has_kernel);
         assert_eq!(r["lml"].is_number(), has_kernel);
     }
     // Against another file: the same sensor in a 45 000 nT field.
-    ok(&d, &["simulate", "--samples", "96", "--seed", "3", "--field", "45000", "-o", "f45.csv"]);
-    let c = json(&d, &["compare", "sim.csv", "--train", ":80", "--test-file", "f45.csv", "--json", "--restarts", "0"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "3",
+            "--field",
+            "45000",
+            "-o",
+            "f45.csv",
+        ],
+    );
+    let c = json(
+        &d,
+        &[
+            "compare",
+            "sim.csv",
+            "--train",
+            ":80",
+            "--test-file",
+            "f45.csv",
+            "--json",
+            "--restarts",
+            "0",
+        ],
+    );
     assert_eq!(c["test_rows"], 96);
     let rmse = |m: &str| {
-        c["results"].as_array().unwrap().iter().find(|r| r["method"] == m).unwrap()["after"]["rmse"].as_f64().unwrap()
+        c["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == m)
+            .unwrap()["after"]["rmse"]
+            .as_f64()
+            .unwrap()
     };
     assert!(rmse("ellipsoid") < 2.0);
-    assert!(rmse("gpr") > 10.0, "gpr learnt the 50 000 nT reference and does not transfer");
+    assert!(
+        rmse("gpr") > 10.0,
+        "gpr learnt the 50 000 nT reference and does not transfer"
+    );
 }
 
 #[test]
 fn simulate_options_shape_the_sensor() {
     let d = scratch("simulate");
-    ok(&d, &["simulate", "--samples", "50", "--seed", "4", "--noise", "0", "--offset", "1,2,3", "--scale", "1,1,1", "--nonorth", "0,0,0", "-o", "a.csv"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "50",
+            "--seed",
+            "4",
+            "--noise",
+            "0",
+            "--offset",
+            "1,2,3",
+            "--scale",
+            "1,1,1",
+            "--nonorth",
+            "0,0,0",
+            "-o",
+            "a.csv",
+        ],
+    );
     let text = std::fs::read_to_string(d.join("a.csv")).unwrap();
     for l in text.lines().skip(2) {
         let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
@@ -131,9 +274,26 @@ fn simulate_options_shape_the_sensor() {
             assert!((v[i] - v[4 + i] - (i + 1) as f64).abs() < 1e-9);
         }
     }
-    ok(&d, &["simulate", "--samples", "50", "--seed", "4", "--field-range", "45000:55000", "-o", "b.csv"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "50",
+            "--seed",
+            "4",
+            "--field-range",
+            "45000:55000",
+            "-o",
+            "b.csv",
+        ],
+    );
     let text = std::fs::read_to_string(d.join("b.csv")).unwrap();
-    let refs: Vec<f64> = text.lines().skip(2).map(|l| l.split(',').nth(3).unwrap().parse().unwrap()).collect();
+    let refs: Vec<f64> = text
+        .lines()
+        .skip(2)
+        .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+        .collect();
     assert!(refs.iter().all(|r| (45_000.0..55_000.0).contains(r)));
     assert!(refs.iter().any(|r| (r - refs[0]).abs() > 100.0));
 }
@@ -146,18 +306,42 @@ fn paper_is_deterministic_and_shows_the_trap() {
     let strip = |s: &str| {
         // fit_seconds are timings, everything else must repeat exactly.
         let mut v: serde_json::Value = serde_json::from_str(s).unwrap();
-        for r in v["kernels"]["first_seed"]["results"].as_array_mut().unwrap() {
+        for r in v["kernels"]["first_seed"]["results"]
+            .as_array_mut()
+            .unwrap()
+        {
             r["fit_seconds"] = 0.into();
         }
         v
     };
-    assert!(strip(&a) == strip(&b), "paper --json differs between two runs with the same seed");
+    assert!(
+        strip(&a) == strip(&b),
+        "paper --json differs between two runs with the same seed"
+    );
     let v = strip(&a);
     let methods = v["protocol"]["methods"].as_array().unwrap();
-    let names: Vec<&str> = methods.iter().map(|m| m["method"].as_str().unwrap()).collect();
-    assert_eq!(names, ["gpr", "gpr-unconstrained", "ellipsoid", "linear9", "hybrid"]);
+    let names: Vec<&str> = methods
+        .iter()
+        .map(|m| m["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["gpr", "gpr-unconstrained", "ellipsoid", "linear9", "hybrid"]
+    );
     let text = ok(&d, &["paper", "--seeds", "1", "--restarts", "0"]);
-    for needle in ["§2.1", "§2.2", "§3.2", "Transfer", "1025.1", "3.45", "41.694", "gpr-unconstrained"] {
-        assert!(text.contains(needle), "{needle} missing from the paper tables");
+    for needle in [
+        "§2.1",
+        "§2.2",
+        "§3.2",
+        "Transfer",
+        "1025.1",
+        "3.45",
+        "41.694",
+        "gpr-unconstrained",
+    ] {
+        assert!(
+            text.contains(needle),
+            "{needle} missing from the paper tables"
+        );
     }
 }

@@ -9,7 +9,10 @@ pub fn bin() -> &'static str {
 }
 
 pub fn real(name: &str) -> String {
-    format!("{}/../../../shared/data/real/{name}", env!("CARGO_MANIFEST_DIR"))
+    format!(
+        "{}/../../../shared/data/real/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    )
 }
 
 /// A fresh directory under the target dir, removed and recreated.
@@ -21,7 +24,11 @@ pub fn scratch(name: &str) -> PathBuf {
 }
 
 pub fn run(dir: &Path, args: &[&str]) -> Output {
-    Command::new(bin()).args(args).current_dir(dir).output().expect("runs")
+    Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("runs")
 }
 
 /// Runs and insists on success, returning stdout.

@@ -2,7 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, ParametricOptions, TrainingData};
+use super::{
+    check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, ParametricOptions,
+    TrainingData,
+};
 use crate::coverage::sphere_centre;
 use crate::error::{Error, Result};
 use crate::linalg::{det, inverse, mul_vec, norm, solve_spd, sqrt_spd, sub, Mat3, Vec3};
@@ -79,7 +82,12 @@ const SYM_INDEX: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
 pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Option<(Vec3, Mat3)> {
     let n = readings.len() as f64;
     let mu: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
-    let s = (readings.iter().map(|r| norm(&sub(r, &mu)).powi(2)).sum::<f64>() / n).sqrt();
+    let s = (readings
+        .iter()
+        .map(|r| norm(&sub(r, &mu)).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
     if !(s > 0.0) || readings.len() < 9 {
         return None;
     }
@@ -111,7 +119,11 @@ pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Optio
     let g = [v[6], v[7], v[8]];
     let minv = inverse(&m)?;
     let c = mul_vec(&minv, &g).map(|x| -x);
-    let k = 1.0 + c.iter().zip(mul_vec(&m, &c)).map(|(a, b)| a * b).sum::<f64>();
+    let k = 1.0
+        + c.iter()
+            .zip(mul_vec(&m, &c))
+            .map(|(a, b)| a * b)
+            .sum::<f64>();
     if !(k > 0.0) {
         return None;
     }
@@ -193,7 +205,11 @@ pub(crate) fn fit_ellipsoid(
             *o = norm(&mul_vec(&a, &sub(x, &b))) - t;
         }
     };
-    let a_scale = x0[..na].iter().map(|v| v.abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
+    let a_scale = x0[..na]
+        .iter()
+        .map(|v| v.abs())
+        .fold(0.0, f64::max)
+        .max(f64::MIN_POSITIVE);
     let mut scale: Vec<f64> = vec![a_scale; na];
     scale.extend([spread.max(f64::MIN_POSITIVE); 3]);
     if free_field {
@@ -211,7 +227,13 @@ pub(crate) fn fit_ellipsoid(
     let mut se_a: Mat3 = std::array::from_fn(|i| {
         std::array::from_fn(|j| match (free_field, sphere_only) {
             (true, _) => 0.0,
-            (false, true) => if i == j { se[0] } else { 0.0 },
+            (false, true) => {
+                if i == j {
+                    se[0]
+                } else {
+                    0.0
+                }
+            }
             (false, false) => se[SYM_INDEX[i][j]],
         })
     });
@@ -230,15 +252,24 @@ pub(crate) fn fit_ellipsoid(
         field = c;
         field_se = None;
     }
-    if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || !(sqrt_spd(&a).is_some()) {
+    if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || sqrt_spd(&a).is_none() {
         return Err(Error::Unsupported(
             "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid; rotate the sensor through more attitudes".into(),
         ));
     }
     let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
     let dof = used.saturating_sub(lsq.params.len()).max(1);
-    let rss: f64 = lsq.residuals.iter().zip(&lsq.weights).map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 }).sum();
-    let rel = if mode == EllipsoidMode::UnknownField { field } else { 1.0 };
+    let rss: f64 = lsq
+        .residuals
+        .iter()
+        .zip(&lsq.weights)
+        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
+        .sum();
+    let rel = if mode == EllipsoidMode::UnknownField {
+        field
+    } else {
+        1.0
+    };
     let model = EllipsoidModel {
         offset: b,
         matrix: a,
@@ -256,7 +287,12 @@ pub(crate) fn fit_ellipsoid(
 
 /// Training rows a robust fit gave zero weight.
 pub(crate) fn rejected(lsq: &LsqFit) -> Vec<usize> {
-    lsq.weights.iter().enumerate().filter(|(_, &w)| w == 0.0).map(|(i, _)| i).collect()
+    lsq.weights
+        .iter()
+        .enumerate()
+        .filter(|(_, &w)| w == 0.0)
+        .map(|(i, _)| i)
+        .collect()
 }
 
 impl Calibrator for EllipsoidCalibrator {
@@ -295,9 +331,14 @@ mod tests {
     #[test]
     fn pure_offset_is_recovered_exactly() {
         let b = [12.0, -7.0, 3.5];
-        let readings: Vec<Vec3> = sphere_points(60).iter().map(|u| std::array::from_fn(|i| 50.0 * u[i] + b[i])).collect();
+        let readings: Vec<Vec3> = sphere_points(60)
+            .iter()
+            .map(|u| std::array::from_fn(|i| 50.0 * u[i] + b[i]))
+            .collect();
         let refs = vec![50.0; 60];
-        let fit = fit_ellipsoid(&readings, Some(&refs), false, false).unwrap().model;
+        let fit = fit_ellipsoid(&readings, Some(&refs), false, false)
+            .unwrap()
+            .model;
         for i in 0..3 {
             assert!((fit.offset[i] - b[i]).abs() < 1e-8);
             for j in 0..3 {
@@ -309,9 +350,14 @@ mod tests {
     #[test]
     fn pure_scale_is_inverted_and_unknown_field_has_unit_determinant() {
         let s = [1.2, 0.9, 1.05];
-        let readings: Vec<Vec3> = sphere_points(80).iter().map(|u| std::array::from_fn(|i| 40.0 * s[i] * u[i])).collect();
+        let readings: Vec<Vec3> = sphere_points(80)
+            .iter()
+            .map(|u| std::array::from_fn(|i| 40.0 * s[i] * u[i]))
+            .collect();
         let refs = vec![40.0; 80];
-        let fit = fit_ellipsoid(&readings, Some(&refs), false, false).unwrap().model;
+        let fit = fit_ellipsoid(&readings, Some(&refs), false, false)
+            .unwrap()
+            .model;
         for i in 0..3 {
             assert!((fit.matrix[i][i] - 1.0 / s[i]).abs() < 1e-9);
             assert!(fit.offset[i].abs() < 1e-8);
@@ -321,7 +367,11 @@ mod tests {
         assert!((det(&free.matrix) - 1.0).abs() < 1e-9);
         // det(A) = 1 with A = diag(c/sᵢ): F = 40·c = 40·(s₁s₂s₃)^(1/3).
         let expect = 40.0 * (s[0] * s[1] * s[2]).powf(1.0 / 3.0);
-        assert!((free.field - expect).abs() < 1e-7, "{} vs {expect}", free.field);
+        assert!(
+            (free.field - expect).abs() < 1e-7,
+            "{} vs {expect}",
+            free.field
+        );
         for r in &readings {
             assert!((norm(&free.apply(r)) - free.field).abs() < 1e-7);
         }

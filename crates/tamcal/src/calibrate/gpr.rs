@@ -13,7 +13,10 @@ use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVarianc
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
-use super::{check_training, magnitudes, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData};
+use super::{
+    check_training, magnitudes, Calibrator, Corrected, Correction, Fitted, Method, Model,
+    TrainingData,
+};
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
 
@@ -117,7 +120,10 @@ pub(crate) fn fit_gp(
             initial: Some((1e-2 * var).max(lo)),
             bounds: Some((lo, (10.0 * var).max(100.0 * lo))),
         },
-        _ => NoiseVariance::Fit { initial: None, bounds: None },
+        _ => NoiseVariance::Fit {
+            initial: None,
+            bounds: None,
+        },
     };
     let settings = GpSettings {
         kernel,
@@ -128,18 +134,25 @@ pub(crate) fn fit_gp(
         seed: options.seed,
         ..GpSettings::default()
     };
-    Ok(GaussianProcess::fit_observed(inputs, targets, &settings, on_start)?)
+    Ok(GaussianProcess::fit_observed(
+        inputs, targets, &settings, on_start,
+    )?)
 }
 
 pub(crate) fn hyperparameters(gp: &GaussianProcess) -> BTreeMap<String, f64> {
     let k = gp.kernel();
-    let mut map: BTreeMap<String, f64> = k.param_names().into_iter().zip(k.param_values()).collect();
+    let mut map: BTreeMap<String, f64> =
+        k.param_names().into_iter().zip(k.param_values()).collect();
     map.insert("noise_variance".into(), gp.noise_variance());
     map
 }
 
 impl GprCalibrator {
-    pub fn fit_observed(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
+    pub fn fit_observed(
+        &self,
+        data: &TrainingData,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Fitted> {
         let reference = data.reference.ok_or_else(|| {
             Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data, or --field F in the data's units".into())
         })?;
@@ -180,23 +193,48 @@ impl GprCalibrator {
         let readings: Vec<Vec3> = keep.iter().map(|&i| data.readings[i]).collect();
         let refs: Vec<f64> = keep.iter().map(|&i| reference[i]).collect();
         let x = Inputs::new(readings.iter().flatten().copied().collect(), 3)?;
-        let e: Vec<f64> = magnitudes(&readings).iter().zip(&refs).map(|(b, r)| b - r).collect();
-        let gp = fit_gp(&x, &e, o, InputScaling::MinMax, sigma.map(|s| s * s), on_start)?;
+        let e: Vec<f64> = magnitudes(&readings)
+            .iter()
+            .zip(&refs)
+            .map(|(b, r)| b - r)
+            .collect();
+        let gp = fit_gp(
+            &x,
+            &e,
+            o,
+            InputScaling::MinMax,
+            sigma.map(|s| s * s),
+            on_start,
+        )?;
         let noise_var = gp.noise_variance_in_target_units();
         let active = sigma.is_some_and(|s| noise_var <= s * s * (1.0 + 1e-6));
-        let at_bounds = gp.optimization().map(|r| r.at_bounds.clone()).unwrap_or_default();
+        let at_bounds = gp
+            .optimization()
+            .map(|r| r.at_bounds.clone())
+            .unwrap_or_default();
         let model = GprModel {
             kernel: Kernel::from_spec(&o.kernel)?.spec(),
             hyperparameters: hyperparameters(&gp),
             noise_std: noise_var.sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),
-            sensor_noise: SensorNoise { sigma, source, active, estimate },
+            sensor_noise: SensorNoise {
+                sigma,
+                source,
+                active,
+                estimate,
+            },
             at_bounds,
             jitter: gp.jitter(),
             gp,
         };
         let corrected = model.correct(&readings)?.magnitude;
-        let rmse = (corrected.iter().zip(&refs).map(|(c, r)| (c - r).powi(2)).sum::<f64>() / refs.len() as f64).sqrt();
+        let rmse = (corrected
+            .iter()
+            .zip(&refs)
+            .map(|(c, r)| (c - r).powi(2))
+            .sum::<f64>()
+            / refs.len() as f64)
+            .sqrt();
         if let Some(s) = estimate {
             if rmse < 0.5 * s {
                 warnings.push(format!(
@@ -205,9 +243,17 @@ impl GprCalibrator {
             }
         }
         if model.jitter > 0.0 {
-            warnings.push(format!("the kernel matrix needed jitter {:.1e} on its diagonal (near-duplicate readings)", model.jitter));
+            warnings.push(format!(
+                "the kernel matrix needed jitter {:.1e} on its diagonal (near-duplicate readings)",
+                model.jitter
+            ));
         }
-        Ok(Fitted { model: Model::Gpr(model), coverage, warnings, rejected_rows })
+        Ok(Fitted {
+            model: Model::Gpr(model),
+            coverage,
+            warnings,
+            rejected_rows,
+        })
     }
 }
 

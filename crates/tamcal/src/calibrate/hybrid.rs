@@ -11,7 +11,9 @@ use serde::{Deserialize, Serialize};
 use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, GpOptions};
 use super::linear9::fit_linear9;
-use super::{check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData};
+use super::{
+    check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData,
+};
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
 
@@ -34,7 +36,9 @@ impl HybridModel {
     fn base_model(&self) -> Result<Model> {
         match &self.base_model {
             Some(m) => Ok((**m).clone()),
-            None => Model::from_params(self.base_method, self.base.clone()).map_err(Error::Unsupported),
+            None => {
+                Model::from_params(self.base_method, self.base.clone()).map_err(Error::Unsupported)
+            }
         }
     }
 }
@@ -42,7 +46,9 @@ impl HybridModel {
 impl Correction for HybridModel {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
         let base = self.base_model()?.correct(readings)?;
-        let vectors = base.vector.ok_or_else(|| Error::Unsupported("hybrid base has no vector".into()))?;
+        let vectors = base
+            .vector
+            .ok_or_else(|| Error::Unsupported("hybrid base has no vector".into()))?;
         let dirs: Vec<f64> = vectors
             .iter()
             .flat_map(|v| {
@@ -64,7 +70,11 @@ impl Correction for HybridModel {
             std.push(m / (g * g) * var.get(i).copied().unwrap_or(0.0).sqrt());
             vector.push(v.map(|x| x / g));
         }
-        Ok(Corrected { magnitude, std: Some(std), vector: Some(vector) })
+        Ok(Corrected {
+            magnitude,
+            std: Some(std),
+            vector: Some(vector),
+        })
     }
 }
 
@@ -77,13 +87,22 @@ pub struct HybridCalibrator {
 
 impl Default for HybridCalibrator {
     fn default() -> Self {
-        HybridCalibrator { base: Method::Ellipsoid, gp: GpOptions::default(), allow_low_coverage: false }
+        HybridCalibrator {
+            base: Method::Ellipsoid,
+            gp: GpOptions::default(),
+            allow_low_coverage: false,
+        }
     }
 }
 
 impl HybridCalibrator {
-    pub fn fit_observed(&self, data: &TrainingData, on_start: &(dyn Fn(usize, usize) + Sync)) -> Result<Fitted> {
-        let (coverage, warnings, low) = check_training(data, 12, "hybrid", self.allow_low_coverage)?;
+    pub fn fit_observed(
+        &self,
+        data: &TrainingData,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Fitted> {
+        let (coverage, warnings, low) =
+            check_training(data, 12, "hybrid", self.allow_low_coverage)?;
         let robust = self.gp.robust;
         let (base, rejected_rows) = match self.base {
             Method::Ellipsoid => {
@@ -95,7 +114,12 @@ impl HybridCalibrator {
                 let (m, r) = fit_linear9(data.readings, data.reference, robust)?;
                 (Model::Linear9(m), r)
             }
-            other => return Err(Error::Usage(format!("--base {} : the hybrid's base must be ellipsoid or linear9", other.name()))),
+            other => {
+                return Err(Error::Usage(format!(
+                    "--base {} : the hybrid's base must be ellipsoid or linear9",
+                    other.name()
+                )))
+            }
         };
         let field = match &base {
             Model::Ellipsoid(m) => m.field,
@@ -104,7 +128,9 @@ impl HybridCalibrator {
         };
         let corrected = base.correct(data.readings)?;
         let vectors = corrected.vector.expect("parametric models give vectors");
-        let keep: Vec<usize> = (0..vectors.len()).filter(|i| !rejected_rows.contains(i)).collect();
+        let keep: Vec<usize> = (0..vectors.len())
+            .filter(|i| !rejected_rows.contains(i))
+            .collect();
         let mut dirs = Vec::with_capacity(3 * keep.len());
         let mut target = Vec::with_capacity(keep.len());
         for &i in &keep {
@@ -114,7 +140,11 @@ impl HybridCalibrator {
             target.push(m / r - 1.0);
         }
         let x = Inputs::new(dirs, 3)?;
-        let min_var = self.gp.sensor_noise.filter(|s| *s > 0.0).map(|s| (s / field).powi(2));
+        let min_var = self
+            .gp
+            .sensor_noise
+            .filter(|s| *s > 0.0)
+            .map(|s| (s / field).powi(2));
         let gp = fit_gp(&x, &target, &self.gp, InputScaling::None, min_var, on_start)?;
         let model = HybridModel {
             base_method: self.base,
@@ -126,7 +156,12 @@ impl HybridCalibrator {
             gp,
             base_model: Some(Box::new(base)),
         };
-        Ok(Fitted { model: Model::Hybrid(model), coverage, warnings, rejected_rows })
+        Ok(Fitted {
+            model: Model::Hybrid(model),
+            coverage,
+            warnings,
+            rejected_rows,
+        })
     }
 }
 

@@ -5,7 +5,10 @@
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::{fit_ellipsoid, rejected};
-use super::{check_training, Calibrator, Corrected, Correction, EllipsoidMode, Fitted, Method, Model, ParametricOptions, TrainingData};
+use super::{
+    check_training, Calibrator, Corrected, Correction, EllipsoidMode, Fitted, Method, Model,
+    ParametricOptions, TrainingData,
+};
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_upper, inverse, mul, mul_vec, norm, transpose, Mat3, Vec3};
 use crate::lsq::{levenberg_marquardt, robust_fit};
@@ -71,7 +74,11 @@ pub struct Linear9Calibrator {
     pub options: ParametricOptions,
 }
 
-pub(crate) fn fit_linear9(readings: &[Vec3], reference: Option<&[f64]>, robust: bool) -> Result<(Linear9Model, Vec<usize>)> {
+pub(crate) fn fit_linear9(
+    readings: &[Vec3],
+    reference: Option<&[f64]>,
+    robust: bool,
+) -> Result<(Linear9Model, Vec<usize>)> {
     let m = readings.len();
     let ell = fit_ellipsoid(readings, reference, false, robust)?.model;
     // Start: the upper-triangular R with RᵀR = AᵀA is S⁻¹N⁻¹ up to a rotation, and z = R b.
@@ -81,14 +88,17 @@ pub(crate) fn fit_linear9(readings: &[Vec3], reference: Option<&[f64]>, robust: 
     })?;
     let s0: Vec3 = std::array::from_fn(|i| 1.0 / r[i][i]);
     let sr: Mat3 = std::array::from_fn(|i| std::array::from_fn(|j| s0[i] * r[i][j]));
-    let n0 = inverse(&sr).ok_or_else(|| Error::Unsupported("degenerate start for linear9".into()))?;
+    let n0 =
+        inverse(&sr).ok_or_else(|| Error::Unsupported("degenerate start for linear9".into()))?;
     let z0 = mul_vec(&r, &ell.offset);
     let field = ell.field;
     let refs: Vec<f64> = match reference {
         Some(r) => r.to_vec(),
         None => vec![field; m],
     };
-    let x0 = vec![z0[0], z0[1], z0[2], s0[0], s0[1], s0[2], n0[0][1], n0[0][2], n0[1][2]];
+    let x0 = vec![
+        z0[0], z0[1], z0[2], s0[0], s0[1], s0[2], n0[0][1], n0[0][2], n0[1][2],
+    ];
     let residuals = |p: &[f64], out: &mut [f64]| {
         let t = inverse_gain(&p[3..6], &p[6..9]);
         for (i, (x, o)) in readings.iter().zip(out.iter_mut()).enumerate() {
@@ -105,11 +115,18 @@ pub(crate) fn fit_linear9(readings: &[Vec3], reference: Option<&[f64]>, robust: 
     };
     let p = &lsq.params;
     if !p.iter().all(|v| v.is_finite()) || p[3..6].iter().any(|s| !(*s > 0.0)) {
-        return Err(Error::Unsupported("the 9-parameter fit did not converge: rotate the sensor through more attitudes".into()));
+        return Err(Error::Unsupported(
+            "the 9-parameter fit did not converge: rotate the sensor through more attitudes".into(),
+        ));
     }
     let se = lsq.stderr();
     let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
-    let rss: f64 = lsq.residuals.iter().zip(&lsq.weights).map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 }).sum();
+    let rss: f64 = lsq
+        .residuals
+        .iter()
+        .zip(&lsq.weights)
+        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
+        .sum();
     let model = Linear9Model {
         offset: [p[0], p[1], p[2]],
         scale: [p[3], p[4], p[5]],
@@ -119,7 +136,11 @@ pub(crate) fn fit_linear9(readings: &[Vec3], reference: Option<&[f64]>, robust: 
             scale: [se[3], se[4], se[5]],
             nonorthogonality: [[0.0, se[6], se[7]], [0.0, 0.0, se[8]], [0.0, 0.0, 0.0]],
         }),
-        mode: if reference.is_some() { EllipsoidMode::Reference } else { EllipsoidMode::UnknownField },
+        mode: if reference.is_some() {
+            EllipsoidMode::Reference
+        } else {
+            EllipsoidMode::UnknownField
+        },
         field,
         residual_rms: (rss / used.saturating_sub(9).max(1) as f64).sqrt(),
     };
@@ -134,7 +155,8 @@ impl Calibrator for Linear9Calibrator {
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
         let (coverage, warnings, low) = check_training(data, 10, "linear9", false)?;
         debug_assert!(!low);
-        let (model, rejected_rows) = fit_linear9(data.readings, data.reference, self.options.robust)?;
+        let (model, rejected_rows) =
+            fit_linear9(data.readings, data.reference, self.options.robust)?;
         Ok(Fitted {
             model: Model::Linear9(model),
             coverage,
@@ -158,13 +180,25 @@ mod tests {
         let (m, _) = fit_linear9(&readings, Some(&refs), false).unwrap();
         let se = m.stderr.as_ref().unwrap();
         for i in 0..3 {
-            assert!((m.offset[i] - sensor.offset[i]).abs() < 2.0, "z{i} {}", m.offset[i]);
-            assert!((m.scale[i] - sensor.scale[i]).abs() < 2e-4, "s{i} {}", m.scale[i]);
+            assert!(
+                (m.offset[i] - sensor.offset[i]).abs() < 2.0,
+                "z{i} {}",
+                m.offset[i]
+            );
+            assert!(
+                (m.scale[i] - sensor.scale[i]).abs() < 2e-4,
+                "s{i} {}",
+                m.scale[i]
+            );
             // The standard errors must describe the actual errors (within 4σ).
             assert!((m.offset[i] - sensor.offset[i]).abs() < 4.0 * se.offset[i]);
         }
         let n = sensor.nonorthogonality;
-        let got = [m.nonorthogonality[0][1], m.nonorthogonality[0][2], m.nonorthogonality[1][2]];
+        let got = [
+            m.nonorthogonality[0][1],
+            m.nonorthogonality[0][2],
+            m.nonorthogonality[1][2],
+        ];
         for k in 0..3 {
             assert!((got[k] - n[k]).abs() < 2e-4, "n{k} {} vs {}", got[k], n[k]);
         }

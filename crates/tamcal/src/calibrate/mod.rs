@@ -194,7 +194,10 @@ pub(crate) fn check_training(
     }
     if let Some(r) = data.reference {
         if r.len() != n {
-            return Err(Error::Usage(format!("{} reference values for {n} readings", r.len())));
+            return Err(Error::Usage(format!(
+                "{} reference values for {n} readings",
+                r.len()
+            )));
         }
         if let Some(i) = r.iter().position(|v| !(*v > 0.0 && v.is_finite())) {
             return Err(Error::Unsupported(format!(
@@ -215,7 +218,10 @@ pub(crate) fn check_training(
     let mut low = false;
     if cov.thickness < coverage::FLAT_BELOW || cov.fraction < coverage::REFUSE_BELOW {
         let what = if cov.thickness < coverage::FLAT_BELOW {
-            format!("the readings lie close to one plane (thickness {:.3})", cov.thickness)
+            format!(
+                "the readings lie close to one plane (thickness {:.3})",
+                cov.thickness
+            )
         } else {
             format!("coverage {pct:.0} % of the sphere")
         };
@@ -226,7 +232,9 @@ pub(crate) fn check_training(
             )));
         }
         low = true;
-        warnings.push(format!("{what}: fitting a simpler model because of --allow-low-coverage"));
+        warnings.push(format!(
+            "{what}: fitting a simpler model because of --allow-low-coverage"
+        ));
     } else if cov.fraction < coverage::WARN_BELOW {
         warnings.push(format!(
             "coverage {pct:.0} % of the sphere is low: the calibration is only trustworthy near the attitudes recorded; rotate the sensor through more attitudes"

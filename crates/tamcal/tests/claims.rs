@@ -1,0 +1,216 @@
+//! The numbers the issues ask tamcal to show, measured on the simulator and on the real
+//! recordings in `../shared/data/real/`.
+//!
+//! The paper's protocol (96 samples, 80 train / 16 test, seeds 1–10) is judged against
+//! the noise floor of those very seeds: the after-RMSE a perfect correction (the
+//! simulated sensor's own inverse) leaves on the 16 held-out rows. With 16 rows that
+//! floor moves a lot from seed to seed (0.50–1.37 nT here, median 1.148 nT), so a fixed
+//! number such as "0.97 nT" only holds for one random stream.
+
+mod common;
+
+use tamcal::calibrate::{magnitudes, Correction, Method, Model, TrainingData};
+use tamcal::dataset::{Dataset, VectorColumns};
+use tamcal::ops::FitSpec;
+use tamcal::paper::{self, median, PaperOptions};
+use tamcal::simulate::{simulate, Field, Sensor};
+
+fn rmse_of(m: &paper::MethodSummary) -> f64 {
+    m.median_rmse
+}
+
+#[test]
+fn paper_protocol_transfer_and_survey() {
+    let r = paper::run(&PaperOptions::default(), &|_, _, _| {}).unwrap();
+    let p = &r.protocol;
+    let floor = p.median_noise_floor;
+    let get = |name: &str| p.methods.iter().find(|m| m.method == name).unwrap();
+    assert!(
+        p.median_before_p2p >= 800.0,
+        "before p2p {}",
+        p.median_before_p2p
+    );
+    // The parametric methods have 9 parameters for 80 rows: their prediction error is
+    // the noise times √(1 + 9/80) ≈ 1.05 at most, and ≈ 1.0 in practice.
+    for m in ["ellipsoid", "linear9", "hybrid"] {
+        let v = rmse_of(get(m));
+        assert!(v <= 1.05 * floor, "{m}: median RMSE {v} vs floor {floor}");
+    }
+    // gpr, bounded: the paper's ≈ 1 nT, within 15 % of the floor (scikit-learn: 1.05 nT
+    // against 0.97, 8 % above, on its own random stream).
+    let g = rmse_of(get("gpr"));
+    assert!(g <= 1.15 * floor, "gpr median RMSE {g} vs floor {floor}");
+    assert!(get("gpr").median_p2p < 6.0);
+
+    // Transfer: the vector methods keep their error in other fields; gpr does not.
+    for m in ["ellipsoid", "linear9", "hybrid"] {
+        let s = get(m);
+        let at = |f: f64| s.transfer_rmse.iter().find(|(x, _)| *x == f).unwrap().1;
+        for f in [45_000.0, 55_000.0] {
+            assert!(
+                at(f) <= 1.5 * at(50_000.0),
+                "{m} at {f}: {} vs {}",
+                at(f),
+                at(50_000.0)
+            );
+        }
+    }
+    let gpr = get("gpr");
+    let at = |f: f64| gpr.transfer_rmse.iter().find(|(x, _)| *x == f).unwrap().1;
+    assert!(at(49_000.0) > 3.0 * at(50_000.0) && at(45_000.0) > 10.0 * at(50_000.0));
+
+    // A non-linear sensor where the field varies: the hybrid beats both.
+    let survey = |m: &str| r.survey.methods.iter().find(|(n, ..)| n == m).unwrap().1;
+    assert!(
+        survey("hybrid") < survey("ellipsoid"),
+        "{} vs {}",
+        survey("hybrid"),
+        survey("ellipsoid")
+    );
+    assert!(survey("hybrid") < survey("gpr"));
+
+    // The kernel comparison ranks real fits: the ranking is sorted and every row scored.
+    let ranked = &r.kernels.ranked;
+    assert_eq!(ranked.len(), 11);
+    assert!(ranked
+        .windows(2)
+        .all(|w| w[0].median_rmse <= w[1].median_rmse));
+    assert!(ranked.iter().all(|k| k.median_rmse.is_finite()));
+}
+
+#[test]
+fn linear9_recovers_table_1_over_seeds() {
+    let sensor = Sensor::default();
+    for seed in 1..=5 {
+        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
+        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let refs = vec![50_000.0; x.len()];
+        let f = FitSpec::with_method(Method::Linear9)
+            .fit(
+                &TrainingData {
+                    readings: &x,
+                    reference: Some(&refs),
+                },
+                &|_, _| {},
+            )
+            .unwrap();
+        let Model::Linear9(m) = f.model else { panic!() };
+        let n = [
+            m.nonorthogonality[0][1],
+            m.nonorthogonality[0][2],
+            m.nonorthogonality[1][2],
+        ];
+        for i in 0..3 {
+            assert!(
+                (m.offset[i] - sensor.offset[i]).abs() < 2.0,
+                "seed {seed} z{i}"
+            );
+            assert!(
+                (m.scale[i] - sensor.scale[i]).abs() < 2e-4,
+                "seed {seed} s{i}"
+            );
+            assert!(
+                (n[i] - sensor.nonorthogonality[i]).abs() < 2e-4,
+                "seed {seed} n{i}"
+            );
+        }
+    }
+}
+
+fn fit_real(name: &str, method: Method) -> (Dataset, Model) {
+    let ds = Dataset::load(&common::real(name), &VectorColumns::default()).unwrap();
+    let f = FitSpec::with_method(method)
+        .fit(
+            &TrainingData {
+                readings: &ds.readings,
+                reference: None,
+            },
+            &|_, _| {},
+        )
+        .unwrap();
+    (ds, f.model)
+}
+
+#[test]
+fn sap6_ellipsoid_centre_matches_the_device_calibration() {
+    for (name, json) in [
+        ("sap6-hc.csv", "sap6-hc.device-calibration.json"),
+        ("sap6-jg.csv", "sap6-jg.device-calibration.json"),
+    ] {
+        let (_, model) = fit_real(name, Method::Ellipsoid);
+        let Model::Ellipsoid(m) = model else { panic!() };
+        let dev: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(common::real(json)).unwrap()).unwrap();
+        let mag = &dev["calib"]["mag"];
+        assert_eq!(mag["axes"], "+X+Y-Z");
+        // The device reads its z axis reversed (axes +X+Y−Z): flip our z before comparing.
+        let sign = [1.0, 1.0, -1.0];
+        for i in 0..3 {
+            let c = mag["centre"][i].as_f64().unwrap();
+            assert!(
+                (sign[i] * m.offset[i] - c).abs() < 0.01,
+                "{name} axis {i}: {} vs {c}",
+                sign[i] * m.offset[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn hmc5883l_full_sphere_magnitude_spread_falls() {
+    let (ds, model) = fit_real("hmc5883l-full-sphere.csv", Method::Ellipsoid);
+    let rel_std = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt() / m
+    };
+    let before = rel_std(&magnitudes(&ds.readings));
+    let after = rel_std(&model.correct(&ds.readings).unwrap().magnitude);
+    assert!((before - 0.136).abs() < 0.001, "raw {before}");
+    assert!(after <= 0.0047, "after {after}");
+}
+
+#[test]
+fn hybrid_on_real_data_holds_out_blocks() {
+    // Train on all but one block of consecutive rows, test on that block, for 4 blocks.
+    for name in [
+        "hmc5883l-full-sphere.csv",
+        "ellipsoid-fit-python-counts.csv",
+    ] {
+        let ds = Dataset::load(&common::real(name), &VectorColumns::default()).unwrap();
+        let n = ds.len();
+        let mut ratios = Vec::new();
+        for b in 0..4 {
+            let (lo, hi) = (b * n / 4, (b + 1) * n / 4);
+            let step = (n / 600).max(1); // thin the 8190-row file to keep the GP small
+            let train: Vec<[f64; 3]> = (0..n)
+                .filter(|i| (*i < lo || *i >= hi) && i % step == 0)
+                .map(|i| ds.readings[i])
+                .collect();
+            let test = &ds.readings[lo..hi];
+            let fit = |m: Method| {
+                FitSpec::with_method(m)
+                    .fit(
+                        &TrainingData {
+                            readings: &train,
+                            reference: None,
+                        },
+                        &|_, _| {},
+                    )
+                    .unwrap()
+                    .model
+            };
+            let (e, h) = (fit(Method::Ellipsoid), fit(Method::Hybrid));
+            let spread = |m: &Model| {
+                let v = m.correct(test).unwrap().magnitude;
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+            };
+            ratios.push(spread(&h) / spread(&e));
+        }
+        // The hybrid may not help on a given file, but it must not make things worse.
+        assert!(
+            median(&ratios) < 1.05,
+            "{name}: hybrid/ellipsoid spread {ratios:?}"
+        );
+    }
+}
