@@ -132,6 +132,13 @@ struct StoredModel {
 impl TryFrom<StoredModel> for GaussianProcess {
     type Error = String;
     fn try_from(s: StoredModel) -> Result<Self, String> {
+        let dim = s.train_x.dim();
+        if dim == 0 || !s.train_x.values().len().is_multiple_of(dim) {
+            return Err("training inputs have no dimension".into());
+        }
+        if s.train_x.values().iter().chain(&s.train_y).any(|v| !v.is_finite()) {
+            return Err("training data must be finite".into());
+        }
         if s.train_x.len() != s.train_y.len() || s.train_x.is_empty() {
             return Err("training inputs and targets do not match".into());
         }

@@ -120,7 +120,7 @@ struct SimulateArgs {
 #[derive(Args, Clone)]
 struct DataArgs {
     /// Reference field magnitude for every row, in the data's units (instead of a b_ref column).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     field: Option<f64>,
     /// The three columns holding the vector.
     #[arg(long, value_name = "X,Y,Z", default_value = "bx,by,bz")]
@@ -179,7 +179,7 @@ struct EvaluateArgs {
     #[arg(long, default_value = ":")]
     rows: RowRange,
     /// Reference field magnitude, instead of the b_ref column.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     field: Option<f64>,
     #[arg(long)]
     json: bool,

@@ -1,0 +1,124 @@
+//! Outliers, units, and arbitrary bytes.
+
+mod common;
+
+use proptest::prelude::*;
+use tamcal::calibrate::{Correction, Method, TrainingData};
+use tamcal::dataset::{Dataset, VectorColumns};
+use tamcal::metrics::Metrics;
+use tamcal::model_file::ModelFile;
+use tamcal::ops::FitSpec;
+use tamcal::simulate::{simulate, Field, Sensor};
+
+fn after_rmse(spec: &FitSpec, x: &[[f64; 3]], r: &[f64], xt: &[[f64; 3]], rt: &[f64]) -> f64 {
+    let f = spec.fit(&TrainingData { readings: x, reference: Some(r) }, &|_, _| {}).unwrap();
+    Metrics::of(&f.model.correct(xt).unwrap().magnitude, rt).rmse
+}
+
+#[test]
+fn robust_fits_shrug_off_one_percent_spikes() {
+    let sensor = Sensor::default();
+    for seed in [1, 2] {
+        let train = simulate(&sensor, Field::Constant(50_000.0), 200, seed);
+        let test = simulate(&sensor, Field::Constant(50_000.0), 100, seed + 100);
+        let x: Vec<[f64; 3]> = train.iter().map(|s| s.measured).collect();
+        let r: Vec<f64> = train.iter().map(|s| s.reference).collect();
+        let xt: Vec<[f64; 3]> = test.iter().map(|s| s.measured).collect();
+        let rt: Vec<f64> = test.iter().map(|s| s.reference).collect();
+        let mut spiky = x.clone();
+        let spikes = [17, 143];
+        for &i in &spikes {
+            spiky[i][0] += 10_000.0;
+        }
+        for method in [Method::Ellipsoid, Method::Linear9, Method::Gpr, Method::Hybrid] {
+            let clean = after_rmse(&FitSpec::with_method(method), &x, &r, &xt, &rt);
+            let naive = after_rmse(&FitSpec::with_method(method), &spiky, &r, &xt, &rt);
+            let mut robust = FitSpec::with_method(method);
+            robust.robust = true;
+            let fitted = robust.fit(&TrainingData { readings: &spiky, reference: Some(&r) }, &|_, _| {}).unwrap();
+            let rob = Metrics::of(&fitted.model.correct(&xt).unwrap().magnitude, &rt).rmse;
+            assert!(rob <= 1.1 * clean, "{method:?} seed {seed}: robust {rob} vs clean {clean}");
+            assert!(naive > 1.5 * clean, "{method:?}: the spikes should hurt a plain fit ({naive} vs {clean})");
+            for s in spikes {
+                assert!(fitted.rejected_rows.contains(&s), "{method:?}: spike {s} not set aside: {:?}", fitted.rejected_rows);
+            }
+            assert!(fitted.rejected_rows.len() <= 6, "{method:?}: {:?}", fitted.rejected_rows);
+        }
+    }
+}
+
+#[test]
+fn units_do_not_matter() {
+    // The same sensor in nT, µT (÷1000) and "counts" (×0.006, |B| ≈ 300): the relative
+    // error after calibration is the same, because everything is scaled internally.
+    let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 96, 3);
+    for method in [Method::Ellipsoid, Method::Linear9, Method::Gpr, Method::Hybrid] {
+        let mut rel = Vec::new();
+        for unit in [1.0, 1e-3, 0.006] {
+            let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured.map(|v| v * unit)).collect();
+            let r: Vec<f64> = s.iter().map(|p| p.reference * unit).collect();
+            rel.push(after_rmse(&FitSpec::with_method(method), &x[..80], &r[..80], &x[80..], &r[80..]) / unit);
+        }
+        for v in &rel[1..] {
+            assert!((v / rel[0] - 1.0).abs() < 0.02, "{method:?}: {rel:?}");
+        }
+    }
+}
+
+fn valid_csv() -> String {
+    let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 30, 9);
+    tamcal::simulate::to_csv(&s, "test")
+}
+
+fn valid_model() -> String {
+    let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 30, 9);
+    let text = tamcal::simulate::to_csv(&s, "test");
+    let ds = Dataset::from_reader(text.as_bytes(), "t.csv", &VectorColumns::default()).unwrap();
+    let mut spec = FitSpec::with_method(Method::Hybrid);
+    spec.gp.restarts = 0;
+    tamcal::ops::fit_dataset(&ds, Default::default(), None, &spec, &|_, _| {}).unwrap().0.to_json()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn csv_reader_never_panics_on_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        let _ = Dataset::from_reader(bytes.as_slice(), "fuzz.csv", &VectorColumns::default());
+    }
+
+    #[test]
+    fn csv_reader_never_panics_on_mutated_files(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>()) {
+        let mut b = valid_csv().into_bytes();
+        let i = pos.index(b.len());
+        b[i] = byte;
+        b.truncate(cut.index(b.len()) + 1);
+        if let Ok(ds) = Dataset::from_reader(b.as_slice(), "m.csv", &VectorColumns::default()) {
+            prop_assert!(ds.readings.iter().flatten().all(|v| v.is_finite()));
+        }
+    }
+
+    #[test]
+    fn model_loader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
+        let text = String::from_utf8_lossy(&bytes);
+        prop_assert!(ModelFile::from_json(&text, "fuzz.json").is_err());
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    #[test]
+    fn model_loader_never_panics_on_mutated_models(pos in any::<prop::sample::Index>(), byte in 32u8..127, cut in any::<prop::sample::Index>()) {
+        let model = valid_model();
+        let mut b = model.into_bytes();
+        let i = pos.index(b.len());
+        b[i] = byte;
+        b.truncate(cut.index(b.len()) + 1);
+        let text = String::from_utf8_lossy(&b);
+        if let Ok((_, m)) = ModelFile::from_json(&text, "m.json") {
+            // A model that loads must correct without panicking (errors are fine).
+            let _ = m.correct(&[[30_000.0, 20_000.0, 30_000.0]]);
+        }
+    }
+}
