@@ -136,7 +136,12 @@ impl TryFrom<StoredModel> for GaussianProcess {
         if dim == 0 || !s.train_x.values().len().is_multiple_of(dim) {
             return Err("training inputs have no dimension".into());
         }
-        if s.train_x.values().iter().chain(&s.train_y).any(|v| !v.is_finite()) {
+        if s.train_x
+            .values()
+            .iter()
+            .chain(&s.train_y)
+            .any(|v| !v.is_finite())
+        {
             return Err("training data must be finite".into());
         }
         if s.train_x.len() != s.train_y.len() || s.train_x.is_empty() {
@@ -208,28 +213,102 @@ fn cholesky_par(n: usize) -> Par {
     }
 }
 
+thread_local! {
+    /// n × n buffers kept between likelihood evaluations on this thread: allocating
+    /// fresh ones costs a page fault per 4 kB, measured at ~4 ms per evaluation at n = 1000.
+    static BUFFERS: std::cell::RefCell<Vec<Vec<f64>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A zeroed buffer of `len` numbers, reused from this thread's pool when possible.
+fn take_buffer(len: usize) -> Vec<f64> {
+    match BUFFERS.with(|b| b.borrow_mut().pop()) {
+        Some(mut v) => {
+            v.clear();
+            v.resize(len, 0.0);
+            v
+        }
+        None => vec![0.0; len],
+    }
+}
+
+/// Returns a buffer to this thread's pool (at most four are kept: K, ∂K, L, K⁻¹).
+fn give_back(v: Vec<f64>) {
+    BUFFERS.with(|b| {
+        let mut b = b.borrow_mut();
+        if b.len() < 4 {
+            b.push(v);
+        }
+    });
+}
+
 /// Lower triangle of K(X, X) + diag, column-major.
 fn kernel_lower(kernel: &Kernel, x: &Inputs, diag: f64) -> Vec<f64> {
     let n = x.len();
-    let mut buf = vec![0.0; n * n];
-    buf.par_chunks_mut(n)
-        .with_min_len(32)
-        .enumerate()
-        .for_each(|(j, col)| {
-            let xj = x.row(j);
-            for (i, c) in col.iter_mut().enumerate().skip(j) {
-                *c = kernel.eval(x.row(i), xj, i == j);
-            }
-            col[j] += diag;
-        });
+    let mut buf = take_buffer(n * n);
+    let fill = |(j, col): (usize, &mut [f64])| {
+        let xj = x.row(j);
+        for (i, c) in col.iter_mut().enumerate().skip(j) {
+            *c = kernel.eval(x.row(i), xj, i == j);
+        }
+        col[j] += diag;
+    };
+    if n >= PARALLEL_FROM {
+        buf.par_chunks_mut(n)
+            .with_min_len(8)
+            .enumerate()
+            .for_each(fill);
+    } else {
+        buf.chunks_mut(n).enumerate().for_each(fill);
+    }
     buf
 }
+
+/// Below this many points the pairwise loops run on the calling thread: handing a
+/// sub-millisecond loop to the thread pool costs more than it saves (measured: a fit at
+/// n = 100 took 32 ms with threads, most of it waiting on them).
+const PARALLEL_FROM: usize = 300;
+
+/// Lower triangles of K(X, X) and of every ∂K/∂θₖ in one pass (one exp per pair).
+/// The gradients of column j sit in `grad[j·n·p ..]`, point i's `p` values together.
+fn kernel_lower_with_gradient(kernel: &Kernel, x: &Inputs) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    let p = kernel.n_params();
+    let mut k = take_buffer(n * n);
+    let mut g = take_buffer(n * n * p);
+    let fill = |(j, (kc, gc)): (usize, (&mut [f64], &mut [f64]))| {
+        let xj = x.row(j);
+        for i in j..n {
+            kc[i] = kernel.eval_with_gradient(x.row(i), xj, i == j, &mut gc[i * p..(i + 1) * p]);
+        }
+    };
+    let width = (n * p).max(1);
+    if n >= PARALLEL_FROM {
+        k.par_chunks_mut(n)
+            .zip(g.par_chunks_mut(width))
+            .with_min_len(8)
+            .enumerate()
+            .for_each(fill);
+    } else {
+        k.chunks_mut(n)
+            .zip(g.chunks_mut(width))
+            .enumerate()
+            .for_each(fill);
+    }
+    (k, g)
+}
+
+/// Above this many numbers (p·n²) the gradients are recomputed pair by pair instead of
+/// stored: 2²⁵ doubles are 256 MB.
+const STORED_GRADIENT_LIMIT: usize = 1 << 25;
 
 impl Factor {
     /// Factorises with exactly `diag` added, or `None` if not positive definite.
     fn exact(kernel: &Kernel, x: &Inputs, y: &[f64], diag: f64) -> Option<Factor> {
-        let n = x.len();
-        let mut l = kernel_lower(kernel, x, diag);
+        Factor::from_lower(kernel_lower(kernel, x, diag), x.len(), y)
+    }
+
+    /// Factorises the matrix whose lower triangle `l` holds (column-major, n × n).
+    fn from_lower(mut l: Vec<f64>, n: usize, y: &[f64]) -> Option<Factor> {
         let par = cholesky_par(n);
         let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
             n,
@@ -237,14 +316,18 @@ impl Factor {
             Default::default(),
         ));
         let stack = MemStack::new(&mut mem);
-        llt::factor::cholesky_in_place(
+        let ok = llt::factor::cholesky_in_place(
             MatMut::from_column_major_slice_mut(&mut l, n, n),
             Default::default(),
             par,
             stack,
             Default::default(),
         )
-        .ok()?;
+        .ok();
+        if ok.is_none() {
+            give_back(l);
+            return None;
+        }
         let lref = MatRef::from_column_major_slice(&l, n, n);
         let mut half_log_det = 0.0;
         for i in 0..n {
@@ -282,10 +365,21 @@ impl Factor {
         y: &[f64],
         noise: f64,
     ) -> Result<(Factor, f64), GpError> {
-        if let Some(f) = Factor::exact(kernel, x, y, noise) {
+        Factor::with_jitter_from(kernel, x, y, noise, &|d| kernel_lower(kernel, x, d))
+    }
+
+    /// As [`Factor::with_jitter`], with `lower(diag)` building the matrix to factorise.
+    fn with_jitter_from(
+        kernel: &Kernel,
+        x: &Inputs,
+        y: &[f64],
+        noise: f64,
+        lower: &dyn Fn(f64) -> Vec<f64>,
+    ) -> Result<(Factor, f64), GpError> {
+        let n = x.len();
+        if let Some(f) = Factor::from_lower(lower(noise), n, y) {
             return Ok((f, 0.0));
         }
-        let n = x.len();
         let mean_diag = (0..n)
             .map(|i| kernel.eval(x.row(i), x.row(i), true))
             .sum::<f64>()
@@ -294,7 +388,7 @@ impl Factor {
         let mut jitter = 0.0;
         for k in -10..=-2 {
             jitter = mean_diag.abs().max(1e-300) * 10f64.powi(k);
-            if let Some(f) = Factor::exact(kernel, x, y, noise + jitter) {
+            if let Some(f) = Factor::from_lower(lower(noise + jitter), n, y) {
                 return Ok((f, jitter));
             }
         }
@@ -313,8 +407,10 @@ impl Factor {
     /// Lower triangle of K⁻¹, column-major, from the factor.
     fn inverse_lower(&self) -> Vec<f64> {
         let n = self.n;
-        let par = cholesky_par(n);
-        let mut out = vec![0.0; n * n];
+        // Measured on 2 cores at n = 1000: the inverse gains from threads (16 → 10 ms)
+        // where the factorisation does not.
+        let par = if n >= 400 { Par::rayon(0) } else { Par::Seq };
+        let mut out = take_buffer(n * n);
         let mut mem = MemBuffer::new(llt::inverse::inverse_scratch::<f64>(n, par));
         let stack = MemStack::new(&mut mem);
         llt::inverse::inverse(
@@ -353,42 +449,73 @@ impl Problem<'_> {
     }
 
     /// Log marginal likelihood and its gradient with respect to θ:
-    /// ∂/∂θⱼ = ½ tr((ααᵀ − K⁻¹) ∂K/∂θⱼ), accumulated pair by pair so that no ∂K
-    /// matrix is ever formed.
+    /// ∂/∂θⱼ = ½ tr((ααᵀ − K⁻¹) ∂K/∂θⱼ). The ∂K are computed with K in one pass and
+    /// kept while they fit in [`STORED_GRADIENT_LIMIT`]; beyond it they are recomputed
+    /// pair by pair so that memory stays O(n²).
     fn lml_and_gradient(&self, theta: &[f64]) -> Result<(f64, Vec<f64>, f64), GpError> {
         let (kernel, noise) = self.split(theta)?;
-        let (factor, jitter) = Factor::with_jitter(&kernel, self.x, self.y, noise)?;
+        let x = self.x;
+        let n = x.len();
+        let p = kernel.n_params();
+        let stored =
+            (p * n * n <= STORED_GRADIENT_LIMIT).then(|| kernel_lower_with_gradient(&kernel, x));
+        // K itself is not needed once factorised, so it is factorised in place; only if
+        // that fails is it rebuilt for the jittered attempts.
+        let (factor, jitter, grads) = match stored {
+            Some((mut k, g)) => {
+                for j in 0..n {
+                    k[j * n + j] += noise;
+                }
+                match Factor::from_lower(k, n, self.y) {
+                    Some(f) => (f, 0.0, Some(g)),
+                    None => {
+                        let (f, j) = Factor::with_jitter(&kernel, x, self.y, noise)?;
+                        (f, j, Some(g))
+                    }
+                }
+            }
+            None => {
+                let (f, j) = Factor::with_jitter(&kernel, x, self.y, noise)?;
+                (f, j, None)
+            }
+        };
         let lml = factor.lml(self.y);
         let w = factor.inverse_lower();
-        let n = factor.n;
-        let p = kernel.n_params();
         let alpha = &factor.alpha;
-        let x = self.x;
         // Columns in fixed blocks, partial sums combined in block order: the result does
         // not depend on how rayon schedules the blocks, so fits are reproducible.
         const BLOCK: usize = 8;
-        let partials: Vec<(Vec<f64>, f64)> = (0..n.div_ceil(BLOCK))
-            .into_par_iter()
-            .map(|blk| {
-                let mut acc = vec![0.0; p];
-                let mut g = vec![0.0; p];
-                let mut tr = 0.0;
-                for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
-                    let col = &w[j * n..(j + 1) * n];
-                    let xj = x.row(j);
-                    for i in j..n {
-                        kernel.eval_with_gradient(x.row(i), xj, i == j, &mut g);
-                        let weight = if i == j { 1.0 } else { 2.0 };
-                        let c = weight * (alpha[i] * alpha[j] - col[i]);
-                        for (a, gv) in acc.iter_mut().zip(&g) {
-                            *a += c * gv;
+        let block = |blk: usize| {
+            let mut acc = vec![0.0; p];
+            let mut g = vec![0.0; p];
+            let mut tr = 0.0;
+            for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
+                let col = &w[j * n..(j + 1) * n];
+                let xj = x.row(j);
+                for i in j..n {
+                    let gv: &[f64] = match &grads {
+                        Some(stored) => &stored[j * n * p + i * p..j * n * p + (i + 1) * p],
+                        None => {
+                            kernel.eval_with_gradient(x.row(i), xj, i == j, &mut g);
+                            &g
                         }
+                    };
+                    let weight = if i == j { 1.0 } else { 2.0 };
+                    let c = weight * (alpha[i] * alpha[j] - col[i]);
+                    for (a, gk) in acc.iter_mut().zip(gv) {
+                        *a += c * gk;
                     }
-                    tr += col[j];
                 }
-                (acc, tr)
-            })
-            .collect();
+                tr += col[j];
+            }
+            (acc, tr)
+        };
+        let blocks = n.div_ceil(BLOCK);
+        let partials: Vec<(Vec<f64>, f64)> = if n >= PARALLEL_FROM {
+            (0..blocks).into_par_iter().map(block).collect()
+        } else {
+            (0..blocks).map(block).collect()
+        };
         let mut kgrad = vec![0.0; p];
         let mut trace_w = 0.0;
         for (acc, tr) in partials {
@@ -401,6 +528,11 @@ impl Problem<'_> {
         if self.fixed_noise.is_none() {
             let aa: f64 = alpha.iter().map(|a| a * a).sum();
             grad.push(0.5 * noise * (aa - trace_w));
+        }
+        give_back(w);
+        give_back(factor.l);
+        if let Some(g) = grads {
+            give_back(g);
         }
         Ok((lml, grad, jitter))
     }

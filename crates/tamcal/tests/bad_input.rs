@@ -14,7 +14,12 @@ fn good_rows(n: usize) -> String {
         let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
         let r = (1.0 - z * z).sqrt();
         let phi = 2.399_963 * i as f64;
-        s += &format!("{},{},{},50\n", 5.0 + 50.0 * r * phi.cos(), -3.0 + 50.0 * r * phi.sin(), 2.0 + 50.0 * z);
+        s += &format!(
+            "{},{},{},50\n",
+            5.0 + 50.0 * r * phi.cos(),
+            -3.0 + 50.0 * r * phi.sin(),
+            2.0 + 50.0 * z
+        );
     }
     s
 }
@@ -37,29 +42,105 @@ fn fit_fails(d: &Path, name: &str, content: &[u8], code: i32, needles: &[&str]) 
 fn bad_csv_files_name_the_place() {
     let d = scratch("bad_csv");
     fit_fails(&d, "empty.csv", b"", 1, &["empty.csv:", "no header"]);
-    fit_fails(&d, "nobx.csv", b"x,by,bz\n1,2,3\n", 1, &["nobx.csv:1", "no column `bx`"]);
-    fit_fails(&d, "dup.csv", b"bx,by,bz,by\n1,2,3,4\n", 1, &["dup.csv:1:4 (column `by`)", "appears twice"]);
+    fit_fails(
+        &d,
+        "nobx.csv",
+        b"x,by,bz\n1,2,3\n",
+        1,
+        &["nobx.csv:1", "no column `bx`"],
+    );
+    fit_fails(
+        &d,
+        "dup.csv",
+        b"bx,by,bz,by\n1,2,3,4\n",
+        1,
+        &["dup.csv:1:4 (column `by`)", "appears twice"],
+    );
     let mut text = GOOD.to_string() + &good_rows(20);
     text += "1,abc,3,50\n";
-    fit_fails(&d, "word.csv", text.as_bytes(), 1, &["word.csv:22:2 (column `by`)", "`abc` is not a number"]);
+    fit_fails(
+        &d,
+        "word.csv",
+        text.as_bytes(),
+        1,
+        &["word.csv:22:2 (column `by`)", "`abc` is not a number"],
+    );
     let text = "# a comment line\n".to_string() + GOOD + "1,2,NaN,50\n";
-    fit_fails(&d, "nan.csv", text.as_bytes(), 1, &["nan.csv:3:3 (column `bz`)", "not a finite number"]);
-    fit_fails(&d, "inf.csv", (GOOD.to_string() + "inf,2,3,50\n").as_bytes(), 1, &["inf.csv:2:1 (column `bx`)", "not a finite"]);
-    fit_fails(&d, "big.csv", (GOOD.to_string() + "1e400,2,3,50\n").as_bytes(), 1, &["big.csv:2:1", "too large"]);
-    fit_fails(&d, "ragged.csv", (GOOD.to_string() + "1,2,3,50\n1,2,3\n").as_bytes(), 1, &["ragged.csv:3", "3 fields but the header has 4"]);
-    fit_fails(&d, "semi.csv", b"bx;by;bz\n1;2;3\n", 1, &["semi.csv:1", "other than commas"]);
-    fit_fails(&d, "zero.csv", (GOOD.to_string() + "1,2,3,0\n").as_bytes(), 1, &["zero.csv:2:4 (column `b_ref`)", "above zero"]);
-    fit_fails(&d, "neg.csv", (GOOD.to_string() + "1,2,3,-5\n").as_bytes(), 1, &["neg.csv:2:4"]);
-    fit_fails(&d, "header_only.csv", GOOD.as_bytes(), 1, &["header_only.csv", "no data rows"]);
-    fit_fails(&d, "utf8.csv", b"bx,by,bz\n1,\xff\xfe,3\n", 1, &["utf8.csv:2", "UTF-8"]);
+    fit_fails(
+        &d,
+        "nan.csv",
+        text.as_bytes(),
+        1,
+        &["nan.csv:3:3 (column `bz`)", "not a finite number"],
+    );
+    fit_fails(
+        &d,
+        "inf.csv",
+        (GOOD.to_string() + "inf,2,3,50\n").as_bytes(),
+        1,
+        &["inf.csv:2:1 (column `bx`)", "not a finite"],
+    );
+    fit_fails(
+        &d,
+        "big.csv",
+        (GOOD.to_string() + "1e400,2,3,50\n").as_bytes(),
+        1,
+        &["big.csv:2:1", "too large"],
+    );
+    fit_fails(
+        &d,
+        "ragged.csv",
+        (GOOD.to_string() + "1,2,3,50\n1,2,3\n").as_bytes(),
+        1,
+        &["ragged.csv:3", "3 fields but the header has 4"],
+    );
+    fit_fails(
+        &d,
+        "semi.csv",
+        b"bx;by;bz\n1;2;3\n",
+        1,
+        &["semi.csv:1", "other than commas"],
+    );
+    fit_fails(
+        &d,
+        "zero.csv",
+        (GOOD.to_string() + "1,2,3,0\n").as_bytes(),
+        1,
+        &["zero.csv:2:4 (column `b_ref`)", "above zero"],
+    );
+    fit_fails(
+        &d,
+        "neg.csv",
+        (GOOD.to_string() + "1,2,3,-5\n").as_bytes(),
+        1,
+        &["neg.csv:2:4"],
+    );
+    fit_fails(
+        &d,
+        "header_only.csv",
+        GOOD.as_bytes(),
+        1,
+        &["header_only.csv", "no data rows"],
+    );
+    fit_fails(
+        &d,
+        "utf8.csv",
+        b"bx,by,bz\n1,\xff\xfe,3\n",
+        1,
+        &["utf8.csv:2", "UTF-8"],
+    );
 }
 
 #[test]
 fn bom_and_crlf_simply_work() {
     let d = scratch("bom_crlf");
-    let text = "\u{feff}# comment\r\n".to_string() + &(GOOD.to_string() + &good_rows(40)).replace('\n', "\r\n");
+    let text = "\u{feff}# comment\r\n".to_string()
+        + &(GOOD.to_string() + &good_rows(40)).replace('\n', "\r\n");
     std::fs::write(d.join("bom.csv"), text).unwrap();
-    ok(&d, &["fit", "bom.csv", "--method", "ellipsoid", "-o", "m.json"]);
+    ok(
+        &d,
+        &["fit", "bom.csv", "--method", "ellipsoid", "-o", "m.json"],
+    );
     let e = json(&d, &["evaluate", "m.json", "bom.csv", "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
 }
@@ -69,11 +150,26 @@ fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
     for (args, needle) in [
-        (vec!["fit", "a.csv", "--rows", "50:60", "-o", "m.json"], "outside a.csv, which has 40 data rows"),
-        (vec!["fit", "a.csv", "--rows", "30:10", "-o", "m.json"], "START must be below END"),
-        (vec!["fit", "a.csv", "--method", "banana", "-o", "m.json"], "invalid value"),
-        (vec!["fit", "a.csv", "--kernel", "rbf+banana", "-o", "m.json"], "unknown kernel `banana`"),
-        (vec!["fit", "a.csv", "--field", "-3", "-o", "m.json"], "reference field must be a positive number"),
+        (
+            vec!["fit", "a.csv", "--rows", "50:60", "-o", "m.json"],
+            "outside a.csv, which has 40 data rows",
+        ),
+        (
+            vec!["fit", "a.csv", "--rows", "30:10", "-o", "m.json"],
+            "START must be below END",
+        ),
+        (
+            vec!["fit", "a.csv", "--method", "banana", "-o", "m.json"],
+            "invalid value",
+        ),
+        (
+            vec!["fit", "a.csv", "--kernel", "rbf+banana", "-o", "m.json"],
+            "unknown kernel `banana`",
+        ),
+        (
+            vec!["fit", "a.csv", "--field", "-3", "-o", "m.json"],
+            "reference field must be a positive number",
+        ),
     ] {
         let o = run(&d, &args);
         let err = String::from_utf8_lossy(&o.stderr);
@@ -89,30 +185,78 @@ fn usage_errors_exit_2() {
 fn data_that_cannot_support_a_fit_says_what_to_do() {
     let d = scratch("unsupported");
     std::fs::write(d.join("few.csv"), GOOD.to_string() + &good_rows(6)).unwrap();
-    fit_fails(&d, "few.csv", (GOOD.to_string() + &good_rows(6)).as_bytes(), 1, &["at least 10 training readings, got 6"]);
+    fit_fails(
+        &d,
+        "few.csv",
+        (GOOD.to_string() + &good_rows(6)).as_bytes(),
+        1,
+        &["at least 10 training readings, got 6"],
+    );
     let same = GOOD.to_string() + &"1,2,3,50\n".repeat(30);
-    fit_fails(&d, "same.csv", same.as_bytes(), 1, &["identical", "rotate it"]);
+    fit_fails(
+        &d,
+        "same.csv",
+        same.as_bytes(),
+        1,
+        &["identical", "rotate it"],
+    );
     let mut plane = GOOD.to_string();
     for i in 0..60 {
         let t = i as f64 * 0.1;
         plane += &format!("{},{},0,50\n", 50.0 * t.cos(), 50.0 * t.sin());
     }
-    fit_fails(&d, "plane.csv", plane.as_bytes(), 1, &["one plane", "Rotate the sensor"]);
+    fit_fails(
+        &d,
+        "plane.csv",
+        plane.as_bytes(),
+        1,
+        &["one plane", "Rotate the sensor"],
+    );
     // A small cap of the sphere: refused, unless --allow-low-coverage asks for the simpler model.
     let mut cap = GOOD.to_string();
     for i in 0..60 {
-        let (a, b) = (0.25 * ((i % 8) as f64 / 8.0 - 0.5), 0.25 * ((i / 8) as f64 / 8.0 - 0.5));
+        let (a, b) = (
+            0.25 * ((i % 8) as f64 / 8.0 - 0.5),
+            0.25 * ((i / 8) as f64 / 8.0 - 0.5),
+        );
         let v = [a, b, 1.0];
         let n = (a * a + b * b + 1.0f64).sqrt();
-        cap += &format!("{},{},{},50\n", 50.0 * v[0] / n, 50.0 * v[1] / n, 50.0 * v[2] / n);
+        cap += &format!(
+            "{},{},{},50\n",
+            50.0 * v[0] / n,
+            50.0 * v[1] / n,
+            50.0 * v[2] / n
+        );
     }
-    fit_fails(&d, "cap.csv", cap.as_bytes(), 1, &["coverage", "% of the sphere", "--allow-low-coverage"]);
-    let o = run(&d, &["fit", "cap.csv", "--method", "ellipsoid", "--allow-low-coverage", "-o", "cap.json"]);
+    fit_fails(
+        &d,
+        "cap.csv",
+        cap.as_bytes(),
+        1,
+        &["coverage", "% of the sphere", "--allow-low-coverage"],
+    );
+    let o = run(
+        &d,
+        &[
+            "fit",
+            "cap.csv",
+            "--method",
+            "ellipsoid",
+            "--allow-low-coverage",
+            "-o",
+            "cap.json",
+        ],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("cap.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("cap.json")).unwrap()).unwrap();
     assert_eq!(m["params"]["mode"], "sphere");
     // gpr without any reference.
-    let noref = "bx,by,bz\n".to_string() + &good_rows(30).lines().map(|l| l.rsplit_once(',').unwrap().0.to_string() + "\n").collect::<String>();
+    let noref = "bx,by,bz\n".to_string()
+        + &good_rows(30)
+            .lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string() + "\n")
+            .collect::<String>();
     std::fs::write(d.join("noref.csv"), noref).unwrap();
     let o = run(&d, &["fit", "noref.csv", "--method", "gpr", "-o", "g.json"]);
     assert_eq!(o.status.code(), Some(2));
@@ -122,32 +266,88 @@ fn data_that_cannot_support_a_fit_says_what_to_do() {
 #[test]
 fn bad_model_files_are_refused_and_old_outputs_kept() {
     let d = scratch("bad_model");
-    ok(&d, &["simulate", "--samples", "40", "--seed", "5", "-o", "sim.csv"]);
-    ok(&d, &["fit", "sim.csv", "--method", "ellipsoid", "-o", "m.json"]);
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "40",
+            "--seed",
+            "5",
+            "-o",
+            "sim.csv",
+        ],
+    );
+    ok(
+        &d,
+        &["fit", "sim.csv", "--method", "ellipsoid", "-o", "m.json"],
+    );
     let model = std::fs::read_to_string(d.join("m.json")).unwrap();
     std::fs::write(d.join("old.csv"), "precious\n").unwrap();
     let check = |name: &str, text: &str, needle: &str| {
         std::fs::write(d.join(name), text).unwrap();
-        for args in [vec!["apply", name, "sim.csv", "-o", "old.csv"], vec!["evaluate", name, "sim.csv"]] {
+        for args in [
+            vec!["apply", name, "sim.csv", "-o", "old.csv"],
+            vec!["evaluate", name, "sim.csv"],
+        ] {
             let o = run(&d, &args);
             let err = String::from_utf8_lossy(&o.stderr);
             assert_eq!(o.status.code(), Some(1), "{name}: {err}");
-            assert!(err.contains(name) && err.contains(needle), "{name}: `{needle}` not in {err}");
+            assert!(
+                err.contains(name) && err.contains(needle),
+                "{name}: `{needle}` not in {err}"
+            );
             assert!(!err.contains("panicked"));
         }
-        assert_eq!(std::fs::read_to_string(d.join("old.csv")).unwrap(), "precious\n");
+        assert_eq!(
+            std::fs::read_to_string(d.join("old.csv")).unwrap(),
+            "precious\n"
+        );
     };
     check("trunc.json", &model[..model.len() / 2], "truncated");
-    check("other.json", &model.replace("tamcal-model", "other-model"), "not a tamcal model");
-    check("v2.json", &model.replace("\"version\": 1", "\"version\": 2"), "version 2");
-    check("params.json", &model.replace("\"offset\"", "\"offsett\""), "params of the ellipsoid model");
+    check(
+        "other.json",
+        &model.replace("tamcal-model", "other-model"),
+        "not a tamcal model",
+    );
+    check(
+        "v2.json",
+        &model.replace("\"version\": 1", "\"version\": 2"),
+        "version 2",
+    );
+    check(
+        "params.json",
+        &model.replace("\"offset\"", "\"offsett\""),
+        "params of the ellipsoid model",
+    );
     // Fitted on other columns: the data lack them.
-    std::fs::write(d.join("renamed.csv"), std::fs::read_to_string(d.join("sim.csv")).unwrap().replace("bx,by,bz", "mx,my,mz")).unwrap();
-    ok(&d, &["fit", "renamed.csv", "--columns", "mx,my,mz", "--method", "ellipsoid", "-o", "mcols.json"]);
+    std::fs::write(
+        d.join("renamed.csv"),
+        std::fs::read_to_string(d.join("sim.csv"))
+            .unwrap()
+            .replace("bx,by,bz", "mx,my,mz"),
+    )
+    .unwrap();
+    ok(
+        &d,
+        &[
+            "fit",
+            "renamed.csv",
+            "--columns",
+            "mx,my,mz",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "mcols.json",
+        ],
+    );
     let o = run(&d, &["apply", "mcols.json", "sim.csv", "-o", "old.csv"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1));
-    assert!(err.contains("no column `mx`") && err.contains("fitted on columns mx,my,mz"), "{err}");
+    assert!(
+        err.contains("no column `mx`") && err.contains("fitted on columns mx,my,mz"),
+        "{err}"
+    );
     // A bad row in the middle of a file being applied: no output, old file intact.
     let mut text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
     text.push_str("1,2,oops,50000,0,0,0\n");
@@ -155,7 +355,14 @@ fn bad_model_files_are_refused_and_old_outputs_kept() {
     let o = run(&d, &["apply", "m.json", "late.csv", "-o", "old.csv"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("late.csv:43:3 (column `bz`)"));
-    assert_eq!(std::fs::read_to_string(d.join("old.csv")).unwrap(), "precious\n");
-    let leftovers: Vec<_> = std::fs::read_dir(&d).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().ends_with(".tmp")).collect();
+    assert_eq!(
+        std::fs::read_to_string(d.join("old.csv")).unwrap(),
+        "precious\n"
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
     assert!(leftovers.is_empty());
 }

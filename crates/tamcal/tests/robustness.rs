@@ -11,7 +11,15 @@ use tamcal::ops::FitSpec;
 use tamcal::simulate::{simulate, Field, Sensor};
 
 fn after_rmse(spec: &FitSpec, x: &[[f64; 3]], r: &[f64], xt: &[[f64; 3]], rt: &[f64]) -> f64 {
-    let f = spec.fit(&TrainingData { readings: x, reference: Some(r) }, &|_, _| {}).unwrap();
+    let f = spec
+        .fit(
+            &TrainingData {
+                readings: x,
+                reference: Some(r),
+            },
+            &|_, _| {},
+        )
+        .unwrap();
     Metrics::of(&f.model.correct(xt).unwrap().magnitude, rt).rmse
 }
 
@@ -30,19 +38,46 @@ fn robust_fits_shrug_off_one_percent_spikes() {
         for &i in &spikes {
             spiky[i][0] += 10_000.0;
         }
-        for method in [Method::Ellipsoid, Method::Linear9, Method::Gpr, Method::Hybrid] {
+        for method in [
+            Method::Ellipsoid,
+            Method::Linear9,
+            Method::Gpr,
+            Method::Hybrid,
+        ] {
             let clean = after_rmse(&FitSpec::with_method(method), &x, &r, &xt, &rt);
             let naive = after_rmse(&FitSpec::with_method(method), &spiky, &r, &xt, &rt);
             let mut robust = FitSpec::with_method(method);
             robust.robust = true;
-            let fitted = robust.fit(&TrainingData { readings: &spiky, reference: Some(&r) }, &|_, _| {}).unwrap();
+            let fitted = robust
+                .fit(
+                    &TrainingData {
+                        readings: &spiky,
+                        reference: Some(&r),
+                    },
+                    &|_, _| {},
+                )
+                .unwrap();
             let rob = Metrics::of(&fitted.model.correct(&xt).unwrap().magnitude, &rt).rmse;
-            assert!(rob <= 1.1 * clean, "{method:?} seed {seed}: robust {rob} vs clean {clean}");
-            assert!(naive > 1.5 * clean, "{method:?}: the spikes should hurt a plain fit ({naive} vs {clean})");
+            assert!(
+                rob <= 1.1 * clean,
+                "{method:?} seed {seed}: robust {rob} vs clean {clean}"
+            );
+            assert!(
+                naive > 1.5 * clean,
+                "{method:?}: the spikes should hurt a plain fit ({naive} vs {clean})"
+            );
             for s in spikes {
-                assert!(fitted.rejected_rows.contains(&s), "{method:?}: spike {s} not set aside: {:?}", fitted.rejected_rows);
+                assert!(
+                    fitted.rejected_rows.contains(&s),
+                    "{method:?}: spike {s} not set aside: {:?}",
+                    fitted.rejected_rows
+                );
             }
-            assert!(fitted.rejected_rows.len() <= 6, "{method:?}: {:?}", fitted.rejected_rows);
+            assert!(
+                fitted.rejected_rows.len() <= 6,
+                "{method:?}: {:?}",
+                fitted.rejected_rows
+            );
         }
     }
 }
@@ -52,12 +87,25 @@ fn units_do_not_matter() {
     // The same sensor in nT, µT (÷1000) and "counts" (×0.006, |B| ≈ 300): the relative
     // error after calibration is the same, because everything is scaled internally.
     let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 96, 3);
-    for method in [Method::Ellipsoid, Method::Linear9, Method::Gpr, Method::Hybrid] {
+    for method in [
+        Method::Ellipsoid,
+        Method::Linear9,
+        Method::Gpr,
+        Method::Hybrid,
+    ] {
         let mut rel = Vec::new();
         for unit in [1.0, 1e-3, 0.006] {
             let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured.map(|v| v * unit)).collect();
             let r: Vec<f64> = s.iter().map(|p| p.reference * unit).collect();
-            rel.push(after_rmse(&FitSpec::with_method(method), &x[..80], &r[..80], &x[80..], &r[80..]) / unit);
+            rel.push(
+                after_rmse(
+                    &FitSpec::with_method(method),
+                    &x[..80],
+                    &r[..80],
+                    &x[80..],
+                    &r[80..],
+                ) / unit,
+            );
         }
         for v in &rel[1..] {
             assert!((v / rel[0] - 1.0).abs() < 0.02, "{method:?}: {rel:?}");
@@ -76,7 +124,10 @@ fn valid_model() -> String {
     let ds = Dataset::from_reader(text.as_bytes(), "t.csv", &VectorColumns::default()).unwrap();
     let mut spec = FitSpec::with_method(Method::Hybrid);
     spec.gp.restarts = 0;
-    tamcal::ops::fit_dataset(&ds, Default::default(), None, &spec, &|_, _| {}).unwrap().0.to_json()
+    tamcal::ops::fit_dataset(&ds, Default::default(), None, &spec, &|_, _| {})
+        .unwrap()
+        .0
+        .to_json()
 }
 
 proptest! {
