@@ -32,6 +32,7 @@ pub mod metrics;
 pub mod model_file;
 pub mod ops;
 pub mod paper;
+pub mod report;
 pub mod simulate;
 pub mod tables;
 

@@ -64,8 +64,12 @@ enum Command {
     Compare(CompareArgs),
     /// Reproduce the paper's experiments on built-in simulated data, beside its numbers.
     ///
-    /// Example: tamcal paper --seed 1
+    /// Example: tamcal paper --seed 1 --out paper-report
     Paper(PaperArgs),
+    /// Write an HTML report with the paper's figures for a model on a data file.
+    ///
+    /// Example: tamcal report model.json data.csv --rows 80: --out report
+    Report(ReportArgs),
 }
 
 #[derive(Args)]
@@ -209,7 +213,7 @@ struct CompareArgs {
 
 #[derive(Args)]
 struct PaperArgs {
-    /// Also write the results (paper.json) to this directory.
+    /// Also write paper.json, report.html and the figures (SVG) to this directory.
     #[arg(long)]
     out: Option<PathBuf>,
     #[arg(long)]
@@ -221,6 +225,28 @@ struct PaperArgs {
     seeds: u64,
     #[arg(long, default_value_t = 2)]
     restarts: usize,
+}
+
+#[derive(Args)]
+struct ReportArgs {
+    model: String,
+    data: String,
+    /// Directory for report.html and the figures.
+    #[arg(long)]
+    out: PathBuf,
+    /// Rows of DATA to evaluate and plot, e.g. 80:.
+    #[arg(long, default_value = ":")]
+    rows: RowRange,
+    /// Rows of DATA every method is fitted on for the comparison (default: the model's own
+    /// training rows when DATA is its training file; otherwise no comparison).
+    #[arg(long)]
+    train: Option<RowRange>,
+    /// Reference field magnitude, instead of the b_ref column.
+    #[arg(long, allow_hyphen_values = true)]
+    field: Option<f64>,
+    /// Unit of the data, for axis labels.
+    #[arg(long, default_value = "nT")]
+    unit: String,
 }
 
 struct Log {
@@ -561,16 +587,66 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
     })?;
     bar.finish_and_clear();
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        let (html, figures) = tamcal::report::paper_report(&results)?;
+        tamcal::report::write_report(dir, &html, &figures)?;
         let json = serde_json::to_string_pretty(&results).expect("serialisable");
         write_text(&dir.join("paper.json"), &json)?;
-        log.info(&format!("wrote {}", dir.join("paper.json").display()));
+        log.info(&format!(
+            "wrote {}, {} figures and paper.json",
+            dir.join("report.html").display(),
+            figures.len()
+        ));
     }
     if a.json {
         print_json(&results);
     } else {
         print!("{}", tamcal::tables::paper(&results));
     }
+    Ok(())
+}
+
+fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
+    let (file, model) = load_model(&a.model)?;
+    let ds = Dataset::load(&a.data, &file.input_columns)?;
+    let eval = ds.rows(a.rows)?;
+    let eval_reference = ops::evaluation_reference(&eval, a.field, &model)?;
+    let train_range = a.train.or_else(|| {
+        (file.training.source == a.data)
+            .then(|| file.training.row_range.parse().ok())
+            .flatten()
+    });
+    let train = match train_range {
+        Some(r) => {
+            let t = ds.rows(r)?;
+            match t.reference(a.field)? {
+                Some(rf) => Some((t, rf)),
+                None => {
+                    log.warn(
+                        "no reference for the training rows: the comparison of methods is left out",
+                    );
+                    None
+                }
+            }
+        }
+        None => None,
+    };
+    let bar = log.progress(1, "report");
+    let (html, figures, _) = tamcal::report::model_report(&tamcal::report::ModelReportInput {
+        model_path: &a.model,
+        file: &file,
+        model: &model,
+        eval: &eval,
+        eval_reference: &eval_reference,
+        train: train.as_ref().map(|(t, r)| (t, r.clone())),
+        unit: &a.unit,
+    })?;
+    bar.finish_and_clear();
+    tamcal::report::write_report(&a.out, &html, &figures)?;
+    log.info(&format!(
+        "wrote {} and {} figures",
+        a.out.join("report.html").display(),
+        figures.len()
+    ));
     Ok(())
 }
 
@@ -587,6 +663,7 @@ fn main() -> ExitCode {
         Command::Evaluate(a) => cmd_evaluate(a),
         Command::Compare(a) => cmd_compare(a, &log),
         Command::Paper(a) => cmd_paper(a, &log),
+        Command::Report(a) => cmd_report(a, &log),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -223,6 +223,9 @@ pub struct CompareResult {
     pub after: Metrics,
     pub fit_seconds: f64,
     pub lml: Option<f64>,
+    /// The corrected magnitude of every test row (for the figures; not in the JSON).
+    #[serde(skip)]
+    pub corrected: Vec<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -302,6 +305,7 @@ pub fn compare(
                     after: Metrics::of(&c.magnitude, test_reference),
                     fit_seconds: secs,
                     lml: f.model.lml(),
+                    corrected: c.magnitude,
                 });
             }
             Err(e) => failures.push((spec.clone(), e)),

@@ -1,0 +1,974 @@
+//! Figures (SVG, drawn with plotters) and a self-contained HTML report.
+//!
+//! Every figure is a standalone SVG string; the report inlines them, so `report.html`
+//! needs no network and no JavaScript. Each data series is drawn in its own colour from
+//! [`PALETTE`], which is also how the tests count the series in a figure.
+
+use std::fmt::Write;
+
+use plotters::prelude::*;
+
+use crate::coverage::{cell_of, Coverage, BANDS, SECTORS};
+use crate::linalg::{norm, sub, Vec3};
+use crate::metrics::Metrics;
+
+/// Series colours, in order; chosen to stay apart for colour-blind readers (Okabe–Ito).
+pub const PALETTE: [RGBColor; 8] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(230, 159, 0),
+    RGBColor(86, 180, 233),
+    RGBColor(120, 120, 120),
+    RGBColor(240, 228, 66),
+];
+
+/// `#rrggbb` of a palette colour, as plotters writes it into the SVG.
+pub fn hex(c: &RGBColor) -> String {
+    format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2)
+}
+
+#[derive(Clone, Debug)]
+pub struct Figure {
+    /// File stem: the figure is written as `<name>.svg`.
+    pub name: String,
+    pub caption: String,
+    pub svg: String,
+    /// Number of data series drawn.
+    pub series: usize,
+}
+
+const SIZE: (u32, u32) = (900, 380);
+
+fn range_of<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        lo = lo.min(*v);
+        hi = hi.max(*v);
+    }
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.06).max(1e-9 * hi.abs().max(1.0));
+    (lo - pad, hi + pad)
+}
+
+/// Decimals that tell apart the ticks of an axis spanning `span`.
+fn decimals_for(span: f64) -> usize {
+    if !(span > 0.0) {
+        return 2;
+    }
+    (1 - (span / 10.0).log10().floor() as i32).clamp(0, 8) as usize
+}
+
+fn plot_error(e: impl std::fmt::Display) -> String {
+    format!("<svg xmlns=\"http://www.w3.org/2000/svg\"><text x=\"10\" y=\"20\">figure failed: {e}</text></svg>")
+}
+
+/// Line chart of several series against the row index (or given x values).
+fn line_chart(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    xs: &[f64],
+    series: &[(&str, &[f64])],
+    band: Option<(&[f64], &[f64])>,
+) -> String {
+    let mut svg = String::new();
+    let result = (|| -> Result<(), Box<dyn std::error::Error + '_>> {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        root.fill(&WHITE)?;
+        // The legend gets its own column to the right, so that it never covers data.
+        let (plot, legend) = root.split_horizontally(SIZE.0 - 190);
+        let (x0, x1) = range_of(xs.iter());
+        let mut all: Vec<f64> = series.iter().flat_map(|(_, v)| v.iter().copied()).collect();
+        if let Some((lo, hi)) = band {
+            all.extend(lo.iter().chain(hi.iter()));
+        }
+        let (y0, y1) = range_of(all.iter());
+        let y_decimals = decimals_for(y1 - y0);
+        let x_decimals = if xs.iter().all(|x| x.fract() == 0.0) {
+            0
+        } else {
+            decimals_for(x1 - x0)
+        };
+        let mut chart = ChartBuilder::on(&plot)
+            .caption(title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(42)
+            .y_label_area_size(78)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .x_label_formatter(&|v| format!("{v:.x_decimals$}"))
+            .y_label_formatter(&|v| format!("{v:.y_decimals$}"))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        let mut entries: Vec<(String, ShapeStyle, bool)> = Vec::new();
+        if let Some((lo, hi)) = band {
+            let mut poly: Vec<(f64, f64)> = xs.iter().copied().zip(hi.iter().copied()).collect();
+            poly.extend(xs.iter().copied().zip(lo.iter().copied()).rev());
+            let grey = RGBColor(190, 190, 190);
+            chart.draw_series(std::iter::once(Polygon::new(poly, grey.mix(0.45).filled())))?;
+            entries.push(("±2σ of the GP".into(), grey.filled(), true));
+        }
+        for (k, (label, values)) in series.iter().enumerate() {
+            let color = PALETTE[k % PALETTE.len()];
+            chart.draw_series(LineSeries::new(
+                xs.iter().copied().zip(values.iter().copied()),
+                color.stroke_width(2),
+            ))?;
+            entries.push((label.to_string(), color.stroke_width(2), false));
+        }
+        for (k, (label, style, filled)) in entries.iter().enumerate() {
+            let y = 48 + 20 * k as i32;
+            if *filled {
+                legend.draw(&Rectangle::new([(8, y - 6), (30, y + 6)], *style))?;
+            } else {
+                legend.draw(&PathElement::new(vec![(8, y), (30, y)], *style))?;
+            }
+            legend.draw(&Text::new(label.clone(), (36, y - 7), ("sans-serif", 13)))?;
+        }
+        root.present()?;
+        Ok(())
+    })();
+    match result {
+        Ok(()) => svg,
+        Err(e) => plot_error(e),
+    }
+}
+
+/// Fig. 1a / 4a: the magnitude of every row before and after calibration, and the reference.
+pub fn magnitude_figure(before: &[f64], after: &[f64], reference: &[f64], unit: &str) -> Figure {
+    let xs: Vec<f64> = (0..before.len()).map(|i| i as f64).collect();
+    Figure {
+        name: "magnitude".into(),
+        caption: "Magnitude of every reading before and after calibration, and the reference (paper Fig. 1a / 4a).".into(),
+        svg: line_chart(
+            "Magnitude before and after calibration",
+            "row",
+            &format!("|B| ({unit})"),
+            &xs,
+            &[("before: |Bs|", before), ("reference", reference), ("after: corrected", after)],
+            None,
+        ),
+        series: 3,
+    }
+}
+
+/// Fig. 1b / 4b: the error after calibration, with the GP's ±2σ band where there is one.
+pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit: &str) -> Figure {
+    let xs: Vec<f64> = (0..after.len()).map(|i| i as f64).collect();
+    let err: Vec<f64> = after.iter().zip(reference).map(|(a, r)| a - r).collect();
+    let band = std.map(|s| {
+        let lo: Vec<f64> = err.iter().zip(s).map(|(e, s)| e - 2.0 * s).collect();
+        let hi: Vec<f64> = err.iter().zip(s).map(|(e, s)| e + 2.0 * s).collect();
+        (lo, hi)
+    });
+    Figure {
+        name: "error".into(),
+        caption: "Error of the corrected magnitude per row; the grey band is ±2σ of the GP's prediction (paper Fig. 1b / 4b).".into(),
+        svg: line_chart(
+            "Error after calibration",
+            "row",
+            &format!("corrected − reference ({unit})"),
+            &xs,
+            &[("error after calibration", &err)],
+            band.as_ref().map(|(l, h)| (l.as_slice(), h.as_slice())),
+        ),
+        series: 1,
+    }
+}
+
+/// Fig. 2: error measures against the number of training rows.
+pub fn size_figure(rows: &[usize], series: &[(&str, Vec<f64>)], unit: &str) -> Figure {
+    let xs: Vec<f64> = rows.iter().map(|&n| n as f64).collect();
+    let s: Vec<(&str, &[f64])> = series.iter().map(|(l, v)| (*l, v.as_slice())).collect();
+    Figure {
+        name: "training_size".into(),
+        caption: "Held-out error against the number of training rows (paper Fig. 2).".into(),
+        svg: line_chart(
+            "Error against training-set size",
+            "training rows",
+            &format!("error ({unit})"),
+            &xs,
+            &s,
+            None,
+        ),
+        series: series.len(),
+    }
+}
+
+/// Fig. 5: the error curves of every method and kernel on the same test rows.
+pub fn comparison_figure(curves: &[(String, Vec<f64>)], unit: &str) -> Figure {
+    let n = curves.first().map_or(0, |c| c.1.len());
+    let xs: Vec<f64> = (0..n).map(|i| i as f64).collect();
+    let s: Vec<(&str, &[f64])> = curves
+        .iter()
+        .map(|(l, v)| (l.as_str(), v.as_slice()))
+        .collect();
+    Figure {
+        name: "comparison".into(),
+        caption:
+            "Error after calibration on the test rows, for each method and kernel (paper Fig. 5)."
+                .into(),
+        svg: line_chart(
+            "Error of each method on the test rows",
+            "test row",
+            &format!("corrected − reference ({unit})"),
+            &xs,
+            &s,
+            None,
+        ),
+        series: curves.len(),
+    }
+}
+
+/// Lambert azimuthal equal-area projection of a unit direction onto its hemisphere's
+/// disc of radius √2 (the pole at the centre).
+fn lambert(u: &Vec3, upper: bool) -> (f64, f64) {
+    let z = if upper { u[2] } else { -u[2] };
+    let k = (2.0 / (1.0 + z).max(1e-12)).sqrt();
+    (k * u[0], k * u[1])
+}
+
+/// The readings' directions on the sphere, each hemisphere in an equal-area projection,
+/// with the cells coverage counts (filled when covered).
+pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
+    let mut svg = String::new();
+    let result = (|| -> Result<(), Box<dyn std::error::Error + '_>> {
+        let root = SVGBackend::with_string(&mut svg, (900, 470)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let title = format!(
+            "Orientation coverage: {:.0} % of {} equal-area cells",
+            100.0 * coverage.fraction,
+            coverage.cells
+        );
+        let root = root.titled(&title, ("sans-serif", 18))?;
+        let halves = root.split_evenly((1, 2));
+        let need = crate::coverage::min_per_cell(readings.len());
+        for (h, area) in halves.iter().enumerate() {
+            let upper = h == 0;
+            let r = 2f64.sqrt() * 1.05;
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    if upper {
+                        "upper hemisphere (z > 0)"
+                    } else {
+                        "lower hemisphere (z < 0)"
+                    },
+                    ("sans-serif", 14),
+                )
+                .margin(10)
+                .build_cartesian_2d(-r..r, -r..r)?;
+            // Cells: band edges are circles, sector edges are rays.
+            let half_bands = BANDS / 2;
+            for b in 0..=half_bands {
+                let z = b as f64 / half_bands as f64; // |z| of the band edge
+                let rad = (2.0 * (1.0 - z)).sqrt();
+                let circle: Vec<(f64, f64)> = (0..=96)
+                    .map(|t| {
+                        let a = t as f64 / 96.0 * std::f64::consts::TAU;
+                        (rad * a.cos(), rad * a.sin())
+                    })
+                    .collect();
+                chart.draw_series(std::iter::once(PathElement::new(circle, BLACK.mix(0.25))))?;
+            }
+            for s in 0..SECTORS {
+                let a = s as f64 / SECTORS as f64 * std::f64::consts::TAU - std::f64::consts::PI;
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(0.0, 0.0), (2f64.sqrt() * a.cos(), 2f64.sqrt() * a.sin())],
+                    BLACK.mix(0.25),
+                )))?;
+            }
+            // Covered cells, shaded at their centres.
+            let mut centres = Vec::new();
+            for cell in 0..coverage.cells {
+                let (band, sector) = (cell / SECTORS, cell % SECTORS);
+                let z = -1.0 + (band as f64 + 0.5) * 2.0 / BANDS as f64;
+                if (z > 0.0) != upper {
+                    continue;
+                }
+                let lon = (sector as f64 + 0.5) / SECTORS as f64 * std::f64::consts::TAU
+                    - std::f64::consts::PI;
+                let rho = (1.0 - z * z).sqrt();
+                let u = [rho * lon.cos(), rho * lon.sin(), z];
+                debug_assert_eq!(cell_of(&u), cell);
+                if coverage.counts.get(cell).copied().unwrap_or(0) >= need {
+                    centres.push(lambert(&u, upper));
+                }
+            }
+            chart.draw_series(
+                centres
+                    .iter()
+                    .map(|&p| Circle::new(p, 14, RGBColor(190, 230, 215).filled())),
+            )?;
+            let pts: Vec<(f64, f64)> = readings
+                .iter()
+                .filter_map(|x| {
+                    let d = sub(x, &coverage.centre);
+                    let n = norm(&d);
+                    (n > 0.0).then(|| d.map(|c| c / n))
+                })
+                .filter(|u| (u[2] > 0.0) == upper)
+                .map(|u| lambert(&u, upper))
+                .collect();
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, PALETTE[0].filled())))?;
+        }
+        root.present()?;
+        Ok(())
+    })();
+    Figure {
+        name: "coverage".into(),
+        caption: format!(
+            "Directions of the training readings, seen from the fitted centre, in Lambert equal-area projections of the two hemispheres. Lines mark the {} cells; shaded cells count as covered ({:.0} %).",
+            coverage.cells,
+            100.0 * coverage.fraction
+        ),
+        svg: match result {
+            Ok(()) => svg,
+            Err(e) => plot_error(e),
+        },
+        series: 1,
+    }
+}
+
+/// An HTML table. Cells are written as given.
+pub fn table(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut s = String::from("<table>\n<tr>");
+    for h in header {
+        let _ = write!(s, "<th>{}</th>", escape(h));
+    }
+    s.push_str("</tr>\n");
+    for r in rows {
+        s.push_str("<tr>");
+        for c in r {
+            let _ = write!(s, "<td>{}</td>", escape(c));
+        }
+        s.push_str("</tr>\n");
+    }
+    s.push_str("</table>\n");
+    s
+}
+
+/// A number as the report's tables show it: 6 significant digits.
+pub fn num(v: f64) -> String {
+    if !v.is_finite() {
+        return "–".into();
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    let digits = (5 - v.abs().log10().floor() as i32).max(0) as usize;
+    format!("{v:.digits$}")
+}
+
+pub fn metrics_row(label: &str, m: &Metrics) -> Vec<String> {
+    vec![
+        label.to_string(),
+        num(m.mae),
+        num(m.rmse),
+        num(m.mape),
+        num(m.p2p),
+        num(m.max_abs),
+    ]
+}
+
+pub const METRIC_HEADER: [&str; 6] = ["", "MAE", "RMSE", "MAPE %", "p2p", "max |error|"];
+
+pub fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// A part of a report: a heading, text/HTML, and figures.
+pub struct Section {
+    pub heading: String,
+    pub html: String,
+    pub figures: Vec<Figure>,
+}
+
+/// The whole report as one self-contained HTML page. `data_json` is embedded verbatim
+/// (the numbers behind the tables, for machines).
+pub fn html(title: &str, sections: &[Section], data_json: &str) -> String {
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{}</title>\n<style>\n\
+body {{ font-family: sans-serif; max-width: 960px; margin: 2em auto; color: #222; line-height: 1.4; }}\n\
+table {{ border-collapse: collapse; margin: 0.8em 0; font-size: 0.92em; }}\n\
+th, td {{ border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }}\n\
+th:first-child, td:first-child {{ text-align: left; }}\n\
+figure {{ margin: 1.2em 0; }} figcaption {{ font-size: 0.9em; color: #555; }}\n\
+</style>\n</head>\n<body>\n<h1>{}</h1>\n",
+        escape(title),
+        escape(title)
+    );
+    for sec in sections {
+        let _ = writeln!(s, "<h2>{}</h2>", escape(&sec.heading));
+        s.push_str(&sec.html);
+        for f in &sec.figures {
+            // Inline the SVG without its XML prolog.
+            let body = f.svg.trim_start_matches(|c| c != '<');
+            let body = if body.starts_with("<?xml") {
+                &body[body.find("?>").map_or(0, |i| i + 2)..]
+            } else {
+                body
+            };
+            let _ = writeln!(
+                s,
+                "<figure id=\"{}\">\n{}\n<figcaption>{} (<a href=\"{}.svg\">{}.svg</a>)</figcaption>\n</figure>",
+                f.name,
+                body.trim(),
+                escape(&f.caption),
+                f.name,
+                f.name
+            );
+        }
+    }
+    let _ = write!(
+        s,
+        "<script type=\"application/json\" id=\"data\">\n{}\n</script>\n</body>\n</html>\n",
+        data_json.replace("</", "<\\/")
+    );
+    s
+}
+
+/// Writes `report.html` and every figure as `<name>.svg` into `dir`, each file whole or
+/// not at all.
+pub fn write_report(dir: &std::path::Path, html: &str, figures: &[Figure]) -> crate::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(&dir.display().to_string(), e))?;
+    for f in figures {
+        crate::io::write_text(&dir.join(format!("{}.svg", f.name)), &f.svg)?;
+    }
+    crate::io::write_text(&dir.join("report.html"), html)
+}
+
+fn label(method: crate::calibrate::Method, kernel: &Option<String>) -> String {
+    match kernel {
+        Some(k) => format!("{} {}", method.name(), k.replace("const*", "")),
+        None => method.name().to_string(),
+    }
+}
+
+/// Parameters of a vector model with their standard errors, as table rows.
+pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
+    use crate::calibrate::Model;
+    let pm = |v: f64, se: Option<f64>| match se {
+        Some(se) if se.is_finite() => format!("{} ± {}", num(v), num(se)),
+        _ => num(v),
+    };
+    let mut rows = Vec::new();
+    match model {
+        Model::Ellipsoid(m) => {
+            for i in 0..3 {
+                rows.push(vec![
+                    format!("offset b[{i}]"),
+                    pm(m.offset[i], m.stderr.as_ref().map(|s| s.offset[i])),
+                ]);
+            }
+            for i in 0..3 {
+                for j in i..3 {
+                    rows.push(vec![
+                        format!("A[{i}][{j}]"),
+                        pm(m.matrix[i][j], m.stderr.as_ref().map(|s| s.matrix[i][j])),
+                    ]);
+                }
+            }
+            rows.push(vec![
+                "field F".into(),
+                pm(m.field, m.stderr.as_ref().and_then(|s| s.field)),
+            ]);
+        }
+        Model::Linear9(m) => {
+            for i in 0..3 {
+                rows.push(vec![
+                    format!("offset z[{i}]"),
+                    pm(m.offset[i], m.stderr.as_ref().map(|s| s.offset[i])),
+                ]);
+            }
+            for i in 0..3 {
+                rows.push(vec![
+                    format!("scale S[{i}]"),
+                    pm(m.scale[i], m.stderr.as_ref().map(|s| s.scale[i])),
+                ]);
+            }
+            for (name, (i, j)) in [("N xy", (0, 1)), ("N xz", (0, 2)), ("N yz", (1, 2))] {
+                rows.push(vec![
+                    name.into(),
+                    pm(
+                        m.nonorthogonality[i][j],
+                        m.stderr.as_ref().map(|s| s.nonorthogonality[i][j]),
+                    ),
+                ]);
+            }
+        }
+        Model::Gpr(m) => {
+            for (k, v) in &m.hyperparameters {
+                rows.push(vec![k.clone(), num(*v)]);
+            }
+            rows.push(vec!["noise σ".into(), num(m.noise_std)]);
+        }
+        Model::Hybrid(m) => {
+            for (k, v) in &m.hyperparameters {
+                rows.push(vec![k.clone(), num(*v)]);
+            }
+            rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
+        }
+    }
+    rows
+}
+
+/// The report of `tamcal paper --out DIR`.
+pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Vec<Figure>)> {
+    use crate::calibrate::{Method, TrainingData};
+    use crate::ops::FitSpec;
+    use crate::simulate::{simulate, Field, Sensor};
+    let sim = &p.simulation;
+    let f1 = magnitude_figure(&sim.before, &sim.after, &sim.reference, "nT");
+    let f2 = error_figure(&sim.after, &sim.reference, Some(&sim.after_std), "nT");
+    let ts = &p.training_size;
+    let rows: Vec<usize> = ts.rows.iter().map(|r| r.train_rows).collect();
+    let f3 = size_figure(
+        &rows,
+        &[
+            ("gpr MAE", ts.rows.iter().map(|r| r.gpr.mae).collect()),
+            ("gpr RMSE", ts.rows.iter().map(|r| r.gpr.rmse).collect()),
+            (
+                "gpr unconstrained RMSE",
+                ts.rows.iter().map(|r| r.gpr_unconstrained.rmse).collect(),
+            ),
+            (
+                "hybrid RMSE",
+                ts.rows.iter().map(|r| r.hybrid.rmse).collect(),
+            ),
+        ],
+        "nT",
+    );
+    let first = &p.kernels.first_seed;
+    let samples = simulate(
+        &Sensor::default(),
+        Field::Constant(crate::paper::FIELD),
+        sim.samples,
+        sim.seed,
+    );
+    let test_ref: Vec<f64> = samples[sim.train_rows..]
+        .iter()
+        .map(|s| s.reference)
+        .collect();
+    // Curves worse than 10× the best would flatten every other curve: they are listed in
+    // the table and left out of the figure, which says so.
+    let best = first
+        .results
+        .iter()
+        .map(|r| r.after.rmse)
+        .fold(f64::INFINITY, f64::min);
+    let (shown, hidden): (Vec<_>, Vec<_>) = first
+        .results
+        .iter()
+        .partition(|r| r.after.rmse <= 10.0 * best);
+    let curves: Vec<(String, Vec<f64>)> = shown
+        .iter()
+        .take(PALETTE.len())
+        .map(|r| {
+            (
+                label(r.method, &r.kernel),
+                r.corrected
+                    .iter()
+                    .zip(&test_ref)
+                    .map(|(a, b)| a - b)
+                    .collect(),
+            )
+        })
+        .collect();
+    let mut f4 = comparison_figure(&curves, "nT");
+    if !hidden.is_empty() {
+        f4.caption += &format!(
+            " Not drawn, being off the scale (see the table): {}.",
+            hidden
+                .iter()
+                .map(|r| label(r.method, &r.kernel))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let train: Vec<Vec3> = samples[..sim.train_rows]
+        .iter()
+        .map(|s| s.measured)
+        .collect();
+    let train_ref: Vec<f64> = samples[..sim.train_rows]
+        .iter()
+        .map(|s| s.reference)
+        .collect();
+    let cov = crate::coverage::coverage(&train, None);
+    let f5 = coverage_figure(&train, &cov);
+
+    let mut sections = Vec::new();
+    sections.push(Section {
+        heading: "§2.1 Simulation".into(),
+        html: format!(
+            "<p>Table 1 sensor, |Bg| = 50 000 nT, σ = 1 nT, {} attitudes (seed {}); <code>gpr</code> with the RBF kernel trained on the first {} rows. Peak-to-peak over all rows {} nT → {} nT (paper: {} → {}).</p>\n{}",
+            sim.samples,
+            sim.seed,
+            sim.train_rows,
+            num(sim.all_before.p2p),
+            num(sim.all_after.p2p),
+            crate::paper::reference::SIM_P2P_BEFORE,
+            crate::paper::reference::SIM_P2P_AFTER,
+            table(
+                &METRIC_HEADER,
+                &[
+                    metrics_row("held-out rows, before", &sim.test_before),
+                    metrics_row("held-out rows, gpr", &sim.test_after),
+                    metrics_row("held-out rows, gpr unconstrained", &sim.test_after_unconstrained),
+                ]
+            )
+        ),
+        figures: vec![f1, f2],
+    });
+    let pr = &p.protocol;
+    let mut prow: Vec<Vec<String>> = vec![vec![
+        "noise floor (perfect correction)".into(),
+        num(pr.median_noise_floor),
+        "".into(),
+        "".into(),
+        "".into(),
+    ]];
+    for m in &pr.methods {
+        prow.push(vec![
+            m.method.clone(),
+            num(m.median_rmse),
+            num(m.median_mae),
+            num(m.median_p2p),
+            m.median_lml.map_or("–".into(), num),
+        ]);
+    }
+    let mut trows = Vec::new();
+    for m in &pr.methods {
+        let mut r = vec![m.method.clone()];
+        r.extend(m.transfer_rmse.iter().map(|(_, v)| num(*v)));
+        trows.push(r);
+    }
+    let fields: Vec<String> = pr.methods[0]
+        .transfer_rmse
+        .iter()
+        .map(|(f, _)| format!("{f:.0} nT"))
+        .collect();
+    let mut theader: Vec<&str> = vec!["method"];
+    theader.extend(fields.iter().map(|s| s.as_str()));
+    sections.push(Section {
+        heading: "Protocol over seeds, and transfer to other fields".into(),
+        html: format!(
+            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has the higher likelihood on {} of {} seeds.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
+            pr.seeds.first().unwrap_or(&0),
+            pr.seeds.last().unwrap_or(&0),
+            pr.unconstrained_higher_lml,
+            pr.seeds.len(),
+            table(&["method", "RMSE", "MAE", "p2p", "LML"], &prow),
+            table(&theader, &trows)
+        ),
+        figures: vec![],
+    });
+    let srows: Vec<Vec<String>> = ts
+        .rows
+        .iter()
+        .map(|r| {
+            vec![
+                r.train_rows.to_string(),
+                num(r.gpr.mae),
+                num(r.gpr.rmse),
+                num(r.gpr.mape),
+                num(r.gpr_unconstrained.rmse),
+                num(r.hybrid.rmse),
+            ]
+        })
+        .collect();
+    sections.push(Section {
+        heading: "§2.2 Training-set size".into(),
+        html: format!(
+            "<p>{} samples; the same last {} held out. Paper: MAE, RMSE and MAPE below 1 from 60 samples, stable from about 100.</p>\n{}",
+            ts.samples,
+            ts.test_rows,
+            table(&["training rows", "gpr MAE", "gpr RMSE", "gpr MAPE %", "unconstrained RMSE", "hybrid RMSE"], &srows)
+        ),
+        figures: vec![f3],
+    });
+    let krows: Vec<Vec<String>> = p
+        .kernels
+        .ranked
+        .iter()
+        .map(|r| {
+            let mut row = vec![
+                label(r.method, &r.kernel),
+                num(r.median_rmse),
+                num(r.median_mae),
+                num(r.median_mape),
+                num(r.median_p2p),
+            ];
+            match r.paper {
+                Some((a, b, c)) => row.extend([num(a), num(b), num(c)]),
+                None => row.extend(["".into(), "".into(), "".into()]),
+            }
+            row
+        })
+        .collect();
+    let frows: Vec<Vec<String>> = first
+        .results
+        .iter()
+        .map(|r| metrics_row(&label(r.method, &r.kernel), &r.after))
+        .collect();
+    sections.push(Section {
+        heading: "§3.2 Kernels and methods (Table 3, Fig. 5)".into(),
+        html: format!(
+            "<p>Medians over seeds, ranked by RMSE, with the paper's experiment beside.</p>\n{}\n<p>Seed {} alone (the curves below):</p>\n{}",
+            table(&["method / kernel", "RMSE", "MAE", "MAPE %", "p2p", "paper RMSE", "paper MAE", "paper MAPE"], &krows),
+            sim.seed,
+            table(&METRIC_HEADER, &frows)
+        ),
+        figures: vec![f4],
+    });
+    let vec_html = {
+        let mut h = String::from("<p>Fitted on the training rows of seed 1; simulated: z = (40, −9, 194) nT, S = (1.005, 1.005, 0.999), N: xy −0.0088, xz −0.0031, yz 0.0171.</p>\n");
+        for m in [Method::Linear9, Method::Ellipsoid] {
+            let f = FitSpec::with_method(m).fit(
+                &TrainingData {
+                    readings: &train,
+                    reference: Some(&train_ref),
+                },
+                &|_, _| {},
+            )?;
+            let _ = write!(
+                h,
+                "<h3>{}</h3>\n{}",
+                m.name(),
+                table(
+                    &["parameter", "value ± standard error"],
+                    &parameter_rows(&f.model)
+                )
+            );
+        }
+        h
+    };
+    sections.push(Section {
+        heading: "Vector models: parameters".into(),
+        html: vec_html,
+        figures: vec![],
+    });
+    let sv = &p.survey;
+    let svrows: Vec<Vec<String>> = sv
+        .methods
+        .iter()
+        .map(|(m, v, _)| vec![m.clone(), num(*v)])
+        .collect();
+    sections.push(Section {
+        heading: "A non-linear sensor in a survey".into(),
+        html: format!(
+            "<p>K3 = {:e}; trained on {} samples at 50 000 nT; tested on {} rows in fields {:.0}–{:.0} nT. Median after-RMSE (nT) over seeds.</p>\n{}",
+            sv.k3,
+            sv.train_samples,
+            sv.test_rows,
+            sv.field_range.0,
+            sv.field_range.1,
+            table(&["method", "RMSE"], &svrows)
+        ),
+        figures: vec![],
+    });
+    sections.push(Section {
+        heading: "Orientation coverage".into(),
+        html: String::new(),
+        figures: vec![f5],
+    });
+    let figures: Vec<Figure> = sections
+        .iter()
+        .flat_map(|s| s.figures.iter().cloned())
+        .collect();
+    let json = serde_json::to_string(p).expect("serialisable");
+    Ok((
+        html("tamcal: the paper's experiments", &sections, &json),
+        figures,
+    ))
+}
+
+/// What the report of one model on one data file shows.
+pub struct ModelReportInput<'a> {
+    pub model_path: &'a str,
+    pub file: &'a crate::model_file::ModelFile,
+    pub model: &'a crate::calibrate::Model,
+    /// The evaluated rows.
+    pub eval: &'a crate::dataset::Dataset,
+    pub eval_reference: &'a [f64],
+    /// Rows every method is fitted on for the comparison (`None`: no comparison).
+    pub train: Option<(&'a crate::dataset::Dataset, Vec<f64>)>,
+    pub unit: &'a str,
+}
+
+/// The report of `tamcal report MODEL DATA --out DIR`; also returns the evaluation whose
+/// numbers its first table shows.
+pub fn model_report(
+    r: &ModelReportInput,
+) -> crate::Result<(String, Vec<Figure>, crate::ops::Evaluation)> {
+    use crate::calibrate::{magnitudes, Correction, TrainingData};
+    let c = r.model.correct(&r.eval.readings)?;
+    let before = magnitudes(&r.eval.readings);
+    let eval = crate::ops::Evaluation {
+        rows: r.eval.len(),
+        before: Metrics::of(&before, r.eval_reference),
+        after: Metrics::of(&c.magnitude, r.eval_reference),
+    };
+    let f1 = magnitude_figure(&before, &c.magnitude, r.eval_reference, r.unit);
+    let f2 = error_figure(&c.magnitude, r.eval_reference, c.std.as_deref(), r.unit);
+    let mut sections = vec![Section {
+        heading: "Evaluation".into(),
+        html: format!(
+            "<p>Model <code>{}</code> ({}{}), fitted on {} rows of <code>{}</code> (rows {}, reference: {}), evaluated on {} rows of <code>{}</code>.</p>\n{}",
+            escape(r.model_path),
+            r.file.method.name(),
+            r.file.kernel.as_ref().map_or(String::new(), |k| format!(", kernel {k}")),
+            r.file.training.rows,
+            escape(&r.file.training.source),
+            r.file.training.row_range,
+            escape(&r.file.training.reference),
+            r.eval.len(),
+            escape(&r.eval.path),
+            table(&METRIC_HEADER, &[metrics_row("before", &eval.before), metrics_row("after", &eval.after)])
+        ),
+        figures: vec![f1, f2],
+    }];
+    if !r.file.warnings.is_empty() {
+        let mut h = String::from("<ul>\n");
+        for w in &r.file.warnings {
+            let _ = writeln!(h, "<li>{}</li>", escape(w));
+        }
+        h.push_str("</ul>\n");
+        sections.push(Section {
+            heading: "Warnings from the fit".into(),
+            html: h,
+            figures: vec![],
+        });
+    }
+    sections.push(Section {
+        heading: "Fitted parameters".into(),
+        html: table(
+            &["parameter", "value ± standard error"],
+            &parameter_rows(r.model),
+        ),
+        figures: vec![],
+    });
+    if let Some((train, train_ref)) = &r.train {
+        // Exact GPs on thousands of rows take minutes; the comparison keeps to what is quick.
+        let base = crate::ops::FitSpec::default();
+        let specs: Vec<_> = crate::ops::comparison_specs(&base)
+            .into_iter()
+            .filter(|s| !s.method.has_kernel() || train.len() <= 1500)
+            .collect();
+        let (cmp, failures) = crate::ops::compare(
+            &specs,
+            TrainingData {
+                readings: &train.readings,
+                reference: Some(train_ref),
+            },
+            &r.eval.readings,
+            r.eval_reference,
+            &|_, _| {},
+        )?;
+        let best = cmp
+            .results
+            .iter()
+            .map(|x| x.after.rmse)
+            .fold(f64::INFINITY, f64::min);
+        let curves: Vec<(String, Vec<f64>)> = cmp
+            .results
+            .iter()
+            .filter(|x| x.after.rmse <= 10.0 * best)
+            .take(PALETTE.len())
+            .map(|x| {
+                (
+                    label(x.method, &x.kernel),
+                    x.corrected
+                        .iter()
+                        .zip(r.eval_reference)
+                        .map(|(a, b)| a - b)
+                        .collect(),
+                )
+            })
+            .collect();
+        let rows: Vec<Vec<String>> = cmp
+            .results
+            .iter()
+            .map(|x| metrics_row(&label(x.method, &x.kernel), &x.after))
+            .collect();
+        let mut note = format!(
+            "<p>Every method fitted on the {} training rows and scored on the evaluated rows.",
+            train.len()
+        );
+        if train.len() > 1500 {
+            note += " GP methods are left out above 1500 training rows.";
+        }
+        for (s, e) in failures {
+            let _ = write!(
+                note,
+                " {} could not be fitted: {}.",
+                s.method.name(),
+                escape(&e.to_string())
+            );
+        }
+        note += "</p>\n";
+        sections.push(Section {
+            heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
+            html: note + &table(&METRIC_HEADER, &rows),
+            figures: vec![comparison_figure(&curves, r.unit)],
+        });
+    }
+    // Transfer: the error by reference field, when the evaluated rows span several.
+    let (lo, hi) = range_of(r.eval_reference.iter());
+    let transfer_html = if hi - lo > 1e-6 * hi.abs() && r.eval.len() >= 8 {
+        let mut idx: Vec<usize> = (0..r.eval.len()).collect();
+        idx.sort_by(|&a, &b| r.eval_reference[a].total_cmp(&r.eval_reference[b]));
+        let mut rows = Vec::new();
+        for q in 0..4 {
+            let part = &idx[q * idx.len() / 4..(q + 1) * idx.len() / 4];
+            let m: Vec<f64> = part.iter().map(|&i| c.magnitude[i]).collect();
+            let rf: Vec<f64> = part.iter().map(|&i| r.eval_reference[i]).collect();
+            let mm = Metrics::of(&m, &rf);
+            rows.push(vec![
+                format!("{}–{}", num(rf[0]), num(rf[rf.len() - 1])),
+                part.len().to_string(),
+                num(mm.rmse),
+                num(mm.mae),
+            ]);
+        }
+        format!("<p>Error after calibration by reference field (quarters of the evaluated rows).</p>\n{}", table(&["reference field", "rows", "RMSE", "MAE"], &rows))
+    } else {
+        "<p>The reference is constant over the evaluated rows, so how the calibration transfers to another field strength cannot be measured here: evaluate on a file recorded in another field, or see <code>tamcal paper</code>.</p>\n".to_string()
+    };
+    sections.push(Section {
+        heading: "Transfer to other field strengths".into(),
+        html: transfer_html,
+        figures: vec![],
+    });
+    let train_readings = r
+        .train
+        .as_ref()
+        .map_or(&r.eval.readings, |(t, _)| &t.readings);
+    let cov = crate::coverage::coverage(train_readings, None);
+    sections.push(Section {
+        heading: "Orientation coverage".into(),
+        html: format!("<p>Coverage of the model's training rows as recorded in the model: {:.0} % of the sphere.</p>\n", 100.0 * r.file.coverage.fraction),
+        figures: vec![coverage_figure(train_readings, &cov)],
+    });
+    let figures: Vec<Figure> = sections
+        .iter()
+        .flat_map(|s| s.figures.iter().cloned())
+        .collect();
+    let json = serde_json::to_string(&eval).expect("serialisable");
+    Ok((
+        html(&format!("tamcal report: {}", r.eval.path), &sections, &json),
+        figures,
+        eval,
+    ))
+}

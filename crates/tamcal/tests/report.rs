@@ -1,0 +1,140 @@
+//! The report: every figure is well-formed SVG with the expected number of data series,
+//! and the tables show the numbers `evaluate --json` prints.
+
+mod common;
+use common::*;
+use std::collections::BTreeSet;
+use tamcal::report::{hex, num, PALETTE};
+
+/// Palette colours used by strokes and fills in an SVG document: one per data series.
+fn series_colours(svg: &str) -> BTreeSet<String> {
+    let doc = roxmltree::Document::parse(svg).expect("well-formed SVG");
+    let palette: Vec<String> = PALETTE.iter().map(hex).collect();
+    let mut found = BTreeSet::new();
+    for node in doc.descendants().filter(|n| n.is_element()) {
+        for attr in ["stroke", "fill"] {
+            if let Some(v) = node.attribute(attr) {
+                if palette.iter().any(|p| p.eq_ignore_ascii_case(v)) {
+                    found.insert(v.to_ascii_uppercase());
+                }
+            }
+        }
+    }
+    found
+}
+
+fn table_row(html: &str, label: &str) -> Vec<String> {
+    let start = html
+        .find(&format!("<tr><td>{label}</td>"))
+        .unwrap_or_else(|| panic!("no row {label}"));
+    let row = &html[start..start + html[start..].find("</tr>").unwrap()];
+    row.split("<td>")
+        .skip(1)
+        .map(|c| c.trim_end_matches("</td>").to_string())
+        .collect()
+}
+
+#[test]
+fn model_report_figures_and_tables() {
+    let d = scratch("report_model");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "1",
+            "-o",
+            "sim.csv",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit", "sim.csv", "--method", "gpr", "--rows", ":80", "-o", "m.json",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "report", "m.json", "sim.csv", "--rows", "80:", "--out", "rep",
+        ],
+    );
+    let e = json(
+        &d,
+        &["evaluate", "m.json", "sim.csv", "--rows", "80:", "--json"],
+    );
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    assert!(
+        !html.contains("http://") || !html.contains("<script src"),
+        "no network resources"
+    );
+    for (name, series) in [("magnitude", 3), ("error", 1), ("coverage", 1)] {
+        let svg = std::fs::read_to_string(d.join(format!("rep/{name}.svg"))).unwrap();
+        assert_eq!(series_colours(&svg).len(), series, "{name}");
+        assert!(html.contains(&format!("<figure id=\"{name}\">")));
+    }
+    // The comparison draws every method that is not off the scale: at least the vector
+    // methods and the RBF GP.
+    let cmp = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
+    assert!(series_colours(&cmp).len() >= 4);
+    // The error figure has the GP's ±2σ band.
+    assert!(std::fs::read_to_string(d.join("rep/error.svg"))
+        .unwrap()
+        .contains("polygon"));
+    // Every inline SVG parses too.
+    for part in html.split("<svg").skip(1) {
+        let svg = format!("<svg{}", &part[..part.find("</svg>").unwrap() + 6]);
+        roxmltree::Document::parse(&svg).expect("inline SVG well-formed");
+    }
+    // The evaluation table shows evaluate's numbers.
+    for (label, key) in [("before", "before"), ("after", "after")] {
+        let cells = table_row(&html, label);
+        for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
+            assert_eq!(
+                cells[k + 1],
+                num(e[key][metric].as_f64().unwrap()),
+                "{label} {metric}"
+            );
+        }
+    }
+    // And the embedded data are exactly evaluate's JSON.
+    let data = &html[html.find("id=\"data\">").unwrap() + 10..html.rfind("</script>").unwrap()];
+    let v: serde_json::Value = serde_json::from_str(data.trim()).unwrap();
+    assert_eq!(v, e);
+}
+
+#[test]
+fn paper_report_has_every_figure() {
+    let d = scratch("report_paper");
+    ok(
+        &d,
+        &["paper", "--seeds", "1", "--restarts", "0", "--out", "p"],
+    );
+    for (name, series) in [
+        ("magnitude", 3),
+        ("error", 1),
+        ("training_size", 4),
+        ("coverage", 1),
+    ] {
+        let svg = std::fs::read_to_string(d.join(format!("p/{name}.svg"))).unwrap();
+        assert_eq!(series_colours(&svg).len(), series, "{name}");
+    }
+    let html = std::fs::read_to_string(d.join("p/report.html")).unwrap();
+    for needle in [
+        "§2.1",
+        "§2.2",
+        "§3.2",
+        "Transfer",
+        "±",
+        "Orientation coverage",
+    ] {
+        assert!(html.contains(needle), "{needle}");
+    }
+    let paper: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("p/paper.json")).unwrap()).unwrap();
+    let sim = &paper["simulation"]["test_after"];
+    let cells = table_row(&html, "held-out rows, gpr");
+    assert_eq!(cells[2], num(sim["rmse"].as_f64().unwrap()));
+}
