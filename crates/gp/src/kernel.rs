@@ -96,6 +96,18 @@ pub enum Kernel {
     Product(Box<Kernel>, Box<Kernel>),
 }
 
+/// e^(−x), flushed to zero below e^(−700) ≈ 1e-304. Left alone, values between e^(−745)
+/// and e^(−708) come out subnormal, and arithmetic on subnormals is ~100× slower: it made
+/// the sparse gradient pass 8× slower when a trial length scale was short.
+#[inline]
+fn exp_neg(x: f64) -> f64 {
+    if x > 700.0 {
+        0.0
+    } else {
+        (-x).exp()
+    }
+}
+
 fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
@@ -400,7 +412,7 @@ impl Kernel {
             Kernel::Constant { value } => value.value,
             Kernel::Rbf { length } => {
                 let l = length.value;
-                (-0.5 * sq_dist(a, b) / (l * l)).exp()
+                exp_neg(0.5 * sq_dist(a, b) / (l * l))
             }
             Kernel::RbfArd { lengths } => {
                 let s: f64 = a
@@ -412,19 +424,19 @@ impl Kernel {
                         d * d
                     })
                     .sum();
-                (-0.5 * s).exp()
+                exp_neg(0.5 * s)
             }
             Kernel::Matern { nu, length } => {
                 let r = sq_dist(a, b).sqrt() / length.value;
                 match nu {
-                    MaternNu::Half => (-r).exp(),
+                    MaternNu::Half => exp_neg(r),
                     MaternNu::ThreeHalves => {
                         let u = 3f64.sqrt() * r;
-                        (1.0 + u) * (-u).exp()
+                        (1.0 + u) * exp_neg(u)
                     }
                     MaternNu::FiveHalves => {
                         let u = 5f64.sqrt() * r;
-                        (1.0 + u + u * u / 3.0) * (-u).exp()
+                        (1.0 + u + u * u / 3.0) * exp_neg(u)
                     }
                 }
             }
@@ -434,7 +446,7 @@ impl Kernel {
             }
             Kernel::GammaExponential { length, gamma } => {
                 let r = sq_dist(a, b).sqrt() / length.value;
-                (-r.powf(gamma.value)).exp()
+                exp_neg(r.powf(gamma.value))
             }
             Kernel::Linear { sigma0_sq } => {
                 sigma0_sq.value + a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
@@ -461,7 +473,7 @@ impl Kernel {
             Kernel::Rbf { length } => {
                 let l = length.value;
                 let s = sq_dist(a, b) / (l * l);
-                let k = (-0.5 * s).exp();
+                let k = exp_neg(0.5 * s);
                 grad[0] = k * s;
                 k
             }
@@ -472,7 +484,7 @@ impl Kernel {
                     grad[i] = d * d;
                     s += d * d;
                 }
-                let k = (-0.5 * s).exp();
+                let k = exp_neg(0.5 * s);
                 for g in grad.iter_mut() {
                     *g *= k;
                 }
@@ -483,17 +495,17 @@ impl Kernel {
                 // d/dlnℓ of a function of u = c·r/ℓ is −u·dk/du.
                 let (k, g) = match nu {
                     MaternNu::Half => {
-                        let k = (-r).exp();
+                        let k = exp_neg(r);
                         (k, r * k)
                     }
                     MaternNu::ThreeHalves => {
                         let u = 3f64.sqrt() * r;
-                        let e = (-u).exp();
+                        let e = exp_neg(u);
                         ((1.0 + u) * e, u * u * e)
                     }
                     MaternNu::FiveHalves => {
                         let u = 5f64.sqrt() * r;
-                        let e = (-u).exp();
+                        let e = exp_neg(u);
                         ((1.0 + u + u * u / 3.0) * e, u * u * (1.0 + u) / 3.0 * e)
                     }
                 };
@@ -518,7 +530,7 @@ impl Kernel {
                     return 1.0;
                 }
                 let p = r.powf(g);
-                let k = (-p).exp();
+                let k = exp_neg(p);
                 grad[0] = k * g * p;
                 grad[1] = -k * p * r.ln() * g;
                 k

@@ -7,6 +7,8 @@
 //!   likelihood with bounded L-BFGS ([`optimize`]) from data-driven starts plus seeded
 //!   random restarts.
 //! - Prediction of mean, variance and full covariance, in parallel batches.
+//! - [`SparseGp`]: Titsias' variational sparse GP with m inducing points, O(nm²) time
+//!   and O(nm) memory, for data too large for the exact fit.
 //! - Input scaling and target normalisation fitted on the training data and kept with
 //!   the model; the whole model serialises to JSON and predicts the same numbers after.
 //!
@@ -26,6 +28,7 @@ mod kernel;
 mod model;
 pub mod optimize;
 mod scaling;
+mod sparse;
 
 pub use kernel::{Hyperparameter, Kernel, MaternNu};
 pub use model::{
@@ -34,6 +37,7 @@ pub use model::{
 };
 pub use optimize::{LbfgsbSettings, Termination};
 pub use scaling::{InputScaler, InputScaling};
+pub use sparse::{kmeans_pp, SparseGp};
 
 use serde::{Deserialize, Serialize};
 

@@ -220,7 +220,7 @@ thread_local! {
 }
 
 /// A zeroed buffer of `len` numbers, reused from this thread's pool when possible.
-fn take_buffer(len: usize) -> Vec<f64> {
+pub(crate) fn take_buffer(len: usize) -> Vec<f64> {
     match BUFFERS.with(|b| b.borrow_mut().pop()) {
         Some(mut v) => {
             v.clear();
@@ -231,8 +231,20 @@ fn take_buffer(len: usize) -> Vec<f64> {
     }
 }
 
+/// A buffer of `len` numbers whose contents are unspecified (stale values from its last
+/// use): for callers that overwrite every element, which saves zeroing hundreds of MB.
+pub(crate) fn take_scratch(len: usize) -> Vec<f64> {
+    match BUFFERS.with(|b| b.borrow_mut().pop()) {
+        Some(mut v) => {
+            v.resize(len, 0.0);
+            v
+        }
+        None => vec![0.0; len],
+    }
+}
+
 /// Returns a buffer to this thread's pool (at most four are kept: K, ∂K, L, K⁻¹).
-fn give_back(v: Vec<f64>) {
+pub(crate) fn give_back(v: Vec<f64>) {
     BUFFERS.with(|b| {
         let mut b = b.borrow_mut();
         if b.len() < 4 {
@@ -432,20 +444,28 @@ struct Problem<'a> {
     fixed_noise: Option<f64>,
 }
 
+/// The kernel and σn² that θ describes (kernel θ, then ln σn² unless the noise is fixed).
+pub(crate) fn split_theta(
+    kernel: &Kernel,
+    fixed_noise: Option<f64>,
+    theta: &[f64],
+) -> Result<(Kernel, f64), GpError> {
+    let p = kernel.n_params();
+    let expected = p + usize::from(fixed_noise.is_none());
+    if theta.len() != expected {
+        return Err(GpError::ThetaLength {
+            expected,
+            got: theta.len(),
+        });
+    }
+    let mut k = kernel.clone();
+    k.set_theta(&theta[..p])?;
+    Ok((k, fixed_noise.unwrap_or_else(|| theta[p].exp())))
+}
+
 impl Problem<'_> {
     fn split(&self, theta: &[f64]) -> Result<(Kernel, f64), GpError> {
-        let p = self.kernel.n_params();
-        let expected = p + usize::from(self.fixed_noise.is_none());
-        if theta.len() != expected {
-            return Err(GpError::ThetaLength {
-                expected,
-                got: theta.len(),
-            });
-        }
-        let mut k = self.kernel.clone();
-        k.set_theta(&theta[..p])?;
-        let noise = self.fixed_noise.unwrap_or_else(|| theta[p].exp());
-        Ok((k, noise))
+        split_theta(self.kernel, self.fixed_noise, theta)
     }
 
     /// Log marginal likelihood and its gradient with respect to θ:
@@ -538,50 +558,26 @@ impl Problem<'_> {
     }
 }
 
-/// Median Euclidean distance between pairs of points (at most ~2000 points are used,
-/// evenly spaced, so that this stays cheap for large n).
-pub fn median_pairwise_distance(x: &Inputs) -> f64 {
-    let n = x.len();
-    let step = n.div_ceil(2000).max(1);
-    let idx: Vec<usize> = (0..n).step_by(step).collect();
-    let mut d = Vec::with_capacity(idx.len() * idx.len() / 2);
-    for (a, &i) in idx.iter().enumerate() {
-        for &j in &idx[a + 1..] {
-            let s: f64 = x
-                .row(i)
-                .iter()
-                .zip(x.row(j))
-                .map(|(p, q)| (p - q) * (p - q))
-                .sum();
-            d.push(s.sqrt());
-        }
-    }
-    if d.is_empty() {
-        return 1.0;
-    }
-    let mid = d.len() / 2;
-    let (_, m, _) = d.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-    if *m > 0.0 {
-        *m
-    } else {
-        1.0
-    }
+/// Training data scaled and normalised, the kernel at its starting values, and the noise
+/// set-up: what exact and sparse fits share.
+pub(crate) struct Prepared {
+    pub scaler: InputScaler,
+    pub x: Inputs,
+    pub y: Vec<f64>,
+    pub target_mean: f64,
+    pub target_scale: f64,
+    pub kernel: Kernel,
+    pub fixed_noise: Option<f64>,
+    pub noise_bounds: (f64, f64),
+    pub noise_start: f64,
 }
 
-impl GaussianProcess {
-    /// Fits a GP to `targets` at `inputs`.
-    pub fn fit(inputs: &Inputs, targets: &[f64], settings: &GpSettings) -> Result<Self, GpError> {
-        Self::fit_observed(inputs, targets, settings, &|_, _| {})
-    }
-
-    /// As [`GaussianProcess::fit`], calling `on_start(done, total)` as optimiser starts
-    /// finish (from worker threads), for progress display.
-    pub fn fit_observed(
+impl Prepared {
+    pub fn new(
         inputs: &Inputs,
         targets: &[f64],
         settings: &GpSettings,
-        on_start: &(dyn Fn(usize, usize) + Sync),
-    ) -> Result<Self, GpError> {
+    ) -> Result<Prepared, GpError> {
         let n = inputs.len();
         if n == 0 {
             return Err(GpError::Empty);
@@ -668,111 +664,199 @@ impl GaussianProcess {
             }
         };
 
-        let problem = Problem {
-            kernel: &kernel,
-            x: &x,
-            y: &y,
+        Ok(Prepared {
+            scaler,
+            x,
+            y,
+            target_mean,
+            target_scale,
+            kernel,
             fixed_noise,
-        };
-        let mut bounds = kernel.theta_bounds();
-        let mut start0 = kernel.theta();
-        if fixed_noise.is_none() {
-            bounds.push((noise_bounds.0.ln(), noise_bounds.1.ln()));
-            start0.push(noise_start.ln());
+            noise_bounds,
+            noise_start,
+        })
+    }
+
+    /// θ bounds and the first start: kernel θ, then ln σn² when the noise is fitted.
+    pub fn bounds_and_start(&self) -> (Vec<(f64, f64)>, Vec<f64>) {
+        let mut bounds = self.kernel.theta_bounds();
+        let mut start0 = self.kernel.theta();
+        if self.fixed_noise.is_none() {
+            bounds.push((self.noise_bounds.0.ln(), self.noise_bounds.1.ln()));
+            start0.push(self.noise_start.ln());
         }
+        (bounds, start0)
+    }
 
-        let (theta, report) = if settings.optimize && !bounds.is_empty() {
-            let mut rng = StdRng::seed_from_u64(settings.seed);
-            let mut starts = vec![start0];
-            for _ in 0..settings.restarts {
-                starts.push(
-                    bounds
-                        .iter()
-                        .map(|&(lo, hi)| {
-                            if hi > lo {
-                                rng.random_range(lo..hi)
-                            } else {
-                                lo
-                            }
-                        })
-                        .collect(),
-                );
-            }
-            let total = starts.len();
-            let done = std::sync::atomic::AtomicUsize::new(0);
-            let results: Vec<_> = starts
-                .par_iter()
-                .with_max_len(1)
-                .map(|s| {
-                    let r = minimize(
-                        |t| {
-                            problem
-                                .lml_and_gradient(t)
-                                .ok()
-                                .map(|(l, g, _)| (-l, g.into_iter().map(|v| -v).collect()))
-                        },
-                        s,
-                        &bounds,
-                        &settings.optimizer,
-                    );
-                    let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                    on_start(k, total);
-                    r
-                })
-                .collect();
-            let start_lml: Vec<Option<f64>> = results
-                .iter()
-                .map(|r| r.as_ref().map(|m| -m.value))
-                .collect();
-            let failed = results.iter().filter(|r| r.is_none()).count();
-            let (best_start, best) = results
-                .iter()
-                .enumerate()
-                .filter_map(|(i, r)| r.as_ref().map(|m| (i, m)))
-                // Ties go to the earliest start, so the result does not depend on scheduling.
-                .min_by(|a, b| a.1.value.total_cmp(&b.1.value).then(a.0.cmp(&b.0)))
-                .ok_or(GpError::OptimisationFailed { starts: total })?;
-            let names = {
-                let mut v = kernel.param_names();
-                if fixed_noise.is_none() {
-                    v.push("noise_variance".into());
+    pub fn param_names(&self) -> Vec<String> {
+        let mut v = self.kernel.param_names();
+        if self.fixed_noise.is_none() {
+            v.push("noise_variance".into());
+        }
+        v
+    }
+}
+
+/// A function to minimise: value and gradient at θ, or `None` where it cannot be evaluated.
+pub(crate) type Objective<'a> = dyn Fn(&[f64]) -> Option<(f64, Vec<f64>)> + Sync + 'a;
+
+/// Minimises `objective` (the negative log likelihood or bound, and its gradient) from
+/// the first start and `settings.restarts` seeded log-uniform ones, in parallel; keeps
+/// the best. Returns θ and the report (`None` when nothing was optimised).
+pub(crate) fn search(
+    prep: &Prepared,
+    settings: &GpSettings,
+    on_start: &(dyn Fn(usize, usize) + Sync),
+    objective: &Objective,
+) -> Result<(Vec<f64>, Option<OptimizationReport>), GpError> {
+    let (bounds, start0) = prep.bounds_and_start();
+    let (theta, report) = if settings.optimize && !bounds.is_empty() {
+        let mut rng = StdRng::seed_from_u64(settings.seed);
+        let mut starts = vec![start0];
+        for _ in 0..settings.restarts {
+            starts.push(
+                bounds
+                    .iter()
+                    .map(|&(lo, hi)| {
+                        if hi > lo {
+                            rng.random_range(lo..hi)
+                        } else {
+                            lo
+                        }
+                    })
+                    .collect(),
+            );
+        }
+        let total = starts.len();
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let results: Vec<_> = starts
+            .par_iter()
+            .with_max_len(1)
+            .map(|s| {
+                let r = minimize(objective, s, &bounds, &settings.optimizer);
+                let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                on_start(k, total);
+                r
+            })
+            .collect();
+        let start_lml: Vec<Option<f64>> = results
+            .iter()
+            .map(|r| r.as_ref().map(|m| -m.value))
+            .collect();
+        let failed = results.iter().filter(|r| r.is_none()).count();
+        let (best_start, best) = results
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| r.as_ref().map(|m| (i, m)))
+            // Ties go to the earliest start, so the result does not depend on scheduling.
+            .min_by(|a, b| a.1.value.total_cmp(&b.1.value).then(a.0.cmp(&b.0)))
+            .ok_or(GpError::OptimisationFailed { starts: total })?;
+        let names = prep.param_names();
+        let at_bounds = best
+            .x
+            .iter()
+            .zip(&bounds)
+            .zip(&names)
+            .filter_map(|((&t, &(lo, hi)), name)| {
+                let tol = 1e-6 * (hi - lo).abs().max(1.0);
+                if hi - lo <= 0.0 {
+                    None
+                } else if t - lo <= tol {
+                    Some((name.clone(), "lower".to_string()))
+                } else if hi - t <= tol {
+                    Some((name.clone(), "upper".to_string()))
+                } else {
+                    None
                 }
-                v
-            };
-            let at_bounds = best
-                .x
-                .iter()
-                .zip(&bounds)
-                .zip(&names)
-                .filter_map(|((&t, &(lo, hi)), name)| {
-                    let tol = 1e-6 * (hi - lo).abs().max(1.0);
-                    if hi - lo <= 0.0 {
-                        None
-                    } else if t - lo <= tol {
-                        Some((name.clone(), "lower".to_string()))
-                    } else if hi - t <= tol {
-                        Some((name.clone(), "upper".to_string()))
-                    } else {
-                        None
-                    }
-                })
-                .collect();
-            let report = OptimizationReport {
-                starts: total,
-                failed_starts: failed,
-                best_start,
-                start_lml,
-                iterations: best.iterations,
-                evaluations: results.iter().flatten().map(|m| m.evaluations).sum(),
-                termination: Some(best.termination),
-                at_bounds,
-            };
-            (best.x.clone(), Some(report))
-        } else {
-            (start0, None)
+            })
+            .collect();
+        let report = OptimizationReport {
+            starts: total,
+            failed_starts: failed,
+            best_start,
+            start_lml,
+            iterations: best.iterations,
+            evaluations: results.iter().flatten().map(|m| m.evaluations).sum(),
+            termination: Some(best.termination),
+            at_bounds,
         };
+        (best.x.clone(), Some(report))
+    } else {
+        (start0, None)
+    };
 
-        let (kernel, noise) = problem.split(&theta)?;
+    Ok((theta, report))
+}
+
+/// Median Euclidean distance between pairs of points (at most ~2000 points are used,
+/// evenly spaced, so that this stays cheap for large n).
+pub fn median_pairwise_distance(x: &Inputs) -> f64 {
+    let n = x.len();
+    let step = n.div_ceil(2000).max(1);
+    let idx: Vec<usize> = (0..n).step_by(step).collect();
+    let mut d = Vec::with_capacity(idx.len() * idx.len() / 2);
+    for (a, &i) in idx.iter().enumerate() {
+        for &j in &idx[a + 1..] {
+            let s: f64 = x
+                .row(i)
+                .iter()
+                .zip(x.row(j))
+                .map(|(p, q)| (p - q) * (p - q))
+                .sum();
+            d.push(s.sqrt());
+        }
+    }
+    if d.is_empty() {
+        return 1.0;
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    if *m > 0.0 {
+        *m
+    } else {
+        1.0
+    }
+}
+
+impl GaussianProcess {
+    /// Fits a GP to `targets` at `inputs`.
+    pub fn fit(inputs: &Inputs, targets: &[f64], settings: &GpSettings) -> Result<Self, GpError> {
+        Self::fit_observed(inputs, targets, settings, &|_, _| {})
+    }
+
+    /// As [`GaussianProcess::fit`], calling `on_start(done, total)` as optimiser starts
+    /// finish (from worker threads), for progress display.
+    pub fn fit_observed(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Self, GpError> {
+        let prep = Prepared::new(inputs, targets, settings)?;
+        let problem = Problem {
+            kernel: &prep.kernel,
+            x: &prep.x,
+            y: &prep.y,
+            fixed_noise: prep.fixed_noise,
+        };
+        let (theta, report) = search(&prep, settings, on_start, &|t| {
+            problem
+                .lml_and_gradient(t)
+                .ok()
+                .map(|(l, g, _)| (-l, g.into_iter().map(|v| -v).collect()))
+        })?;
+        let prep_kernel = prep.kernel.clone();
+        let Prepared {
+            scaler,
+            x,
+            y,
+            target_mean,
+            target_scale,
+            fixed_noise,
+            noise_bounds,
+            ..
+        } = prep;
+        let (kernel, noise) = split_theta(&prep_kernel, fixed_noise, &theta)?;
         let (factor, jitter) = Factor::with_jitter(&kernel, &x, &y, noise)?;
         let lml = factor.lml(&y);
         Ok(GaussianProcess {

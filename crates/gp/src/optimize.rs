@@ -28,7 +28,9 @@ impl Default for LbfgsbSettings {
             max_iterations: 200,
             max_evaluations: 500,
             gradient_tolerance: 1e-5,
-            relative_tolerance: 1e-10,
+            // scipy's L-BFGS-B default (factr = 1e7 times machine epsilon), as
+            // scikit-learn uses it: tighter only costs evaluations on a flat optimum.
+            relative_tolerance: 1e7 * f64::EPSILON,
         }
     }
 }

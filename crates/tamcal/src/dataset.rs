@@ -265,6 +265,55 @@ impl<R: std::io::Read> DataReader<R> {
         self.rows_read
     }
 
+    /// Reads up to `max` rows into `records` and `vectors` (cleared first), reusing
+    /// their storage; returns how many were read (0 at the end of the file).
+    pub fn read_batch(
+        &mut self,
+        max: usize,
+        records: &mut Vec<csv::StringRecord>,
+        vectors: &mut Vec<[f64; 3]>,
+    ) -> Result<usize> {
+        vectors.clear();
+        let mut k = 0;
+        while k < max {
+            if records.len() <= k {
+                records.push(csv::StringRecord::new());
+            }
+            let more = self
+                .inner
+                .read_record(&mut records[k])
+                .map_err(|e| csv_error(&self.path, e, &self.layout.header))?;
+            if !more {
+                break;
+            }
+            let rec = &records[k];
+            let line = rec.position().map_or(0, |p| p.line());
+            let mut v = [0.0; 3];
+            for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
+                *slot = parse_number(&rec[i]).map_err(|m| {
+                    Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
+                })?;
+            }
+            if let Some(i) = self.layout.reference {
+                let r = parse_number(&rec[i]).map_err(|m| {
+                    Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
+                })?;
+                if r <= 0.0 {
+                    return Err(Error::input(
+                        &self.path,
+                        line,
+                        Some((i + 1, REFERENCE_COLUMN)),
+                        format!("reference magnitude {r} must be above zero"),
+                    ));
+                }
+            }
+            vectors.push(v);
+            k += 1;
+        }
+        self.rows_read += k;
+        Ok(k)
+    }
+
     /// The next data row, checked, or `None` at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>> {
         let more = self

@@ -21,6 +21,7 @@
 //! # Ok::<(), tamcal::Error>(())
 //! ```
 
+pub mod bench;
 pub mod calibrate;
 pub mod coverage;
 pub mod dataset;

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use tamcal::calibrate::{Correction, Method, Model, TrainingData};
+use tamcal::calibrate::{Method, Model, TrainingData};
 use tamcal::dataset::{DataReader, Dataset, RowRange, VectorColumns};
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
@@ -66,6 +66,10 @@ enum Command {
     ///
     /// Example: tamcal paper --seed 1 --out paper-report
     Paper(PaperArgs),
+    /// Time fits (exact n = 96, 1000, 2000; sparse n = 100 000) and apply throughput.
+    ///
+    /// Example: tamcal bench --json --data-dir target/bench-data
+    Bench(BenchArgs),
     /// Write an HTML report with the paper's figures for a model on a data file.
     ///
     /// Example: tamcal report model.json data.csv --rows 80: --out report
@@ -156,6 +160,10 @@ struct FitArgs {
     /// Parametric base of the hybrid.
     #[arg(long, value_enum, default_value = "ellipsoid")]
     base: Method,
+    /// Sparse GP with M inducing points (default: exact up to 2000 training rows, 256
+    /// inducing points above).
+    #[arg(long, value_name = "M")]
+    inducing: Option<usize>,
     /// Set outliers aside (Huber then Tukey weights; for gpr, rows an ellipsoid fit rejects).
     #[arg(long)]
     robust: bool,
@@ -225,6 +233,29 @@ struct PaperArgs {
     seeds: u64,
     #[arg(long, default_value_t = 2)]
     restarts: usize,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[arg(long)]
+    json: bool,
+    /// Also write the fit data (fit_<n>.csv) here, for bench/sklearn_bench.py.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Random restarts of each exact fit (scikit-learn's n_restarts_optimizer).
+    #[arg(long, default_value_t = 0)]
+    restarts: usize,
+    /// Rows of the sparse fit (0 to skip).
+    #[arg(long, default_value_t = 100_000)]
+    sparse_n: usize,
+    #[arg(long, default_value_t = 256)]
+    inducing: usize,
+    /// Rows of the apply timing (0 to skip).
+    #[arg(long, default_value_t = 1_000_000)]
+    apply_rows: usize,
+    /// Sizes of the exact fits, comma-separated.
+    #[arg(long, default_value = "96,1000,2000", value_delimiter = ',')]
+    exact: Vec<usize>,
 }
 
 #[derive(Args)]
@@ -368,6 +399,10 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         ));
     }
     spec.base = a.base;
+    spec.gp.inducing = a.inducing;
+    if a.inducing == Some(0) {
+        return Err(Error::Usage("--inducing must be at least 1".into()));
+    }
     spec.robust = a.robust;
     spec.allow_low_coverage = a.allow_low_coverage;
     let bar = log.progress((a.restarts + 1) as u64, "fitting");
@@ -431,72 +466,11 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
         },
         e => e,
     })?;
-    let mut header: Vec<String> = reader.header().to_vec();
-    let mut added = vec!["b_corr".to_string()];
-    if file.method.has_kernel() {
-        added.push("b_std".into());
-    }
-    if matches!(
-        file.method,
-        Method::Ellipsoid | Method::Linear9 | Method::Hybrid
-    ) {
-        added.extend(["cx", "cy", "cz"].map(String::from));
-    }
-    for name in &added {
-        if header.contains(name) {
-            return Err(Error::Usage(format!(
-                "{}: already has a column `{name}`, which apply would write",
-                a.data
-            )));
-        }
-    }
-    header.extend(added.iter().cloned());
     let shown = a.output.display().to_string();
     let mut rows = 0usize;
     write_atomically(&a.output, |w| {
-        let mut out = csv::Writer::from_writer(w);
-        let werr = |e: csv::Error| Error::io(&shown, std::io::Error::other(e));
-        out.write_record(&header).map_err(werr)?;
-        const BATCH: usize = 16_384;
-        let mut batch = Vec::with_capacity(BATCH);
-        let mut readings = Vec::with_capacity(BATCH);
-        loop {
-            let row = reader.next_row()?;
-            let end = row.is_none();
-            if let Some(r) = row {
-                readings.push(r.vector);
-                batch.push(r.fields);
-            }
-            if batch.len() == BATCH || (end && !batch.is_empty()) {
-                let c = model.correct(&readings)?;
-                for (i, rec) in batch.iter().enumerate() {
-                    let mut fields: Vec<String> = rec.iter().map(String::from).collect();
-                    fields.push(c.magnitude[i].to_string());
-                    if let Some(s) = &c.std {
-                        fields.push(s[i].to_string());
-                    }
-                    if let Some(v) = &c.vector {
-                        fields.extend(v[i].iter().map(f64::to_string));
-                    }
-                    out.write_record(&fields).map_err(werr)?;
-                }
-                rows += batch.len();
-                batch.clear();
-                readings.clear();
-            }
-            if end {
-                break;
-            }
-        }
-        if rows == 0 {
-            return Err(Error::input(
-                &a.data,
-                1,
-                None,
-                "the file has a header but no data rows",
-            ));
-        }
-        out.flush().map_err(|e| Error::io(&shown, e))
+        rows = ops::apply_stream(&model, &mut reader, w, &a.data, &shown)?;
+        Ok(())
     })?;
     log.info(&format!(
         "corrected {rows} rows with the {} model; wrote {}",
@@ -650,6 +624,41 @@ fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     Ok(())
 }
 
+fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
+    let options = tamcal::bench::BenchOptions {
+        exact_sizes: a.exact.clone(),
+        sparse_size: a.sparse_n,
+        inducing: a.inducing,
+        apply_rows: a.apply_rows,
+        restarts: a.restarts,
+        data_dir: a.data_dir.clone(),
+    };
+    let r = tamcal::bench::run(&options, &|what| log.info(what))?;
+    if a.json {
+        print_json(&r);
+    } else {
+        println!("{} ({} cores)", r.machine.cpu, r.machine.cores);
+        for f in &r.fits {
+            println!(
+                "fit {:<7} n = {:>6}{}: {:>9.3} s, LML {:.2}, {} evaluations",
+                f.kind,
+                f.n,
+                f.inducing.map_or(String::new(), |m| format!(", m = {m}")),
+                f.seconds,
+                f.lml,
+                f.evaluations
+            );
+        }
+        for p in &r.apply {
+            println!(
+                "apply {:<9} {} rows: {:.3} s, {:.0} rows/s",
+                p.method, p.rows, p.seconds, p.rows_per_second
+            );
+        }
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let log = Log {
@@ -664,6 +673,7 @@ fn main() -> ExitCode {
         Command::Compare(a) => cmd_compare(a, &log),
         Command::Paper(a) => cmd_paper(a, &log),
         Command::Report(a) => cmd_report(a, &log),
+        Command::Bench(a) => cmd_bench(a, &log),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -322,3 +322,105 @@ pub fn compare(
         failures,
     ))
 }
+
+/// The columns `apply` adds for a method.
+pub fn added_columns(method: Method) -> Vec<&'static str> {
+    let mut v = vec!["b_corr"];
+    if method.has_kernel() {
+        v.push("b_std");
+    }
+    if matches!(method, Method::Ellipsoid | Method::Linear9 | Method::Hybrid) {
+        v.extend(["cx", "cy", "cz"]);
+    }
+    v
+}
+
+/// Rows per batch in streaming apply: memory stays at a few batches whatever the file.
+pub const APPLY_BATCH: usize = 32_768;
+
+/// Streams every row of `reader` through `model` into `out`: each input row's fields
+/// unchanged, then the added columns. A second thread parses the next batch while this
+/// one corrects and writes the last, so memory is constant and both cores work. Returns
+/// the number of rows.
+pub fn apply_stream<R: std::io::Read + Send, W: std::io::Write>(
+    model: &Model,
+    reader: &mut crate::dataset::DataReader<R>,
+    out: W,
+    data_path: &str,
+    out_path: &str,
+) -> Result<usize> {
+    let method = model.method();
+    let added = added_columns(method);
+    let mut header: Vec<String> = reader.header().to_vec();
+    for name in &added {
+        if header.iter().any(|h| h == name) {
+            return Err(Error::Usage(format!(
+                "{data_path}: already has a column `{name}`, which apply would write"
+            )));
+        }
+    }
+    header.extend(added.iter().map(|s| s.to_string()));
+    let werr = |e: csv::Error| Error::io(out_path, std::io::Error::other(e));
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(&header).map_err(werr)?;
+    type Batch = (Vec<csv::StringRecord>, Vec<Vec3>);
+    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<Batch>>(1);
+    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Batch>();
+    for _ in 0..2 {
+        let _ = empty_tx.send((Vec::new(), Vec::new()));
+    }
+    let mut rows = 0usize;
+    std::thread::scope(|scope| -> Result<()> {
+        scope.spawn(move || {
+            while let Ok((mut recs, mut vecs)) = empty_rx.recv() {
+                match reader.read_batch(APPLY_BATCH, &mut recs, &mut vecs) {
+                    Ok(0) => break,
+                    Ok(_) => {
+                        if full_tx.send(Ok((recs, vecs))).is_err() {
+                            break;
+                        }
+                    }
+                    Err(e) => {
+                        let _ = full_tx.send(Err(e));
+                        break;
+                    }
+                }
+            }
+        });
+        let mut fmt = ryu::Buffer::new();
+        // Dropping the receiver on an early error stops the reader thread.
+        for batch in full_rx.iter() {
+            let (recs, vecs) = batch?;
+            let c = model.correct(&vecs)?;
+            for (i, rec) in recs.iter().take(vecs.len()).enumerate() {
+                for f in rec.iter() {
+                    w.write_field(f).map_err(werr)?;
+                }
+                w.write_field(fmt.format(c.magnitude[i])).map_err(werr)?;
+                if let Some(s) = &c.std {
+                    w.write_field(fmt.format(s[i])).map_err(werr)?;
+                }
+                if let Some(v) = &c.vector {
+                    for x in v[i] {
+                        w.write_field(fmt.format(x)).map_err(werr)?;
+                    }
+                }
+                w.write_record(None::<&[u8]>).map_err(werr)?;
+            }
+            rows += vecs.len();
+            let _ = empty_tx.send((recs, vecs));
+        }
+        drop(empty_tx);
+        Ok(())
+    })?;
+    if rows == 0 {
+        return Err(Error::input(
+            data_path,
+            1,
+            None,
+            "the file has a header but no data rows",
+        ));
+    }
+    w.flush().map_err(|e| Error::io(out_path, e))?;
+    Ok(rows)
+}

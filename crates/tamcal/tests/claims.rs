@@ -214,3 +214,35 @@ fn hybrid_on_real_data_holds_out_blocks() {
         );
     }
 }
+
+#[test]
+fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
+    // A survey-like set: the same sensor in a field that varies, so that gpr's target is
+    // not an exact function of its input and both fits have something real to learn.
+    let sensor = Sensor { k3: 2e-4, ..Sensor::default() };
+    let train = simulate(&sensor, Field::Uniform(49_000.0, 51_000.0), 2000, 7);
+    let test = simulate(&sensor, Field::Uniform(49_000.0, 51_000.0), 400, 8);
+    let x: Vec<[f64; 3]> = train.iter().map(|s| s.measured).collect();
+    let r: Vec<f64> = train.iter().map(|s| s.reference).collect();
+    let xt: Vec<[f64; 3]> = test.iter().map(|s| s.measured).collect();
+    let rt: Vec<f64> = test.iter().map(|s| s.reference).collect();
+    let rmse = |inducing: Option<usize>, method: Method| {
+        let mut spec = FitSpec::with_method(method);
+        spec.gp.restarts = 0;
+        spec.gp.inducing = inducing;
+        let f = spec.fit(&TrainingData { readings: &x, reference: Some(&r) }, &|_, _| {}).unwrap();
+        let m = tamcal::metrics::Metrics::of(&f.model.correct(&xt).unwrap().magnitude, &rt);
+        (m.rmse, f.model)
+    };
+    for method in [Method::Gpr, Method::Hybrid] {
+        let (exact, _) = rmse(None, method);
+        let (sparse, model) = rmse(Some(256), method);
+        let inducing = match &model {
+            Model::Gpr(m) => m.gp.inducing(),
+            Model::Hybrid(m) => m.gp.inducing(),
+            _ => None,
+        };
+        assert_eq!(inducing, Some(256));
+        assert!(sparse <= 1.05 * exact, "{method:?}: sparse {sparse} vs exact {exact}");
+    }
+}

@@ -9,7 +9,10 @@
 
 use std::collections::BTreeMap;
 
-use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance};
+use gp::{
+    GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance, OptimizationReport,
+    Prediction, SparseGp,
+};
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
@@ -31,6 +34,9 @@ pub struct GpOptions {
     /// it from an ellipsoid fit, `Some(0.0)` for no bound (the unconstrained fit).
     pub sensor_noise: Option<f64>,
     pub robust: bool,
+    /// Inducing points of a sparse GP: `None` for exact up to [`EXACT_LIMIT`] training
+    /// rows and [`DEFAULT_INDUCING`] above; `Some(m)` for sparse with m (exact if m ≥ n).
+    pub inducing: Option<usize>,
 }
 
 impl Default for GpOptions {
@@ -41,6 +47,75 @@ impl Default for GpOptions {
             seed: 0,
             sensor_noise: None,
             robust: false,
+            inducing: None,
+        }
+    }
+}
+
+/// Above this many training rows the GP is sparse unless `--inducing` says otherwise: an
+/// exact fit of 2000 rows takes ~10 s here and grows as n³.
+pub const EXACT_LIMIT: usize = 2000;
+/// Inducing points of the automatic sparse GP.
+pub const DEFAULT_INDUCING: usize = 256;
+
+/// An exact or a sparse GP.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FittedGp {
+    Exact(GaussianProcess),
+    Sparse(SparseGp),
+}
+
+impl FittedGp {
+    pub fn predict(&self, x: &Inputs, with_variance: bool) -> Result<Prediction, gp::GpError> {
+        match self {
+            FittedGp::Exact(g) => g.predict(x, with_variance),
+            FittedGp::Sparse(g) => g.predict(x, with_variance),
+        }
+    }
+    /// The log marginal likelihood (exact) or its variational lower bound (sparse).
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        match self {
+            FittedGp::Exact(g) => g.log_marginal_likelihood(),
+            FittedGp::Sparse(g) => g.bound(),
+        }
+    }
+    pub fn kernel(&self) -> &Kernel {
+        match self {
+            FittedGp::Exact(g) => g.kernel(),
+            FittedGp::Sparse(g) => g.kernel(),
+        }
+    }
+    pub fn noise_variance(&self) -> f64 {
+        match self {
+            FittedGp::Exact(g) => g.noise_variance(),
+            FittedGp::Sparse(g) => g.noise_variance(),
+        }
+    }
+    pub fn noise_variance_in_target_units(&self) -> f64 {
+        match self {
+            FittedGp::Exact(g) => g.noise_variance_in_target_units(),
+            FittedGp::Sparse(g) => g.noise_variance_in_target_units(),
+        }
+    }
+    pub fn optimization(&self) -> Option<&OptimizationReport> {
+        match self {
+            FittedGp::Exact(g) => g.optimization(),
+            FittedGp::Sparse(g) => g.optimization(),
+        }
+    }
+    /// Jitter added to the kernel matrix (exact: absolute, sparse: relative on Kmm).
+    pub fn jitter(&self) -> f64 {
+        match self {
+            FittedGp::Exact(g) => g.jitter(),
+            FittedGp::Sparse(_) => 0.0,
+        }
+    }
+    /// Inducing points, for a sparse GP.
+    pub fn inducing(&self) -> Option<usize> {
+        match self {
+            FittedGp::Exact(_) => None,
+            FittedGp::Sparse(g) => Some(g.n_inducing()),
         }
     }
 }
@@ -80,7 +155,7 @@ pub struct GprModel {
     pub sensor_noise: SensorNoise,
     pub at_bounds: Vec<(String, String)>,
     pub jitter: f64,
-    pub gp: GaussianProcess,
+    pub gp: FittedGp,
 }
 
 impl Correction for GprModel {
@@ -109,7 +184,7 @@ pub(crate) fn fit_gp(
     scaling: InputScaling,
     min_noise_var: Option<f64>,
     on_start: &(dyn Fn(usize, usize) + Sync),
-) -> Result<GaussianProcess> {
+) -> Result<FittedGp> {
     let kernel = Kernel::from_spec(&options.kernel)
         .map_err(|e| Error::Usage(format!("--kernel {}: {e}", options.kernel)))?;
     let n = targets.len() as f64;
@@ -134,12 +209,23 @@ pub(crate) fn fit_gp(
         seed: options.seed,
         ..GpSettings::default()
     };
-    Ok(GaussianProcess::fit_observed(
-        inputs, targets, &settings, on_start,
-    )?)
+    let n = targets.len();
+    let inducing = match options.inducing {
+        Some(m) if m < n => Some(m),
+        Some(_) => None,
+        None => (n > EXACT_LIMIT).then_some(DEFAULT_INDUCING),
+    };
+    Ok(match inducing {
+        Some(m) => FittedGp::Sparse(SparseGp::fit_observed(
+            inputs, targets, &settings, m, on_start,
+        )?),
+        None => FittedGp::Exact(GaussianProcess::fit_observed(
+            inputs, targets, &settings, on_start,
+        )?),
+    })
 }
 
-pub(crate) fn hyperparameters(gp: &GaussianProcess) -> BTreeMap<String, f64> {
+pub(crate) fn hyperparameters(gp: &FittedGp) -> BTreeMap<String, f64> {
     let k = gp.kernel();
     let mut map: BTreeMap<String, f64> =
         k.param_names().into_iter().zip(k.param_values()).collect();

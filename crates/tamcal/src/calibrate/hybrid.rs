@@ -5,11 +5,11 @@
 
 use std::collections::BTreeMap;
 
-use gp::{GaussianProcess, InputScaling, Inputs};
+use gp::{InputScaling, Inputs};
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::{fit_ellipsoid, rejected};
-use super::gpr::{fit_gp, hyperparameters, GpOptions};
+use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions};
 use super::linear9::fit_linear9;
 use super::{
     check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData,
@@ -27,7 +27,7 @@ pub struct HybridModel {
     /// Fitted noise of the relative error (dimensionless).
     pub noise_std: f64,
     pub log_marginal_likelihood: f64,
-    pub gp: GaussianProcess,
+    pub gp: FittedGp,
     #[serde(skip)]
     base_model: Option<Box<Model>>,
 }

@@ -9,7 +9,10 @@ mod hybrid;
 mod linear9;
 
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
-pub use gpr::{GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource};
+pub use gpr::{
+    FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
+    EXACT_LIMIT,
+};
 pub use hybrid::{HybridCalibrator, HybridModel};
 pub use linear9::{Linear9Calibrator, Linear9Model};
 

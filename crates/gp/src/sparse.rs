@@ -1,0 +1,566 @@
+//! Sparse GP regression by Titsias' variational free energy (VFE): m inducing points Z,
+//! the bound
+//!
+//! F = log N(y | 0, Qnn + σ²I) − tr(Knn − Qnn)/(2σ²),  Qnn = Knm Kmm⁻¹ Kmn,
+//!
+//! maximised over the hyperparameters with its analytic gradient. One evaluation costs
+//! two n×m×m products (S = KmnKnm and the gradient's R·Kmn) and O(nm) memory; nothing
+//! n × n is ever formed. Inducing points are chosen by k-means++ seeding on the scaled
+//! inputs and then held fixed.
+
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::model::{give_back, search, split_theta, take_scratch, Prepared};
+use crate::{GpError, GpSettings, InputScaler, Inputs, Kernel, OptimizationReport, Prediction};
+
+/// Kmm's diagonal is multiplied by 1 + KMM_JITTER. Relative to the kernel's own scale, it
+/// bounds Kmm's condition number near 1e6 whatever the amplitude, so the O(n m²) products
+/// lose at most ~1e-10 to rounding; the bound moves by ~1e-6 relative. Being a fixed
+/// factor, it is differentiated with the rest.
+pub const KMM_JITTER: f64 = 1e-6;
+
+/// A fitted sparse (VFE) Gaussian process.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SparseGp {
+    kernel: Kernel,
+    /// σn² on the normalised target scale.
+    noise_variance: f64,
+    scaler: InputScaler,
+    target_mean: f64,
+    target_scale: f64,
+    /// Inducing points, in scaled input space.
+    inducing: Inputs,
+    /// Relative jitter on Kmm's diagonal.
+    jitter: f64,
+    bound: f64,
+    report: Option<OptimizationReport>,
+    n_train: usize,
+    /// σ⁻² P⁻¹ Kmn y: prediction weights of the inducing points.
+    alpha: Vec<f64>,
+    /// Lower Cholesky factors of Kmm and of B = I + σ⁻² L⁻¹ S L⁻ᵀ, column-major m × m.
+    l_kmm: Vec<f64>,
+    l_b: Vec<f64>,
+}
+
+/// Indices of m points chosen by k-means++ seeding (D² sampling), deterministic in `seed`.
+pub fn kmeans_pp(x: &Inputs, m: usize, seed: u64) -> Vec<usize> {
+    let n = x.len();
+    let m = m.min(n);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut chosen = vec![rng.random_range(0..n)];
+    let d2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum::<f64>();
+    let mut dist: Vec<f64> = (0..n).map(|i| d2(x.row(i), x.row(chosen[0]))).collect();
+    while chosen.len() < m {
+        let total: f64 = dist.iter().sum();
+        let next = if total > 0.0 {
+            let mut r = rng.random_range(0.0..total);
+            let mut pick = n - 1;
+            for (i, d) in dist.iter().enumerate() {
+                if r < *d {
+                    pick = i;
+                    break;
+                }
+                r -= d;
+            }
+            pick
+        } else {
+            // Every remaining point coincides with a chosen one.
+            match (0..n).find(|i| !chosen.contains(i)) {
+                Some(i) => i,
+                None => break,
+            }
+        };
+        chosen.push(next);
+        let c = x.row(next).to_vec();
+        dist.par_iter_mut()
+            .enumerate()
+            .for_each(|(i, d)| *d = d.min(d2(x.row(i), &c)));
+    }
+    chosen
+}
+
+fn col_major(m: &Mat<f64>) -> Vec<f64> {
+    let (r, c) = (m.nrows(), m.ncols());
+    let mut v = Vec::with_capacity(r * c);
+    for j in 0..c {
+        for i in 0..r {
+            v.push(m[(i, j)]);
+        }
+    }
+    v
+}
+
+/// Everything one evaluation of the bound produces.
+struct Evaluation {
+    bound: f64,
+    gradient: Vec<f64>,
+    alpha: Vec<f64>,
+    l_kmm: Mat<f64>,
+    l_b: Mat<f64>,
+}
+
+/// The bound and its gradient at θ (kernel θ then ln σ² if fitted).
+#[allow(clippy::too_many_arguments)]
+fn evaluate(
+    base: &Kernel,
+    fixed_noise: Option<f64>,
+    theta: &[f64],
+    x: &Inputs,
+    y: &[f64],
+    z: &Inputs,
+    jitter: f64,
+    with_gradient: bool,
+) -> Result<Evaluation, GpError> {
+    let (kernel, s2) = split_theta(base, fixed_noise, theta)?;
+    let n = x.len();
+    let m = z.len();
+    let p = kernel.n_params();
+    let par = Par::rayon(0);
+    // U = Kmn, column j = k(Z, x_j), column-major in a buffer reused between evaluations
+    // (fresh 40 MB allocations per evaluation were measured to cost more than the maths).
+    let mut ubuf = take_scratch(m * n);
+    ubuf.par_chunks_mut(m)
+        .with_min_len(64)
+        .enumerate()
+        .for_each(|(j, col)| {
+            let xj = x.row(j);
+            for (i, c) in col.iter_mut().enumerate() {
+                *c = kernel.eval(z.row(i), xj, false);
+            }
+        });
+    let u = MatRef::from_column_major_slice(&ubuf, m, n);
+    let kmm = Mat::from_fn(m, m, |a, b| {
+        kernel.eval(z.row(a), z.row(b), false) * if a == b { 1.0 + jitter } else { 1.0 }
+    });
+    let l = kmm
+        .llt(Side::Lower)
+        .map_err(|_| GpError::NotPositiveDefinite { jitter })?
+        .L()
+        .to_owned();
+    // A = L⁻¹Kmn by a triangular solve, then L⁻¹SL⁻ᵀ = AAᵀ. Forming S = KmnKnm first and
+    // sandwiching it between explicit inverses lost precision as cond(Kmm) (the bound's
+    // gradient was 1.4 % off at n = 5000, m = 256 when the noise was small).
+    let mut abuf = take_scratch(m * n);
+    abuf.copy_from_slice(&ubuf);
+    solve_lower_triangular_in_place(
+        l.as_ref(),
+        MatMut::from_column_major_slice_mut(&mut abuf, m, n),
+        par,
+    );
+    let amat = MatRef::from_column_major_slice(&abuf, m, n);
+    let mut lsl = Mat::<f64>::zeros(m, m);
+    matmul(
+        lsl.as_mut(),
+        Accum::Replace,
+        amat,
+        amat.transpose(),
+        1.0,
+        par,
+    );
+    let yv = MatRef::from_column_major_slice(y, n, 1);
+    let mut b = vec![0.0; m];
+    matmul(
+        MatMut::from_column_major_slice_mut(&mut b, m, 1),
+        Accum::Replace,
+        u,
+        yv,
+        1.0,
+        par,
+    );
+    let mut ab = vec![0.0; m];
+    matmul(
+        MatMut::from_column_major_slice_mut(&mut ab, m, 1),
+        Accum::Replace,
+        amat,
+        yv,
+        1.0,
+        par,
+    );
+    give_back(abuf);
+    // L⁻¹ by a triangular solve of the identity (m × m: used for the small matrices only).
+    let mut linv = Mat::<f64>::identity(m, m);
+    solve_lower_triangular_in_place(l.as_ref(), linv.as_mut(), Par::Seq);
+    let bmat = Mat::from_fn(m, m, |a, c| {
+        lsl[(a, c)] / s2 + if a == c { 1.0 } else { 0.0 }
+    });
+    let l_b = bmat
+        .llt(Side::Lower)
+        .map_err(|_| GpError::NotPositiveDefinite { jitter })?
+        .L()
+        .to_owned();
+    let mut cvec = Mat::from_fn(m, 1, |i, _| ab[i]);
+    solve_lower_triangular_in_place(l_b.as_ref(), cvec.as_mut(), Par::Seq);
+    let log_det_b: f64 = (0..m).map(|i| 2.0 * l_b[(i, i)].ln()).sum();
+    let bpb: f64 = (0..m).map(|i| cvec[(i, 0)] * cvec[(i, 0)]).sum();
+    let tr_q: f64 = (0..m).map(|i| lsl[(i, i)]).sum();
+    let t: f64 = (0..n).map(|i| kernel.eval(x.row(i), x.row(i), false)).sum();
+    let yy: f64 = y.iter().map(|v| v * v).sum();
+    let nf = n as f64;
+    let bound = -0.5 * nf * (2.0 * std::f64::consts::PI).ln()
+        - 0.5 * (log_det_b + nf * s2.ln())
+        - 0.5 * (yy / s2 - bpb / (s2 * s2))
+        - 0.5 * (t - tr_q) / s2;
+    // v = P⁻¹ b = L⁻ᵀ B⁻¹ L⁻¹ b, from c = LB⁻¹ L⁻¹ b.
+    let mut binv_c = cvec.clone();
+    faer::linalg::triangular_solve::solve_upper_triangular_in_place(
+        l_b.transpose(),
+        binv_c.as_mut(),
+        Par::Seq,
+    );
+    let v: Vec<f64> = (0..m)
+        .map(|i| (0..m).map(|k| linv[(k, i)] * binv_c[(k, 0)]).sum())
+        .collect();
+    let alpha: Vec<f64> = v.iter().map(|x| x / s2).collect();
+    if !bound.is_finite() || alpha.iter().any(|a| !a.is_finite()) || !with_gradient {
+        give_back(ubuf);
+        if !bound.is_finite() || alpha.iter().any(|a| !a.is_finite()) {
+            return Err(GpError::NotPositiveDefinite { jitter });
+        }
+        return Ok(Evaluation {
+            bound,
+            gradient: Vec::new(),
+            alpha,
+            l_kmm: l,
+            l_b,
+        });
+    }
+
+    // M⁻¹ − P⁻¹ = L⁻ᵀ(I − B⁻¹)L⁻¹ and I − B⁻¹ = B⁻¹Φ with Φ = B − I: formed this way,
+    // without subtracting the two large inverses, the difference keeps its precision
+    // (subtracting them lost enough at n = 5000 to make line searches fail).
+    let phi = Mat::from_fn(m, m, |a, c| lsl[(a, c)] / s2);
+    let mut cmat = phi.clone();
+    solve_lower_triangular_in_place(l_b.as_ref(), cmat.as_mut(), Par::Seq);
+    faer::linalg::triangular_solve::solve_upper_triangular_in_place(
+        l_b.transpose(),
+        cmat.as_mut(),
+        Par::Seq,
+    );
+    // R = σ⁻²(M⁻¹ − P⁻¹) = σ⁻² L⁻ᵀ C L⁻¹, with C = B⁻¹Φ.
+    let r = linv.transpose() * &cmat * &linv * (1.0 / s2);
+    // M⁻¹SM⁻¹ = L⁻ᵀ (L⁻¹SL⁻ᵀ) L⁻¹.
+    let msm = linv.transpose() * &lsl * &linv;
+    // G_M = −½P⁻¹ + ½M⁻¹ − ½σ⁻⁴vvᵀ − ½σ⁻²M⁻¹SM⁻¹ = ½σ²R − ½σ⁻⁴vvᵀ − ½σ⁻²M⁻¹SM⁻¹.
+    let g_m = Mat::from_fn(m, m, |a, c| {
+        0.5 * s2 * r[(a, c)] - 0.5 * v[a] * v[c] / (s2 * s2) - 0.5 * msm[(a, c)] / s2
+    });
+    // G_U = R U + v zᵀ with z = σ⁻⁴y − σ⁻⁶Uᵀv.
+    let mut rubuf = take_scratch(m * n);
+    matmul(
+        MatMut::from_column_major_slice_mut(&mut rubuf, m, n),
+        Accum::Replace,
+        r.as_ref(),
+        u,
+        1.0,
+        par,
+    );
+    let ru = MatRef::from_column_major_slice(&rubuf, m, n);
+    let w: Vec<f64> = (0..n)
+        .map(|j| (0..m).map(|i| u[(i, j)] * v[i]).sum())
+        .collect();
+    let zvec: Vec<f64> = (0..n)
+        .map(|j| y[j] / (s2 * s2) - w[j] / (s2 * s2 * s2))
+        .collect();
+    // Contract with ∂Kmn, ∂Kmm and ∂diag(Knn) pair by pair, in fixed blocks of data
+    // points so the sum does not depend on scheduling.
+    const BLOCK: usize = 512;
+    let blocks: Vec<Vec<f64>> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|blk| {
+            let mut acc = vec![0.0; p];
+            let mut g = vec![0.0; p];
+            for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
+                let xj = x.row(j);
+                for i in 0..m {
+                    kernel.eval_with_gradient(z.row(i), xj, false, &mut g);
+                    let c = ru[(i, j)] + v[i] * zvec[j];
+                    for (a, gk) in acc.iter_mut().zip(&g) {
+                        *a += c * gk;
+                    }
+                }
+                kernel.eval_with_gradient(xj, xj, false, &mut g);
+                for (a, gk) in acc.iter_mut().zip(&g) {
+                    *a -= 0.5 / s2 * gk;
+                }
+            }
+            acc
+        })
+        .collect();
+    give_back(rubuf);
+    give_back(ubuf);
+    let mut gradient = vec![0.0; p];
+    for b in blocks {
+        for (a, v) in gradient.iter_mut().zip(b) {
+            *a += v;
+        }
+    }
+    let mut g = vec![0.0; p];
+    for a in 0..m {
+        for c in 0..m {
+            kernel.eval_with_gradient(z.row(a), z.row(c), false, &mut g);
+            let f = if a == c { 1.0 + jitter } else { 1.0 };
+            for (acc, gk) in gradient.iter_mut().zip(&g) {
+                *acc += g_m[(a, c)] * gk * f;
+            }
+        }
+    }
+    if fixed_noise.is_none() {
+        // tr(P⁻¹S) = tr(B⁻¹ L⁻¹SL⁻ᵀ) = σ² tr(C).
+        let tr_ps: f64 = s2 * (0..m).map(|a| cmat[(a, a)]).sum::<f64>();
+        let bv: f64 = b.iter().zip(&v).map(|(a, c)| a * c).sum();
+        // vᵀSv = |Knm v|² = |w|².
+        let vsv: f64 = w.iter().map(|x| x * x).sum();
+        let d = 0.5 * tr_ps / (s2 * s2) - 0.5 * nf / s2 + 0.5 * yy / (s2 * s2)
+            - bv / (s2 * s2 * s2)
+            + 0.5 * vsv / (s2 * s2 * s2 * s2)
+            + 0.5 * (t - tr_q) / (s2 * s2);
+        gradient.push(s2 * d);
+    }
+    Ok(Evaluation {
+        bound,
+        gradient,
+        alpha,
+        l_kmm: l,
+        l_b,
+    })
+}
+
+impl SparseGp {
+    /// Fits with `inducing` points (all training points if `inducing` ≥ n). The noise is
+    /// always part of the model here; a white-noise kernel term is refused.
+    pub fn fit(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        inducing: usize,
+    ) -> Result<Self, GpError> {
+        Self::fit_observed(inputs, targets, settings, inducing, &|_, _| {})
+    }
+
+    pub fn fit_observed(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        inducing: usize,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Self, GpError> {
+        Self::fit_with_jitter(inputs, targets, settings, inducing, KMM_JITTER, on_start)
+    }
+
+    /// As [`SparseGp::fit_observed`] with another relative jitter on Kmm's diagonal.
+    pub fn fit_with_jitter(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        inducing: usize,
+        jitter: f64,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Self, GpError> {
+        if settings
+            .kernel
+            .spec()
+            .split(['+', '*'])
+            .any(|t| t == "white")
+        {
+            return Err(GpError::InvalidSettings(
+                "a sparse GP takes its noise from the likelihood: drop `white` from the kernel"
+                    .into(),
+            ));
+        }
+        if inducing == 0 {
+            return Err(GpError::InvalidSettings(
+                "at least one inducing point is needed".into(),
+            ));
+        }
+        let prep = Prepared::new(inputs, targets, settings)?;
+        let n = prep.x.len();
+        let z = if inducing >= n {
+            prep.x.clone()
+        } else {
+            prep.x.select(&kmeans_pp(&prep.x, inducing, settings.seed))
+        };
+        // The bound per training point: its size no longer grows with n, so the
+        // optimiser's gradient and progress tolerances mean the same at n = 1000 and
+        // n = 100 000 (with the raw bound, 1e5 points took 282 evaluations).
+        let per_point = 1.0 / n as f64;
+        let (theta, mut report) = search(&prep, settings, on_start, &|t| {
+            evaluate(
+                &prep.kernel,
+                prep.fixed_noise,
+                t,
+                &prep.x,
+                &prep.y,
+                &z,
+                jitter,
+                true,
+            )
+            .ok()
+            .map(|e| {
+                (
+                    -e.bound * per_point,
+                    e.gradient.into_iter().map(|g| -g * per_point).collect(),
+                )
+            })
+        })?;
+        if let Some(r) = report.as_mut() {
+            for v in r.start_lml.iter_mut().flatten() {
+                *v *= n as f64;
+            }
+        }
+        let e = evaluate(
+            &prep.kernel,
+            prep.fixed_noise,
+            &theta,
+            &prep.x,
+            &prep.y,
+            &z,
+            jitter,
+            false,
+        )?;
+        let (kernel, noise) = split_theta(&prep.kernel, prep.fixed_noise, &theta)?;
+        Ok(SparseGp {
+            kernel,
+            noise_variance: noise,
+            scaler: prep.scaler,
+            target_mean: prep.target_mean,
+            target_scale: prep.target_scale,
+            inducing: z,
+            jitter,
+            bound: e.bound,
+            report,
+            n_train: n,
+            alpha: e.alpha,
+            l_kmm: col_major(&e.l_kmm),
+            l_b: col_major(&e.l_b),
+        })
+    }
+
+    pub fn kernel(&self) -> &Kernel {
+        &self.kernel
+    }
+    /// σn² on the normalised target scale.
+    pub fn noise_variance(&self) -> f64 {
+        self.noise_variance
+    }
+    pub fn noise_variance_in_target_units(&self) -> f64 {
+        self.noise_variance * self.target_scale * self.target_scale
+    }
+    /// The variational lower bound on the log marginal likelihood (normalised targets).
+    pub fn bound(&self) -> f64 {
+        self.bound
+    }
+    pub fn optimization(&self) -> Option<&OptimizationReport> {
+        self.report.as_ref()
+    }
+    pub fn n_inducing(&self) -> usize {
+        self.inducing.len()
+    }
+    pub fn n_train(&self) -> usize {
+        self.n_train
+    }
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+    /// θ: kernel θ, then ln σn².
+    pub fn theta(&self) -> Vec<f64> {
+        let mut t = self.kernel.theta();
+        t.push(self.noise_variance.ln());
+        t
+    }
+
+    /// The bound and its gradient at θ on the given training data (for tests).
+    pub fn bound_at(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+        theta: &[f64],
+    ) -> Result<(f64, Vec<f64>), GpError> {
+        let x = self.scaler.transform(inputs);
+        let y: Vec<f64> = targets
+            .iter()
+            .map(|v| (v - self.target_mean) / self.target_scale)
+            .collect();
+        let e = evaluate(
+            &self.kernel,
+            None,
+            theta,
+            &x,
+            &y,
+            &self.inducing,
+            self.jitter,
+            true,
+        )?;
+        Ok((e.bound, e.gradient))
+    }
+
+    /// Posterior mean and (if asked) variance at `x`: mean k*ᵀα, variance
+    /// k** − k*ᵀ(Kmm⁻¹ − P⁻¹)k*, computed in parallel batches.
+    pub fn predict(&self, x: &Inputs, with_variance: bool) -> Result<Prediction, GpError> {
+        if x.dim() != self.inducing.dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.inducing.dim(),
+                got: x.dim(),
+            });
+        }
+        x.check_finite()?;
+        let q = self.scaler.transform(x);
+        let m = self.inducing.len();
+        let count = q.len();
+        let l = MatRef::from_column_major_slice(&self.l_kmm, m, m);
+        let lb = MatRef::from_column_major_slice(&self.l_b, m, m);
+        let batch = (524_288 / m.max(1)).clamp(16, 4096);
+        let mut mean = vec![0.0; count];
+        let mut variance = if with_variance {
+            vec![0.0; count]
+        } else {
+            Vec::new()
+        };
+        let s2 = self.target_scale * self.target_scale;
+        let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
+            let b = mean.len();
+            let mut k = Mat::<f64>::zeros(m, b);
+            for c in 0..b {
+                let qr = q.row(start + c);
+                let mut acc = 0.0;
+                for i in 0..m {
+                    let v = self.kernel.eval(self.inducing.row(i), qr, false);
+                    k[(i, c)] = v;
+                    acc += v * self.alpha[i];
+                }
+                mean[c] = acc * self.target_scale + self.target_mean;
+            }
+            if !var.is_empty() {
+                solve_lower_triangular_in_place(l, k.as_mut(), Par::Seq);
+                let a2: Vec<f64> = (0..b)
+                    .map(|c| (0..m).map(|i| k[(i, c)] * k[(i, c)]).sum())
+                    .collect();
+                solve_lower_triangular_in_place(lb, k.as_mut(), Par::Seq);
+                for c in 0..b {
+                    let qr = q.row(start + c);
+                    let back: f64 = (0..m).map(|i| k[(i, c)] * k[(i, c)]).sum();
+                    var[c] = (self.kernel.eval(qr, qr, false) - a2[c] + back).max(0.0) * s2;
+                }
+            }
+        };
+        if with_variance {
+            mean.par_chunks_mut(batch)
+                .zip(variance.par_chunks_mut(batch))
+                .enumerate()
+                .for_each(|(k, (mc, vc))| work(k * batch, mc, vc));
+        } else {
+            mean.par_chunks_mut(batch)
+                .enumerate()
+                .for_each(|(k, mc)| work(k * batch, mc, &mut []));
+        }
+        Ok(Prediction {
+            mean,
+            variance: with_variance.then_some(variance),
+        })
+    }
+}

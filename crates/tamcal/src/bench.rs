@@ -1,0 +1,270 @@
+//! `tamcal bench`: fit and apply timings on simulated data, as JSON. The fit data are
+//! written to CSV when asked, so that `bench/sklearn_bench.py` fits scikit-learn on
+//! exactly the same numbers.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance, SparseGp};
+use serde::{Deserialize, Serialize};
+
+use crate::calibrate::{magnitudes, TrainingData};
+use crate::dataset::{DataReader, VectorColumns};
+use crate::error::{Error, Result};
+use crate::ops::{apply_stream, FitSpec};
+use crate::simulate::{simulate, to_csv, Field, Sensor};
+
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    pub exact_sizes: Vec<usize>,
+    pub sparse_size: usize,
+    pub inducing: usize,
+    pub apply_rows: usize,
+    pub restarts: usize,
+    /// Where to write `fit_<n>.csv` for the scikit-learn script.
+    pub data_dir: Option<PathBuf>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions {
+            exact_sizes: vec![96, 1000, 2000],
+            sparse_size: 100_000,
+            inducing: 256,
+            apply_rows: 1_000_000,
+            restarts: 0,
+            data_dir: None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Machine {
+    pub cpu: String,
+    pub cores: usize,
+    pub os: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FitTiming {
+    pub n: usize,
+    pub kind: String,
+    pub inducing: Option<usize>,
+    pub restarts: usize,
+    pub seconds: f64,
+    /// Log marginal likelihood of the normalised targets (sparse: its lower bound).
+    pub lml: f64,
+    pub evaluations: usize,
+    pub iterations: usize,
+    pub termination: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ApplyTiming {
+    pub method: String,
+    pub train_rows: usize,
+    pub rows: usize,
+    pub seconds: f64,
+    pub rows_per_second: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct BenchResults {
+    pub machine: Machine,
+    pub fits: Vec<FitTiming>,
+    pub apply: Vec<ApplyTiming>,
+}
+
+pub fn machine() -> Machine {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    Machine {
+        cpu,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        os: std::env::consts::OS.to_string(),
+    }
+}
+
+/// The paper's simulation (Table 1 sensor, 50 000 nT, σ = 1 nT) with n rows, seed 1: the
+/// GP maps the three components to e = |Bs| − b_ref.
+pub fn fit_data(n: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
+    let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
+    let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+    let e = magnitudes(&x)
+        .iter()
+        .zip(&s)
+        .map(|(b, p)| b - p.reference)
+        .collect();
+    (x, e)
+}
+
+/// GP settings that match scikit-learn's `ConstantKernel() * RBF() + WhiteKernel()` with
+/// `normalize_y=True`: amplitude, length and noise bounds 1e-5 … 1e5 on the normalised
+/// scale.
+pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
+    let mut kernel = Kernel::from_spec("rbf").expect("valid");
+    kernel.set_bounds("const", (1e-5, 1e5));
+    kernel.set_bounds("rbf", (1e-5, 1e5));
+    GpSettings {
+        kernel,
+        noise: NoiseVariance::Fit {
+            initial: None,
+            bounds: Some((1e-5 * target_var, 1e5 * target_var)),
+        },
+        input_scaling: InputScaling::MinMax,
+        normalize_targets: true,
+        restarts,
+        seed: 0,
+        ..GpSettings::default()
+    }
+}
+
+fn variance(v: &[f64]) -> f64 {
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+}
+
+/// Runs every timing; `progress(what)` is called before each.
+pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
+    let mut fits = Vec::new();
+    if let Some(dir) = &o.data_dir {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+    }
+    for &n in &o.exact_sizes {
+        progress(&format!("exact fit, n = {n}"));
+        let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
+        if let Some(dir) = &o.data_dir {
+            crate::io::write_text(
+                &dir.join(format!("fit_{n}.csv")),
+                &to_csv(&s, &format!("tamcal bench fit data, n = {n}")),
+            )?;
+        }
+        let (x, e) = fit_data(n);
+        let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
+        let settings = sklearn_like(o.restarts, variance(&e));
+        let t = Instant::now();
+        let g = GaussianProcess::fit(&inputs, &e, &settings)?;
+        let seconds = t.elapsed().as_secs_f64();
+        fits.push(FitTiming {
+            n,
+            kind: "exact".into(),
+            inducing: None,
+            restarts: o.restarts,
+            seconds,
+            lml: g.log_marginal_likelihood(),
+            evaluations: g.optimization().map_or(0, |r| r.evaluations),
+            iterations: g.optimization().map_or(0, |r| r.iterations),
+            termination: g
+                .optimization()
+                .and_then(|r| r.termination)
+                .map_or("-".into(), |t| format!("{t:?}")),
+        });
+    }
+    if o.sparse_size > 0 {
+        let n = o.sparse_size;
+        progress(&format!("sparse fit, n = {n}, m = {}", o.inducing));
+        let (x, e) = fit_data(n);
+        let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
+        let settings = sklearn_like(0, variance(&e));
+        let t = Instant::now();
+        let g = SparseGp::fit(&inputs, &e, &settings, o.inducing)?;
+        fits.push(FitTiming {
+            n,
+            kind: "sparse".into(),
+            inducing: Some(o.inducing),
+            restarts: 0,
+            seconds: t.elapsed().as_secs_f64(),
+            lml: g.bound(),
+            evaluations: g.optimization().map_or(0, |r| r.evaluations),
+            iterations: g.optimization().map_or(0, |r| r.iterations),
+            termination: g
+                .optimization()
+                .and_then(|r| r.termination)
+                .map_or("-".into(), |t| format!("{t:?}")),
+        });
+    }
+    let mut apply = Vec::new();
+    if o.apply_rows > 0 {
+        let dir = std::env::temp_dir().join(format!("tamcal-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        let input = dir.join("apply.csv");
+        let result = apply_timings(o, &input, &dir, progress);
+        let _ = std::fs::remove_dir_all(&dir);
+        apply = result?;
+    }
+    Ok(BenchResults {
+        machine: machine(),
+        fits,
+        apply,
+    })
+}
+
+fn apply_timings(
+    o: &BenchOptions,
+    input: &Path,
+    dir: &Path,
+    progress: &dyn Fn(&str),
+) -> Result<Vec<ApplyTiming>> {
+    progress(&format!("writing {} rows to apply", o.apply_rows));
+    let s = simulate(
+        &Sensor::default(),
+        Field::Constant(50_000.0),
+        o.apply_rows,
+        2,
+    );
+    crate::io::write_text(input, &to_csv(&s, "tamcal bench apply data"))?;
+    let train = simulate(&Sensor::default(), Field::Constant(50_000.0), 80, 1);
+    let x: Vec<[f64; 3]> = train.iter().map(|p| p.measured).collect();
+    let r: Vec<f64> = train.iter().map(|p| p.reference).collect();
+    let mut out = Vec::new();
+    for method in [
+        crate::calibrate::Method::Ellipsoid,
+        crate::calibrate::Method::Gpr,
+    ] {
+        progress(&format!("apply {}", method.name()));
+        let model = FitSpec::with_method(method)
+            .fit(
+                &TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                },
+                &|_, _| {},
+            )?
+            .model;
+        let in_path = input.display().to_string();
+        let out_file = dir.join(format!("out_{}.csv", method.name()));
+        let t = Instant::now();
+        let file = std::fs::File::open(input).map_err(|e| Error::io(&in_path, e))?;
+        let mut reader = DataReader::new(
+            std::io::BufReader::with_capacity(1 << 20, file),
+            &in_path,
+            &VectorColumns::default(),
+        )?;
+        let mut rows = 0;
+        crate::io::write_atomically(&out_file, |w| {
+            rows = apply_stream(
+                &model,
+                &mut reader,
+                w,
+                &in_path,
+                &out_file.display().to_string(),
+            )?;
+            Ok(())
+        })?;
+        let seconds = t.elapsed().as_secs_f64();
+        out.push(ApplyTiming {
+            method: method.name().into(),
+            train_rows: 80,
+            rows,
+            seconds,
+            rows_per_second: rows as f64 / seconds,
+        });
+    }
+    Ok(out)
+}
