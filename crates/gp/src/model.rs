@@ -43,7 +43,8 @@ pub struct GpSettings {
     pub restarts: usize,
     pub seed: u64,
     /// Start length scales at the median distance between training inputs and amplitudes
-    /// at the target variance, instead of the kernel's own values.
+    /// at the target variance; the kernel's own values are then tried as a second start
+    /// (as scikit-learn starts), since on some data they lead to a higher optimum.
     pub data_driven_start: bool,
     pub optimizer: LbfgsbSettings,
 }
@@ -73,7 +74,8 @@ pub struct OptimizationReport {
     pub starts: usize,
     /// Starts whose likelihood could not be evaluated at all (skipped).
     pub failed_starts: usize,
-    /// Index of the start that won (0 = the data-driven start).
+    /// Index of the start that won (0 = the data-driven start, 1 = the kernel's own
+    /// values when they differ, then the random restarts).
     pub best_start: usize,
     /// The log marginal likelihood each start ended at (`None` for failed ones).
     pub start_lml: Vec<Option<f64>>,
@@ -570,6 +572,9 @@ pub(crate) struct Prepared {
     pub fixed_noise: Option<f64>,
     pub noise_bounds: (f64, f64),
     pub noise_start: f64,
+    /// θ of the kernel as given (before the data-driven start replaced it), when that
+    /// differs: tried as a second start.
+    pub given_theta: Option<Vec<f64>>,
 }
 
 impl Prepared {
@@ -628,6 +633,12 @@ impl Prepared {
         let s2 = target_scale * target_scale;
 
         let mut kernel = settings.kernel.clone().for_input_dim(x.dim());
+        let given: Vec<f64> = kernel
+            .theta()
+            .iter()
+            .zip(kernel.theta_bounds())
+            .map(|(t, (lo, hi))| t.clamp(lo, hi))
+            .collect();
         if settings.data_driven_start {
             let length = median_pairwise_distance(&x);
             let names = kernel.param_names();
@@ -664,6 +675,7 @@ impl Prepared {
             }
         };
 
+        let given_theta = (settings.data_driven_start && given != kernel.theta()).then_some(given);
         Ok(Prepared {
             scaler,
             x,
@@ -674,6 +686,7 @@ impl Prepared {
             fixed_noise,
             noise_bounds,
             noise_start,
+            given_theta,
         })
     }
 
@@ -712,7 +725,12 @@ pub(crate) fn search(
     let (bounds, start0) = prep.bounds_and_start();
     let (theta, report) = if settings.optimize && !bounds.is_empty() {
         let mut rng = StdRng::seed_from_u64(settings.seed);
-        let mut starts = vec![start0];
+        let mut starts = vec![start0.clone()];
+        if let Some(given) = &prep.given_theta {
+            let mut t = given.clone();
+            t.extend_from_slice(&start0[given.len()..]);
+            starts.push(t);
+        }
         for _ in 0..settings.restarts {
             starts.push(
                 bounds

@@ -171,6 +171,14 @@ where
             initial.min(step_max),
             step_max,
         ) else {
+            // The quasi-Newton direction can be poor where the function is noisy (an
+            // ill-conditioned kernel matrix): forget the curvature pairs and retry once
+            // along the projected steepest descent before giving up.
+            if !s_hist.is_empty() {
+                s_hist.clear();
+                y_hist.clear();
+                continue;
+            }
             termination = Termination::LineSearchFailed;
             break;
         };
@@ -269,7 +277,9 @@ fn line_search(
     let mut lo = (0.0, f0, slope0);
     let mut best: Option<Point> = None;
     let mut alpha = initial;
-    for i in 0..30 {
+    // At most 10 expansions and 10 zoom steps: scipy's L-BFGS-B allows 20 evaluations per
+    // line search; beyond that the function is too noisy along the direction to resolve.
+    for i in 0..10 {
         let trial = phi(alpha);
         let Some(p) = trial else {
             // Unevaluable: shrink towards the last good step.
@@ -315,7 +325,7 @@ fn zoom(
     mut hi: (f64, f64, f64),
     mut best: Option<Point>,
 ) -> Option<Point> {
-    for _ in 0..30 {
+    for _ in 0..10 {
         let (a_lo, f_lo, d_lo) = lo;
         let (a_hi, f_hi, _) = hi;
         let width = a_hi - a_lo;

@@ -249,7 +249,8 @@ fn recovers_hyperparameters_of_a_known_gp() {
         "noise {fitted_noise}"
     );
     let report = model.optimization().unwrap();
-    assert_eq!(report.starts, 4);
+    // The data-driven start, the kernel as given, and 3 restarts.
+    assert_eq!(report.starts, 5);
     assert!(report.at_bounds.is_empty(), "{:?}", report.at_bounds);
 }
 

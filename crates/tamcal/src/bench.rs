@@ -57,6 +57,8 @@ pub struct FitTiming {
     pub evaluations: usize,
     pub iterations: usize,
     pub termination: String,
+    /// Fitted hyperparameters (normalised scale) by name.
+    pub hyperparameters: std::collections::BTreeMap<String, f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -125,6 +127,13 @@ pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
     }
 }
 
+fn hyper(k: &Kernel, noise: f64) -> std::collections::BTreeMap<String, f64> {
+    let mut m: std::collections::BTreeMap<String, f64> =
+        k.param_names().into_iter().zip(k.param_values()).collect();
+    m.insert("noise_variance".into(), noise);
+    m
+}
+
 fn variance(v: &[f64]) -> f64 {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
@@ -164,6 +173,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
                 .optimization()
                 .and_then(|r| r.termination)
                 .map_or("-".into(), |t| format!("{t:?}")),
+            hyperparameters: hyper(g.kernel(), g.noise_variance()),
         });
     }
     if o.sparse_size > 0 {
@@ -187,6 +197,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
                 .optimization()
                 .and_then(|r| r.termination)
                 .map_or("-".into(), |t| format!("{t:?}")),
+            hyperparameters: hyper(g.kernel(), g.noise_variance()),
         });
     }
     let mut apply = Vec::new();

@@ -219,7 +219,10 @@ fn hybrid_on_real_data_holds_out_blocks() {
 fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
     // A survey-like set: the same sensor in a field that varies, so that gpr's target is
     // not an exact function of its input and both fits have something real to learn.
-    let sensor = Sensor { k3: 2e-4, ..Sensor::default() };
+    let sensor = Sensor {
+        k3: 2e-4,
+        ..Sensor::default()
+    };
     let train = simulate(&sensor, Field::Uniform(49_000.0, 51_000.0), 2000, 7);
     let test = simulate(&sensor, Field::Uniform(49_000.0, 51_000.0), 400, 8);
     let x: Vec<[f64; 3]> = train.iter().map(|s| s.measured).collect();
@@ -230,7 +233,15 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
         let mut spec = FitSpec::with_method(method);
         spec.gp.restarts = 0;
         spec.gp.inducing = inducing;
-        let f = spec.fit(&TrainingData { readings: &x, reference: Some(&r) }, &|_, _| {}).unwrap();
+        let f = spec
+            .fit(
+                &TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                },
+                &|_, _| {},
+            )
+            .unwrap();
         let m = tamcal::metrics::Metrics::of(&f.model.correct(&xt).unwrap().magnitude, &rt);
         (m.rmse, f.model)
     };
@@ -243,6 +254,9 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
             _ => None,
         };
         assert_eq!(inducing, Some(256));
-        assert!(sparse <= 1.05 * exact, "{method:?}: sparse {sparse} vs exact {exact}");
+        assert!(
+            sparse <= 1.05 * exact,
+            "{method:?}: sparse {sparse} vs exact {exact}"
+        );
     }
 }
