@@ -20,6 +20,16 @@ fn metrics_header(first: &str) -> String {
     )
 }
 
+/// Three decimals, or three significant digits for values too small for that (a
+/// collapsed fit's error of 3e-4 must not print as 0.000).
+fn short(v: f64) -> String {
+    if v != 0.0 && v.abs() < 0.01 {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
 pub fn evaluation(e: &Evaluation) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{} rows", e.rows);
@@ -156,13 +166,13 @@ pub fn paper(p: &PaperResults) -> String {
     for r in &ts.rows {
         let _ = writeln!(
             s,
-            "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>14.3} {:>10.3}",
+            "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>14} {:>10.3}",
             r.train_rows,
             r.gpr.mae,
             r.gpr.rmse,
             r.gpr.mape,
             r.gpr.p2p,
-            r.gpr_unconstrained.rmse,
+            short(r.gpr_unconstrained.rmse),
             r.hybrid.rmse
         );
     }
