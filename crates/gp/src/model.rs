@@ -287,8 +287,11 @@ const PARALLEL_FROM: usize = 300;
 fn kernel_lower_with_gradient(kernel: &Kernel, x: &Inputs) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
     let p = kernel.n_params();
-    let mut k = take_buffer(n * n);
-    let mut g = take_buffer(n * n * p);
+    // Only lower triangles are written and read (faer's factorisation, triangular solves
+    // and inverse touch only the lower part), so stale upper halves need no zeroing:
+    // that saves writing 24 MB per evaluation at n = 1000.
+    let mut k = take_scratch(n * n);
+    let mut g = take_scratch(n * n * p);
     let fill = |(j, (kc, gc)): (usize, (&mut [f64], &mut [f64]))| {
         let xj = x.row(j);
         for i in j..n {
