@@ -118,6 +118,7 @@ pub struct DataReader<R: std::io::Read> {
     layout: Layout,
     record: csv::StringRecord,
     rows_read: usize,
+    header_line: u64,
 }
 
 /// One checked row: its raw fields, its line, the vector and the reference if present.
@@ -187,7 +188,9 @@ impl<R: std::io::Read> DataReader<R> {
             .headers()
             .map_err(|e| csv_error(path, e, &[]))?
             .clone();
-        let header_line = headers.position().map_or(1, |p| p.line());
+        // The reader now stands at the start of the line after the header (the header's own
+        // recorded position does not count the comment lines before it).
+        let header_line = inner.position().line().saturating_sub(1).max(1);
         let mut header: Vec<String> = headers.iter().map(|h| h.trim().to_string()).collect();
         if let Some(first) = header.first_mut() {
             // A UTF-8 byte-order mark written by spreadsheet programs.
@@ -252,6 +255,7 @@ impl<R: std::io::Read> DataReader<R> {
             },
             record: csv::StringRecord::new(),
             rows_read: 0,
+            header_line,
         })
     }
 
@@ -263,6 +267,10 @@ impl<R: std::io::Read> DataReader<R> {
     }
     pub fn rows_read(&self) -> usize {
         self.rows_read
+    }
+    /// The line the header is on (after any comment lines).
+    pub fn header_line(&self) -> u64 {
+        self.header_line
     }
 
     /// Reads up to `max` rows into `records` and `vectors` (cleared first), reusing
@@ -406,7 +414,7 @@ impl Dataset {
         if ds.readings.is_empty() {
             return Err(Error::input(
                 path,
-                ds_header_line(&ds),
+                r.header_line(),
                 None,
                 "the file has a header but no data rows",
             ));
@@ -446,8 +454,4 @@ impl Dataset {
             None => Ok(self.b_ref.clone()),
         }
     }
-}
-
-fn ds_header_line(ds: &Dataset) -> u64 {
-    ds.lines.first().map_or(1, |l| l.saturating_sub(1).max(1))
 }
