@@ -265,6 +265,7 @@ fn apply_timings(
                 w,
                 &in_path,
                 &out_file.display().to_string(),
+                &|_| {},
             )?;
             Ok(())
         })?;

@@ -301,6 +301,19 @@ impl Log {
             eprintln!("{msg}");
         }
     }
+    /// A counter for work of unknown length (rows of a streamed file).
+    fn spinner(&self, what: &str) -> ProgressBar {
+        if self.quiet || !std::io::stderr().is_terminal() {
+            return ProgressBar::hidden();
+        }
+        let bar = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+        bar.set_style(
+            ProgressStyle::with_template("{msg}: {pos} {elapsed}").expect("valid template"),
+        );
+        bar.set_message(what.to_string());
+        bar
+    }
+
     fn progress(&self, len: u64, what: &str) -> ProgressBar {
         if self.quiet || !std::io::stderr().is_terminal() {
             return ProgressBar::hidden();
@@ -468,10 +481,14 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     })?;
     let shown = a.output.display().to_string();
     let mut rows = 0usize;
+    let bar = log.spinner("correcting rows");
     write_atomically(&a.output, |w| {
-        rows = ops::apply_stream(&model, &mut reader, w, &a.data, &shown)?;
+        rows = ops::apply_stream(&model, &mut reader, w, &a.data, &shown, &|n| {
+            bar.set_position(n as u64)
+        })?;
         Ok(())
     })?;
+    bar.finish_and_clear();
     log.info(&format!(
         "corrected {rows} rows with the {} model; wrote {}",
         file.method.name(),

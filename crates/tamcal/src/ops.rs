@@ -348,6 +348,7 @@ pub fn apply_stream<R: std::io::Read + Send, W: std::io::Write>(
     out: W,
     data_path: &str,
     out_path: &str,
+    on_rows: &dyn Fn(usize),
 ) -> Result<usize> {
     let method = model.method();
     let added = added_columns(method);
@@ -408,6 +409,7 @@ pub fn apply_stream<R: std::io::Read + Send, W: std::io::Write>(
                 w.write_record(None::<&[u8]>).map_err(werr)?;
             }
             rows += vecs.len();
+            on_rows(rows);
             let _ = empty_tx.send((recs, vecs));
         }
         drop(empty_tx);
