@@ -609,9 +609,15 @@ fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let train = match train_range {
         Some(r) => {
             let t = ds.rows(r)?;
-            match t.reference(a.field)? {
-                Some(rf) => Some((t, rf)),
-                None => {
+            match (t.reference(a.field)?, model.fitted_field()) {
+                (Some(rf), _) => Some((t, rf)),
+                // No reference at all: every method is judged against the constant field
+                // this model fitted, i.e. by the spread of its corrected magnitude.
+                (None, Some(f)) => {
+                    let rf = vec![f; t.len()];
+                    Some((t, rf))
+                }
+                (None, None) => {
                     log.warn(
                         "no reference for the training rows: the comparison of methods is left out",
                     );

@@ -125,12 +125,7 @@ pub fn fit_dataset(
         Some(r) => Some(before_after(&model, &train.readings, r)?),
         None => {
             // Without a reference, judge against the fitted constant field.
-            let f = match &model {
-                Model::Ellipsoid(m) => Some(m.field),
-                Model::Linear9(m) => Some(m.field),
-                _ => None,
-            };
-            match f {
+            match model.fitted_field() {
                 Some(f) => Some(before_after(
                     &model,
                     &train.readings,
@@ -192,17 +187,15 @@ pub fn evaluation_reference(ds: &Dataset, field: Option<f64>, model: &Model) -> 
     if let Some(r) = ds.reference(field)? {
         return Ok(r);
     }
-    let fitted = match model {
-        Model::Ellipsoid(m) => Some(m.field),
-        Model::Linear9(m) => Some(m.field),
-        _ => None,
-    };
-    fitted.map(|f| vec![f; ds.len()]).ok_or_else(|| {
-        Error::Usage(format!(
-            "{}: no `b_ref` column to evaluate against: give the reference with --field F",
-            ds.path
-        ))
-    })
+    model
+        .fitted_field()
+        .map(|f| vec![f; ds.len()])
+        .ok_or_else(|| {
+            Error::Usage(format!(
+                "{}: no `b_ref` column to evaluate against: give the reference with --field F",
+                ds.path
+            ))
+        })
 }
 
 pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {

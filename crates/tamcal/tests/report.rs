@@ -138,3 +138,21 @@ fn paper_report_has_every_figure() {
     let cells = table_row(&html, "held-out rows, gpr");
     assert_eq!(cells[2], num(sim["rmse"].as_f64().unwrap()));
 }
+
+#[test]
+fn report_on_real_data_without_a_reference() {
+    // The SAP6 file has no b_ref: the hybrid's fitted field stands in for it.
+    let d = scratch("report_real");
+    let data = real("sap6-hc.csv");
+    ok(&d, &["fit", &data, "--method", "hybrid", "-o", "h.json"]);
+    ok(
+        &d,
+        &["report", "h.json", &data, "--out", "rep", "--unit", "µT"],
+    );
+    for name in ["magnitude", "error", "comparison", "coverage"] {
+        let svg = std::fs::read_to_string(d.join(format!("rep/{name}.svg"))).unwrap();
+        roxmltree::Document::parse(&svg).expect("well-formed SVG");
+    }
+    let e = json(&d, &["evaluate", "h.json", &data, "--json"]);
+    assert!(e["after"]["rmse"].as_f64().unwrap() < 0.2 * e["before"]["rmse"].as_f64().unwrap());
+}

@@ -33,6 +33,15 @@ pub struct HybridModel {
 }
 
 impl HybridModel {
+    /// The field strength of the base model.
+    pub fn base_field(&self) -> Option<f64> {
+        match self.base_model().ok()? {
+            Model::Ellipsoid(m) => Some(m.field),
+            Model::Linear9(m) => Some(m.field),
+            _ => None,
+        }
+    }
+
     fn base_model(&self) -> Result<Model> {
         match &self.base_model {
             Some(m) => Ok((**m).clone()),

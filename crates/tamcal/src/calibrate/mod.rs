@@ -112,6 +112,17 @@ impl Model {
         }
     }
 
+    /// The constant field strength a vector model fitted or was given (the hybrid's is
+    /// its base's); `None` for gpr.
+    pub fn fitted_field(&self) -> Option<f64> {
+        match self {
+            Model::Ellipsoid(m) => Some(m.field),
+            Model::Linear9(m) => Some(m.field),
+            Model::Hybrid(m) => m.base_field(),
+            Model::Gpr(_) => None,
+        }
+    }
+
     /// Log marginal likelihood of the GP, for methods with one.
     pub fn lml(&self) -> Option<f64> {
         match self {
