@@ -59,7 +59,10 @@ impl FitSpec {
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
-            Method::Gpr => Box::new(GprCalibrator { options: gp }),
+            Method::Gpr => Box::new(GprCalibrator {
+                options: gp,
+                allow_low_coverage: self.allow_low_coverage,
+            }),
             Method::Ellipsoid => Box::new(EllipsoidCalibrator {
                 options: parametric,
             }),
@@ -83,7 +86,11 @@ impl FitSpec {
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
-            Method::Gpr => GprCalibrator { options: gp }.fit_observed(data, on_start),
+            Method::Gpr => GprCalibrator {
+                options: gp,
+                allow_low_coverage: self.allow_low_coverage,
+            }
+            .fit_observed(data, on_start),
             Method::Hybrid => HybridCalibrator {
                 base: self.base,
                 gp,

@@ -174,6 +174,8 @@ impl Correction for GprModel {
 #[derive(Clone, Debug, Default)]
 pub struct GprCalibrator {
     pub options: GpOptions,
+    /// Fit even when the readings cover too little of the sphere.
+    pub allow_low_coverage: bool,
 }
 
 /// Fits a GP with the noise variance bounded below by `min_noise_var` (target units²).
@@ -242,7 +244,7 @@ impl GprCalibrator {
         let reference = data.reference.ok_or_else(|| {
             Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data, or --field F in the data's units".into())
         })?;
-        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", true)?;
+        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
         let o = &self.options;
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
         // bounds the sensor noise from above: a conservative floor.

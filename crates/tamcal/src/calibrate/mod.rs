@@ -247,7 +247,8 @@ pub(crate) fn check_training(
         }
         low = true;
         warnings.push(format!(
-            "{what}: fitting a simpler model because of --allow-low-coverage"
+            "{what}: fitting anyway because of --allow-low-coverage ({}); trust the calibration only near the attitudes recorded",
+            if method == "gpr" { "the GP learns only where there are readings" } else { "offset and one gain only" }
         ));
     } else if cov.fraction < coverage::WARN_BELOW {
         warnings.push(format!(
