@@ -449,6 +449,39 @@ struct Problem<'a> {
     fixed_noise: Option<f64>,
 }
 
+/// Fills the mean and variance of the query points from `start` on.
+pub(crate) type BatchWork<'a> = dyn Fn(usize, &mut [f64], &mut [f64]) + Sync + 'a;
+
+/// Runs `work(start, mean, variance)` over batches of `batch` query points in parallel
+/// and collects the prediction; `variance` is empty when it is not wanted.
+pub(crate) fn predict_in_batches(
+    count: usize,
+    batch: usize,
+    with_variance: bool,
+    work: &BatchWork,
+) -> Prediction {
+    let mut mean = vec![0.0; count];
+    let mut variance = if with_variance {
+        vec![0.0; count]
+    } else {
+        Vec::new()
+    };
+    if with_variance {
+        mean.par_chunks_mut(batch)
+            .zip(variance.par_chunks_mut(batch))
+            .enumerate()
+            .for_each(|(k, (mc, vc))| work(k * batch, mc, vc));
+    } else {
+        mean.par_chunks_mut(batch)
+            .enumerate()
+            .for_each(|(k, mc)| work(k * batch, mc, &mut []));
+    }
+    Prediction {
+        mean,
+        variance: with_variance.then_some(variance),
+    }
+}
+
 /// The kernel and σn² that θ describes (kernel θ, then ln σn² unless the noise is fixed).
 pub(crate) fn split_theta(
     kernel: &Kernel,
@@ -974,12 +1007,6 @@ impl GaussianProcess {
         let n = self.n_train();
         // Keep each batch's n × b cross-covariance near 4 MB.
         let batch = (524_288 / n.max(1)).clamp(16, 4096);
-        let mut mean = vec![0.0; m];
-        let mut variance = if with_variance {
-            vec![0.0; m]
-        } else {
-            Vec::new()
-        };
         let lref = self.factor.lref();
         let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
             let b = mean.len();
@@ -1012,20 +1039,7 @@ impl GaussianProcess {
                 }
             }
         };
-        if with_variance {
-            mean.par_chunks_mut(batch)
-                .zip(variance.par_chunks_mut(batch))
-                .enumerate()
-                .for_each(|(k, (mc, vc))| work(k * batch, mc, vc));
-        } else {
-            mean.par_chunks_mut(batch)
-                .enumerate()
-                .for_each(|(k, mc)| work(k * batch, mc, &mut []));
-        }
-        Ok(Prediction {
-            mean,
-            variance: with_variance.then_some(variance),
-        })
+        Ok(predict_in_batches(m, batch, with_variance, &work))
     }
 
     /// Posterior mean and full covariance at `x` (m × m: meant for modest m).

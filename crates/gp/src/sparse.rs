@@ -16,7 +16,7 @@ use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{give_back, search, split_theta, take_scratch, Prepared};
+use crate::model::{give_back, predict_in_batches, search, split_theta, take_scratch, Prepared};
 use crate::{GpError, GpSettings, InputScaler, Inputs, Kernel, OptimizationReport, Prediction};
 
 /// Kmm's diagonal is multiplied by 1 + KMM_JITTER. Relative to the kernel's own scale, it
@@ -519,12 +519,6 @@ impl SparseGp {
         let l = MatRef::from_column_major_slice(&self.l_kmm, m, m);
         let lb = MatRef::from_column_major_slice(&self.l_b, m, m);
         let batch = (524_288 / m.max(1)).clamp(16, 4096);
-        let mut mean = vec![0.0; count];
-        let mut variance = if with_variance {
-            vec![0.0; count]
-        } else {
-            Vec::new()
-        };
         let s2 = self.target_scale * self.target_scale;
         let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
             let b = mean.len();
@@ -552,19 +546,6 @@ impl SparseGp {
                 }
             }
         };
-        if with_variance {
-            mean.par_chunks_mut(batch)
-                .zip(variance.par_chunks_mut(batch))
-                .enumerate()
-                .for_each(|(k, (mc, vc))| work(k * batch, mc, vc));
-        } else {
-            mean.par_chunks_mut(batch)
-                .enumerate()
-                .for_each(|(k, mc)| work(k * batch, mc, &mut []));
-        }
-        Ok(Prediction {
-            mean,
-            variance: with_variance.then_some(variance),
-        })
+        Ok(predict_in_batches(count, batch, with_variance, &work))
     }
 }

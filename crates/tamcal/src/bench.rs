@@ -61,6 +61,33 @@ pub struct FitTiming {
     pub hyperparameters: std::collections::BTreeMap<String, f64>,
 }
 
+impl FitTiming {
+    fn new(
+        n: usize,
+        kind: &str,
+        inducing: Option<usize>,
+        restarts: usize,
+        seconds: f64,
+        lml: f64,
+        report: Option<&gp::OptimizationReport>,
+    ) -> FitTiming {
+        FitTiming {
+            n,
+            kind: kind.into(),
+            inducing,
+            restarts,
+            seconds,
+            lml,
+            evaluations: report.map_or(0, |r| r.evaluations),
+            iterations: report.map_or(0, |r| r.iterations),
+            termination: report
+                .and_then(|r| r.termination)
+                .map_or("-".into(), |t| format!("{t:?}")),
+            hyperparameters: Default::default(),
+        }
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ApplyTiming {
     pub method: String,
@@ -160,21 +187,17 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         let t = Instant::now();
         let g = GaussianProcess::fit(&inputs, &e, &settings)?;
         let seconds = t.elapsed().as_secs_f64();
-        fits.push(FitTiming {
+        let mut t = FitTiming::new(
             n,
-            kind: "exact".into(),
-            inducing: None,
-            restarts: o.restarts,
+            "exact",
+            None,
+            o.restarts,
             seconds,
-            lml: g.log_marginal_likelihood(),
-            evaluations: g.optimization().map_or(0, |r| r.evaluations),
-            iterations: g.optimization().map_or(0, |r| r.iterations),
-            termination: g
-                .optimization()
-                .and_then(|r| r.termination)
-                .map_or("-".into(), |t| format!("{t:?}")),
-            hyperparameters: hyper(g.kernel(), g.noise_variance()),
-        });
+            g.log_marginal_likelihood(),
+            g.optimization(),
+        );
+        t.hyperparameters = hyper(g.kernel(), g.noise_variance());
+        fits.push(t);
     }
     if o.sparse_size > 0 {
         let n = o.sparse_size;
@@ -184,21 +207,18 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         let settings = sklearn_like(0, variance(&e));
         let t = Instant::now();
         let g = SparseGp::fit(&inputs, &e, &settings, o.inducing)?;
-        fits.push(FitTiming {
+        let seconds = t.elapsed().as_secs_f64();
+        let mut t = FitTiming::new(
             n,
-            kind: "sparse".into(),
-            inducing: Some(o.inducing),
-            restarts: 0,
-            seconds: t.elapsed().as_secs_f64(),
-            lml: g.bound(),
-            evaluations: g.optimization().map_or(0, |r| r.evaluations),
-            iterations: g.optimization().map_or(0, |r| r.iterations),
-            termination: g
-                .optimization()
-                .and_then(|r| r.termination)
-                .map_or("-".into(), |t| format!("{t:?}")),
-            hyperparameters: hyper(g.kernel(), g.noise_variance()),
-        });
+            "sparse",
+            Some(o.inducing),
+            0,
+            seconds,
+            g.bound(),
+            g.optimization(),
+        );
+        t.hyperparameters = hyper(g.kernel(), g.noise_variance());
+        fits.push(t);
     }
     let mut apply = Vec::new();
     if o.apply_rows > 0 {

@@ -60,12 +60,9 @@ impl Linear9Model {
 
 impl Correction for Linear9Model {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
-        let vector: Vec<Vec3> = readings.iter().map(|r| self.apply(r)).collect();
-        Ok(Corrected {
-            magnitude: vector.iter().map(norm).collect(),
-            std: None,
-            vector: Some(vector),
-        })
+        Ok(Corrected::from_vectors(
+            readings.iter().map(|r| self.apply(r)).collect(),
+        ))
     }
 }
 

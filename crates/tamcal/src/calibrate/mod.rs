@@ -79,6 +79,17 @@ pub struct Corrected {
     pub vector: Option<Vec<Vec3>>,
 }
 
+impl Corrected {
+    /// The correction of a vector model: the corrected vectors and their lengths.
+    pub fn from_vectors(vector: Vec<Vec3>) -> Corrected {
+        Corrected {
+            magnitude: vector.iter().map(norm).collect(),
+            std: None,
+            vector: Some(vector),
+        }
+    }
+}
+
 /// Corrects readings.
 pub trait Correction {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected>;
