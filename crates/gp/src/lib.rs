@@ -110,13 +110,6 @@ impl Inputs {
     pub fn values(&self) -> &[f64] {
         &self.values
     }
-    /// The points with indices `start..end`.
-    pub fn slice(&self, start: usize, end: usize) -> Inputs {
-        Inputs {
-            dim: self.dim,
-            values: self.values[start * self.dim..end * self.dim].to_vec(),
-        }
-    }
     /// The points at `indices`, in that order.
     pub fn select(&self, indices: &[usize]) -> Inputs {
         let mut values = Vec::with_capacity(indices.len() * self.dim);
