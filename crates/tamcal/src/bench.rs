@@ -154,13 +154,6 @@ pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
     }
 }
 
-fn hyper(k: &Kernel, noise: f64) -> std::collections::BTreeMap<String, f64> {
-    let mut m: std::collections::BTreeMap<String, f64> =
-        k.param_names().into_iter().zip(k.param_values()).collect();
-    m.insert("noise_variance".into(), noise);
-    m
-}
-
 fn variance(v: &[f64]) -> f64 {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
@@ -196,7 +189,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
             g.log_marginal_likelihood(),
             g.optimization(),
         );
-        t.hyperparameters = hyper(g.kernel(), g.noise_variance());
+        t.hyperparameters = crate::calibrate::gpr_hyperparameters(g.kernel(), g.noise_variance());
         fits.push(t);
     }
     if o.sparse_size > 0 {
@@ -217,7 +210,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
             g.bound(),
             g.optimization(),
         );
-        t.hyperparameters = hyper(g.kernel(), g.noise_variance());
+        t.hyperparameters = crate::calibrate::gpr_hyperparameters(g.kernel(), g.noise_variance());
         fits.push(t);
     }
     let mut apply = Vec::new();

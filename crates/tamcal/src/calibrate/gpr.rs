@@ -227,11 +227,12 @@ pub(crate) fn fit_gp(
     })
 }
 
-pub(crate) fn hyperparameters(gp: &FittedGp) -> BTreeMap<String, f64> {
-    let k = gp.kernel();
+/// Kernel hyperparameters by name, and the noise variance, as model files and the bench
+/// report them.
+pub(crate) fn hyperparameters(k: &Kernel, noise_variance: f64) -> BTreeMap<String, f64> {
     let mut map: BTreeMap<String, f64> =
         k.param_names().into_iter().zip(k.param_values()).collect();
-    map.insert("noise_variance".into(), gp.noise_variance());
+    map.insert("noise_variance".into(), noise_variance);
     map
 }
 
@@ -302,7 +303,7 @@ impl GprCalibrator {
             .unwrap_or_default();
         let model = GprModel {
             kernel: Kernel::from_spec(&o.kernel)?.spec(),
-            hyperparameters: hyperparameters(&gp),
+            hyperparameters: hyperparameters(gp.kernel(), gp.noise_variance()),
             noise_std: noise_var.sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),
             sensor_noise: SensorNoise {

@@ -159,7 +159,7 @@ impl HybridCalibrator {
             base_method: self.base,
             base: base.params(),
             kernel: gp::Kernel::from_spec(&self.gp.kernel)?.spec(),
-            hyperparameters: hyperparameters(&gp),
+            hyperparameters: hyperparameters(gp.kernel(), gp.noise_variance()),
             noise_std: gp.noise_variance_in_target_units().sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),
             gp,

@@ -9,6 +9,7 @@ mod hybrid;
 mod linear9;
 
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
+pub(crate) use gpr::hyperparameters as gpr_hyperparameters;
 pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
     EXACT_LIMIT,
