@@ -96,15 +96,61 @@ pub enum Kernel {
     Product(Box<Kernel>, Box<Kernel>),
 }
 
-/// e^(−x), flushed to zero below e^(−700) ≈ 1e-304. Left alone, values between e^(−745)
-/// and e^(−708) come out subnormal, and arithmetic on subnormals is ~100× slower: it made
-/// the sparse gradient pass 8× slower when a trial length scale was short.
-#[inline]
-fn exp_neg(x: f64) -> f64 {
+/// e^(−x) for x ≥ 0 (and moderately negative x), flushed to zero below e^(−700) ≈
+/// 1e-304: left alone, values between e^(−745) and e^(−708) come out subnormal, and
+/// arithmetic on subnormals is ~100× slower (it made the sparse gradient pass 8× slower
+/// when a trial length scale was short).
+///
+/// Written out rather than calling `f64::exp` so that loops over many pairs are
+/// vectorised: libm's exp is an opaque call per number, and was a quarter of a
+/// likelihood evaluation at n = 96. The method is the usual one: x = k·ln 2 + r with
+/// |r| ≤ ½ ln 2, e^r by its Taylor series to degree 13 (truncation below 1e-17
+/// relative), and 2^k put in the exponent bits. A test holds it within 2 ulp of
+/// `f64::exp` over [−50, 700].
+#[inline(always)]
+pub(crate) fn exp_neg(x: f64) -> f64 {
+    // Rounds to the nearest integer by the 1.5·2⁵² trick, which vectorises where
+    // `round` does not.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    // ln 2 split so that k·LN2_HI is exact for |k| < 2¹¹ (fdlibm's constants).
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // Not `min`, which would turn NaN into 709.
+    let z = if -x > 709.0 { 709.0 } else { -x };
+    let shifted = z * std::f64::consts::LOG2_E + SHIFT;
+    let k = shifted - SHIFT;
+    let r = (z - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 6_227_020_800.0;
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    // k sits in the low bits of `shifted`: integer arithmetic on them, unlike `as i64`,
+    // vectorises.
+    let scale = f64::from_bits(
+        shifted
+            .to_bits()
+            .wrapping_sub(SHIFT.to_bits())
+            .wrapping_add(1023)
+            << 52,
+    );
     if x > 700.0 {
         0.0
     } else {
-        (-x).exp()
+        p * scale
     }
 }
 
@@ -593,5 +639,28 @@ impl Kernel {
             }
         }
         (k, grads)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp_neg;
+
+    #[test]
+    fn exp_neg_is_within_two_ulp_of_std() {
+        let mut worst: f64 = 0.0;
+        let steps = 2_000_000;
+        for i in 0..=steps {
+            let x = -50.0 + 750.0 * i as f64 / steps as f64;
+            let want = (-x).exp();
+            let got = exp_neg(x);
+            let ulp = want * f64::EPSILON;
+            worst = worst.max((got - want).abs() / ulp);
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert_eq!(exp_neg(700.5), 0.0);
+        assert_eq!(exp_neg(f64::INFINITY), 0.0);
+        assert!(exp_neg(f64::NAN).is_nan());
     }
 }

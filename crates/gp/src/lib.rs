@@ -27,6 +27,7 @@
 mod kernel;
 mod model;
 pub mod optimize;
+mod pairs;
 mod scaling;
 mod sparse;
 

@@ -1,5 +1,7 @@
 //! Fitting, the log marginal likelihood, and prediction.
 
+use std::ops::Range;
+
 use dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use faer::linalg::triangular_solve::{
@@ -12,6 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::optimize::{minimize, LbfgsbSettings, Termination};
+use crate::pairs::{packed_offset, PairBlock};
 use crate::{GpError, InputScaler, InputScaling, Inputs, Kernel};
 
 /// The observation-noise variance σn², in the units of the targets squared.
@@ -255,24 +258,70 @@ pub(crate) fn give_back(v: Vec<f64>) {
     });
 }
 
-/// Lower triangle of K(X, X) + diag, column-major.
+/// Column ranges of the lower triangle that are evaluated together: one block below
+/// [`PARALLEL_FROM`], else blocks of about [`BLOCK_PAIRS`] pairs for the thread pool.
+fn column_blocks(n: usize) -> Vec<Range<usize>> {
+    if n < PARALLEL_FROM {
+        return std::iter::once(0..n).collect();
+    }
+    let mut out = Vec::new();
+    let (mut start, mut pairs) = (0, 0);
+    for j in 0..n {
+        pairs += n - j;
+        if pairs >= BLOCK_PAIRS {
+            out.push(start..j + 1);
+            start = j + 1;
+            pairs = 0;
+        }
+    }
+    if start < n {
+        out.push(start..n);
+    }
+    out
+}
+
+/// Pairs per block: 16 k pairs keep a block's arrays (128 kB each) in L2.
+const BLOCK_PAIRS: usize = 1 << 14;
+
+/// Splits `buf` into the consecutive pieces of `sizes`.
+fn split_sizes(mut buf: &mut [f64], sizes: impl Iterator<Item = usize>) -> Vec<&mut [f64]> {
+    let mut out = Vec::new();
+    for s in sizes {
+        let (head, tail) = std::mem::take(&mut buf).split_at_mut(s);
+        out.push(head);
+        buf = tail;
+    }
+    out
+}
+
+/// Writes the values of a lower-triangle block (packed, column by column) into the
+/// columns `cols` of a column-major n × n matrix, whose first column is `dense[0..n]`.
+fn scatter_columns(packed: &[f64], cols: Range<usize>, n: usize, diag: f64, dense: &mut [f64]) {
+    let mut t = 0;
+    for (c, j) in cols.enumerate() {
+        let col = &mut dense[c * n + j..(c + 1) * n];
+        col.copy_from_slice(&packed[t..t + n - j]);
+        col[0] += diag;
+        t += n - j;
+    }
+}
+
+/// Lower triangle of K(X, X) + diag, column-major (upper part zero).
 fn kernel_lower(kernel: &Kernel, x: &Inputs, diag: f64) -> Vec<f64> {
     let n = x.len();
     let mut buf = take_buffer(n * n);
-    let fill = |(j, col): (usize, &mut [f64])| {
-        let xj = x.row(j);
-        for (i, c) in col.iter_mut().enumerate().skip(j) {
-            *c = kernel.eval(x.row(i), xj, i == j);
-        }
-        col[j] += diag;
+    let blocks = column_blocks(n);
+    let pieces = split_sizes(&mut buf, blocks.iter().map(|c| c.len() * n));
+    let fill = |(cols, dense): (&Range<usize>, &mut [f64])| {
+        let pairs = PairBlock::lower(kernel, x, cols.clone());
+        let mut k = vec![0.0; pairs.len()];
+        kernel.eval_block(&pairs, &mut k, None);
+        scatter_columns(&k, cols.clone(), n, diag, dense);
     };
-    if n >= PARALLEL_FROM {
-        buf.par_chunks_mut(n)
-            .with_min_len(8)
-            .enumerate()
-            .for_each(fill);
+    if blocks.len() > 1 {
+        blocks.par_iter().zip(pieces).for_each(fill);
     } else {
-        buf.chunks_mut(n).enumerate().for_each(fill);
+        blocks.iter().zip(pieces).for_each(fill);
     }
     buf
 }
@@ -282,36 +331,56 @@ fn kernel_lower(kernel: &Kernel, x: &Inputs, diag: f64) -> Vec<f64> {
 /// n = 100 took 32 ms with threads, most of it waiting on them).
 const PARALLEL_FROM: usize = 300;
 
-/// Lower triangles of K(X, X) and of every ∂K/∂θₖ in one pass (one exp per pair).
-/// The gradients of column j sit in `grad[j·n·p ..]`, point i's `p` values together.
-fn kernel_lower_with_gradient(kernel: &Kernel, x: &Inputs) -> (Vec<f64>, Vec<f64>) {
+/// The lower triangle of K(X, X) (column-major; its upper part is stale) and every
+/// ∂K/∂θ, in one pass (one exp per pair). The gradients are packed: block b of
+/// `blocks` holds its pairs' p arrays, parameter by parameter, from p·(its first pair).
+fn kernel_lower_with_gradient(
+    kernel: &Kernel,
+    x: &Inputs,
+    blocks: &[Range<usize>],
+    pairs: Option<&[PairBlock]>,
+) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
     let p = kernel.n_params();
     // Only lower triangles are written and read (faer's factorisation, triangular solves
-    // and inverse touch only the lower part), so stale upper halves need no zeroing:
-    // that saves writing 24 MB per evaluation at n = 1000.
+    // and inverse touch only the lower part), so stale upper halves need no zeroing.
     let mut k = take_scratch(n * n);
-    let mut g = take_scratch(n * n * p);
-    let fill = |(j, (kc, gc)): (usize, (&mut [f64], &mut [f64]))| {
-        let xj = x.row(j);
-        for i in j..n {
-            kc[i] = kernel.eval_with_gradient(x.row(i), xj, i == j, &mut gc[i * p..(i + 1) * p]);
-        }
+    let mut g = take_scratch(p * n * (n + 1) / 2);
+    let kp = split_sizes(&mut k, blocks.iter().map(|c| c.len() * n));
+    let gp = split_sizes(&mut g, blocks.iter().map(|c| p * pairs_in(n, c)));
+    let fill = |(b, (dense, grad)): (usize, (&mut [f64], &mut [f64]))| {
+        let cols = &blocks[b];
+        with_pairs(kernel, x, cols, pairs.map(|v| &v[b]), |pb| {
+            let mut kv = vec![0.0; pb.len()];
+            kernel.eval_block(pb, &mut kv, Some(grad));
+            scatter_columns(&kv, cols.clone(), n, 0.0, dense);
+        });
     };
-    let width = (n * p).max(1);
-    if n >= PARALLEL_FROM {
-        k.par_chunks_mut(n)
-            .zip(g.par_chunks_mut(width))
-            .with_min_len(8)
-            .enumerate()
-            .for_each(fill);
+    if blocks.len() > 1 {
+        kp.into_par_iter().zip(gp).enumerate().for_each(fill);
     } else {
-        k.chunks_mut(n)
-            .zip(g.chunks_mut(width))
-            .enumerate()
-            .for_each(fill);
+        kp.into_iter().zip(gp).enumerate().for_each(fill);
     }
     (k, g)
+}
+
+/// Runs `f` on the pairs of `cols`: the cached block if there is one, else one built now.
+fn with_pairs<R>(
+    kernel: &Kernel,
+    x: &Inputs,
+    cols: &Range<usize>,
+    cached: Option<&PairBlock>,
+    f: impl FnOnce(&PairBlock) -> R,
+) -> R {
+    match cached {
+        Some(pb) => f(pb),
+        None => f(&PairBlock::lower(kernel, x, cols.clone())),
+    }
+}
+
+/// Pairs (i ≥ j) in columns `cols` of an n × n lower triangle.
+fn pairs_in(n: usize, cols: &Range<usize>) -> usize {
+    packed_offset(n, cols.end) - packed_offset(n, cols.start)
 }
 
 /// Above this many numbers (p·n²) the gradients are recomputed pair by pair instead of
@@ -440,13 +509,18 @@ impl Factor {
     }
 }
 
-/// The likelihood of one hyperparameter vector on fixed (scaled, normalised) data.
+/// The likelihood as a function of θ on fixed (scaled, normalised) data.
 struct Problem<'a> {
     kernel: &'a Kernel,
     x: &'a Inputs,
     y: &'a [f64],
     /// `Some(σn²)` if the noise is fixed; otherwise its log is the last θ.
     fixed_noise: Option<f64>,
+    blocks: Vec<Range<usize>>,
+    /// What the kernel needs of every training pair, which does not change with θ: kept
+    /// when it fits in [`STORED_GRADIENT_LIMIT`] (at n = 96 building it was 12 % of an
+    /// evaluation).
+    pairs: Option<Vec<PairBlock>>,
 }
 
 /// Fills the mean and variance of the query points from `start` on.
@@ -501,7 +575,33 @@ pub(crate) fn split_theta(
     Ok((k, fixed_noise.unwrap_or_else(|| theta[p].exp())))
 }
 
-impl Problem<'_> {
+impl<'a> Problem<'a> {
+    fn new(
+        kernel: &'a Kernel,
+        x: &'a Inputs,
+        y: &'a [f64],
+        fixed_noise: Option<f64>,
+    ) -> Problem<'a> {
+        let n = x.len();
+        let blocks = column_blocks(n);
+        let pairs = (PairBlock::numbers_per_pair(kernel, x.dim()) * n * (n + 1) / 2
+            <= STORED_GRADIENT_LIMIT)
+            .then(|| {
+                blocks
+                    .par_iter()
+                    .map(|c| PairBlock::lower(kernel, x, c.clone()))
+                    .collect()
+            });
+        Problem {
+            kernel,
+            x,
+            y,
+            fixed_noise,
+            blocks,
+            pairs,
+        }
+    }
+
     fn split(&self, theta: &[f64]) -> Result<(Kernel, f64), GpError> {
         split_theta(self.kernel, self.fixed_noise, theta)
     }
@@ -509,14 +609,16 @@ impl Problem<'_> {
     /// Log marginal likelihood and its gradient with respect to θ:
     /// ∂/∂θⱼ = ½ tr((ααᵀ − K⁻¹) ∂K/∂θⱼ). The ∂K are computed with K in one pass and
     /// kept while they fit in [`STORED_GRADIENT_LIMIT`]; beyond it they are recomputed
-    /// pair by pair so that memory stays O(n²).
+    /// block by block so that memory stays O(n²).
     fn lml_and_gradient(&self, theta: &[f64]) -> Result<(f64, Vec<f64>, f64), GpError> {
         let (kernel, noise) = self.split(theta)?;
         let x = self.x;
         let n = x.len();
         let p = kernel.n_params();
-        let stored =
-            (p * n * n <= STORED_GRADIENT_LIMIT).then(|| kernel_lower_with_gradient(&kernel, x));
+        let blocks = &self.blocks;
+        let pairs = self.pairs.as_deref();
+        let stored = (p * n * (n + 1) / 2 <= STORED_GRADIENT_LIMIT)
+            .then(|| kernel_lower_with_gradient(&kernel, x, blocks, pairs));
         // K itself is not needed once factorised, so it is factorised in place; only if
         // that fails is it rebuilt for the jittered attempts.
         let (factor, jitter, grads) = match stored {
@@ -540,39 +642,52 @@ impl Problem<'_> {
         let lml = factor.lml(self.y);
         let w = factor.inverse_lower();
         let alpha = &factor.alpha;
-        // Columns in fixed blocks, partial sums combined in block order: the result does
-        // not depend on how rayon schedules the blocks, so fits are reproducible.
-        const BLOCK: usize = 8;
-        let block = |blk: usize| {
-            let mut acc = vec![0.0; p];
-            let mut g = vec![0.0; p];
-            let mut tr = 0.0;
-            for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
-                let col = &w[j * n..(j + 1) * n];
-                let xj = x.row(j);
-                for i in j..n {
-                    let gv: &[f64] = match &grads {
-                        Some(stored) => &stored[j * n * p + i * p..j * n * p + (i + 1) * p],
-                        None => {
-                            kernel.eval_with_gradient(x.row(i), xj, i == j, &mut g);
-                            &g
-                        }
-                    };
-                    let weight = if i == j { 1.0 } else { 2.0 };
-                    let c = weight * (alpha[i] * alpha[j] - col[i]);
-                    for (a, gk) in acc.iter_mut().zip(gv) {
-                        *a += c * gk;
-                    }
+        // Fixed blocks, partial sums combined in block order: the result does not depend
+        // on how rayon schedules the blocks, so fits are reproducible.
+        let contract = |b: usize| {
+            let cols = &blocks[b];
+            let m = pairs_in(n, cols);
+            let recomputed;
+            let g: &[f64] = match &grads {
+                Some(all) => {
+                    let from = p * packed_offset(n, cols.start);
+                    &all[from..from + p * m]
                 }
-                tr += col[j];
+                None => {
+                    let mut kv = vec![0.0; m];
+                    let mut gv = vec![0.0; p * m];
+                    with_pairs(&kernel, x, cols, pairs.map(|v| &v[b]), |pb| {
+                        kernel.eval_block(pb, &mut kv, Some(&mut gv))
+                    });
+                    recomputed = gv;
+                    &recomputed
+                }
+            };
+            // c = weight · (αᵢαⱼ − K⁻¹ᵢⱼ), weight 2 off the diagonal for the upper half.
+            let mut c = vec![0.0; m];
+            let mut t = 0;
+            let mut tr = 0.0;
+            for j in cols.clone() {
+                let aj = alpha[j];
+                let len = n - j;
+                for ((cv, &ai), &wi) in c[t..t + len]
+                    .iter_mut()
+                    .zip(&alpha[j..])
+                    .zip(&w[j * n + j..(j + 1) * n])
+                {
+                    *cv = 2.0 * (ai * aj - wi);
+                }
+                c[t] *= 0.5;
+                tr += w[j * n + j];
+                t += len;
             }
+            let acc: Vec<f64> = g.chunks_exact(m).map(|gq| dot(gq, &c)).collect();
             (acc, tr)
         };
-        let blocks = n.div_ceil(BLOCK);
-        let partials: Vec<(Vec<f64>, f64)> = if n >= PARALLEL_FROM {
-            (0..blocks).into_par_iter().map(block).collect()
+        let partials: Vec<(Vec<f64>, f64)> = if blocks.len() > 1 {
+            (0..blocks.len()).into_par_iter().map(contract).collect()
         } else {
-            (0..blocks).map(block).collect()
+            (0..blocks.len()).map(contract).collect()
         };
         let mut kgrad = vec![0.0; p];
         let mut trace_w = 0.0;
@@ -594,6 +709,25 @@ impl Problem<'_> {
         }
         Ok((lml, grad, jitter))
     }
+}
+
+/// Σ aᵢbᵢ with eight partial sums, so that the loop is vectorised and not bound by the
+/// latency of one chain of additions; the order is fixed, so the result is reproducible.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += xa[k] * xb[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Training data scaled and normalised, the kernel at its starting values, and the noise
@@ -887,12 +1021,7 @@ impl GaussianProcess {
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Self, GpError> {
         let prep = Prepared::new(inputs, targets, settings)?;
-        let problem = Problem {
-            kernel: &prep.kernel,
-            x: &prep.x,
-            y: &prep.y,
-            fixed_noise: prep.fixed_noise,
-        };
+        let problem = Problem::new(&prep.kernel, &prep.x, &prep.y, prep.fixed_noise);
         let (theta, report) = search(&prep, settings, on_start, &|t| {
             problem
                 .lml_and_gradient(t)
@@ -979,12 +1108,12 @@ impl GaussianProcess {
     /// Log marginal likelihood and its gradient at θ on this model's training data
     /// (as scikit-learn's `log_marginal_likelihood(theta, eval_gradient=True)`).
     pub fn log_marginal_likelihood_at(&self, theta: &[f64]) -> Result<(f64, Vec<f64>), GpError> {
-        let problem = Problem {
-            kernel: &self.kernel,
-            x: &self.train_x,
-            y: &self.train_y,
-            fixed_noise: (!self.noise_fitted).then_some(self.noise_variance),
-        };
+        let problem = Problem::new(
+            &self.kernel,
+            &self.train_x,
+            &self.train_y,
+            (!self.noise_fitted).then_some(self.noise_variance),
+        );
         problem.lml_and_gradient(theta).map(|(l, g, _)| (l, g))
     }
 

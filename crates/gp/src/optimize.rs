@@ -170,6 +170,7 @@ where
             slope,
             initial.min(step_max),
             step_max,
+            settings.relative_tolerance * current.f.abs().max(1.0),
         ) else {
             // The quasi-Newton direction can be poor where the function is noisy (an
             // ill-conditioned kernel matrix): forget the curvature pairs and retry once
@@ -262,6 +263,12 @@ fn two_loop(g: &[f64], s_hist: &[Vec<f64>], y_hist: &[Vec<f64>], free: &[bool]) 
 
 /// Strong-Wolfe line search (Nocedal & Wright, Algorithms 3.5–3.6) on a step capped at
 /// `step_max`; at the cap the Armijo condition alone suffices, as the box stops the step.
+///
+/// The search gives up on shorter steps once a step's predicted decrease, −α·f'(0), is
+/// below `resolvable`: along a locally convex line the real decrease is at most that,
+/// so such a step, even if found, would end the minimisation by the relative-decrease
+/// test. Near a likelihood optimum, where rounding makes f noisy at the 1e-8 level,
+/// this spares the ten or so evaluations of a zoom that can no longer tell points apart.
 fn line_search(
     phi: &mut dyn FnMut(f64) -> Option<Point>,
     direction: &[f64],
@@ -269,6 +276,7 @@ fn line_search(
     slope0: f64,
     initial: f64,
     step_max: f64,
+    resolvable: f64,
 ) -> Option<Point> {
     if !(step_max > 0.0) {
         return None;
@@ -286,8 +294,7 @@ fn line_search(
             return zoom(
                 phi,
                 direction,
-                f0,
-                slope0,
+                (f0, slope0, resolvable),
                 lo,
                 (alpha, f64::INFINITY, 0.0),
                 best,
@@ -295,7 +302,14 @@ fn line_search(
         };
         let d = slope_of(&p);
         if p.f > f0 + C1 * alpha * slope0 || (i > 0 && p.f >= lo.1) {
-            return zoom(phi, direction, f0, slope0, lo, (alpha, p.f, d), best);
+            return zoom(
+                phi,
+                direction,
+                (f0, slope0, resolvable),
+                lo,
+                (alpha, p.f, d),
+                best,
+            );
         }
         if d.abs() <= -C2 * slope0 {
             return Some(p);
@@ -303,7 +317,14 @@ fn line_search(
         if d >= 0.0 {
             let hi = lo;
             let new_lo = (alpha, p.f, d);
-            return zoom(phi, direction, f0, slope0, new_lo, hi, Some(p));
+            return zoom(
+                phi,
+                direction,
+                (f0, slope0, resolvable),
+                new_lo,
+                hi,
+                Some(p),
+            );
         }
         if alpha >= step_max {
             return Some(p);
@@ -315,16 +336,16 @@ fn line_search(
     best
 }
 
-#[allow(clippy::too_many_arguments)]
+/// The zoom phase; `start` is f(0), f'(0) and the smallest resolvable decrease.
 fn zoom(
     phi: &mut dyn FnMut(f64) -> Option<Point>,
     direction: &[f64],
-    f0: f64,
-    slope0: f64,
+    start: (f64, f64, f64),
     mut lo: (f64, f64, f64),
     mut hi: (f64, f64, f64),
     mut best: Option<Point>,
 ) -> Option<Point> {
+    let (f0, slope0, resolvable) = start;
     for _ in 0..10 {
         let (a_lo, f_lo, d_lo) = lo;
         let (a_hi, f_hi, _) = hi;
@@ -348,7 +369,7 @@ fn zoom(
         if !alpha.is_finite() || alpha < min_a || alpha > max_a {
             alpha = a_lo + 0.5 * width;
         }
-        if width.abs() < 1e-14 * a_lo.abs().max(1e-10) {
+        if width.abs() < 1e-14 * a_lo.abs().max(1e-10) || -alpha.max(a_lo) * slope0 <= resolvable {
             break;
         }
         match phi(alpha) {

@@ -1,0 +1,398 @@
+//! Kernel values and gradients for many point pairs at once.
+//!
+//! [`Kernel::eval_with_gradient`] walks the kernel's tree once per pair; at the paper's
+//! n = 96 that walk, not the arithmetic, was most of a likelihood evaluation (measured:
+//! 58 % of a fit in the per-pair calls and their `exp`). Here the per-pair quantities
+//! (squared distance, per-dimension squared differences, dot product) are computed once
+//! per block of pairs, and every kernel node then runs one tight loop over the block.
+//! The per-pair functions stay the definition; tests check the two against each other.
+
+use std::ops::Range;
+
+use crate::kernel::{exp_neg, MaternNu};
+use crate::{Inputs, Kernel};
+
+/// A set of point pairs and what the kernels need of them.
+pub(crate) struct PairBlock {
+    len: usize,
+    sq_dist: Vec<f64>,
+    /// Per-dimension squared differences, dimension-major (`dim × len`); empty unless an
+    /// ARD kernel needs them.
+    diff_sq: Vec<f64>,
+    /// Dot products, empty unless a linear kernel needs them.
+    dot: Vec<f64>,
+    /// Positions of pairs of a training point with itself (where white noise applies).
+    same: Vec<usize>,
+}
+
+/// Which per-pair quantities a kernel reads beyond the squared distance.
+#[derive(Clone, Copy, Default)]
+struct Needs {
+    diff_sq: bool,
+    dot: bool,
+}
+
+fn needs(kernel: &Kernel) -> Needs {
+    match kernel {
+        Kernel::RbfArd { .. } => Needs {
+            diff_sq: true,
+            dot: false,
+        },
+        Kernel::Linear { .. } => Needs {
+            diff_sq: false,
+            dot: true,
+        },
+        Kernel::Sum(a, b) | Kernel::Product(a, b) => {
+            let (x, y) = (needs(a), needs(b));
+            Needs {
+                diff_sq: x.diff_sq || y.diff_sq,
+                dot: x.dot || y.dot,
+            }
+        }
+        _ => Needs::default(),
+    }
+}
+
+/// Offset of column `j`'s first pair in the packed lower triangle of an n × n matrix.
+pub(crate) fn packed_offset(n: usize, j: usize) -> usize {
+    j * n - j * j.saturating_sub(1) / 2
+}
+
+impl PairBlock {
+    /// Pairs (i, j), i ≥ j, of the lower triangle's columns `cols`, column by column
+    /// (the packed order of [`packed_offset`]).
+    pub fn lower(kernel: &Kernel, x: &Inputs, cols: Range<usize>) -> PairBlock {
+        let n = x.len();
+        let dim = x.dim();
+        let need = needs(kernel);
+        let len: usize = cols.clone().map(|j| n - j).sum();
+        let mut sq_dist = Vec::with_capacity(len);
+        let mut diff_sq = if need.diff_sq {
+            vec![0.0; dim * len]
+        } else {
+            Vec::new()
+        };
+        let mut dot = Vec::with_capacity(if need.dot { len } else { 0 });
+        let mut same = Vec::with_capacity(cols.len());
+        for j in cols {
+            let xj = x.row(j);
+            same.push(sq_dist.len());
+            for i in j..n {
+                let xi = x.row(i);
+                if need.diff_sq {
+                    let t = sq_dist.len();
+                    for d in 0..dim {
+                        let v = xi[d] - xj[d];
+                        diff_sq[d * len + t] = v * v;
+                    }
+                }
+                sq_dist.push(xi.iter().zip(xj).map(|(a, b)| (a - b) * (a - b)).sum());
+                if need.dot {
+                    dot.push(xi.iter().zip(xj).map(|(a, b)| a * b).sum());
+                }
+            }
+        }
+        PairBlock {
+            len,
+            sq_dist,
+            diff_sq,
+            dot,
+            same,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Numbers stored per pair for `kernel` on inputs of `dim` dimensions.
+    pub fn numbers_per_pair(kernel: &Kernel, dim: usize) -> usize {
+        let need = needs(kernel);
+        1 + if need.diff_sq { dim } else { 0 } + usize::from(need.dot)
+    }
+}
+
+impl Kernel {
+    /// k over every pair of `block` into `k`, and, when `grad` is given, ∂k/∂θ into it
+    /// parameter by parameter (`grad[q·len + t]` for parameter q and pair t).
+    pub(crate) fn eval_block(&self, block: &PairBlock, k: &mut [f64], grad: Option<&mut [f64]>) {
+        let m = block.len;
+        debug_assert_eq!(k.len(), m);
+        let grad = grad.inspect(|g| debug_assert_eq!(g.len(), self.n_params() * m));
+        match self {
+            Kernel::Constant { value } => {
+                k.fill(value.value);
+                if let Some(g) = grad {
+                    g.fill(value.value);
+                }
+            }
+            Kernel::Rbf { length } => {
+                let inv = 1.0 / (length.value * length.value);
+                match grad {
+                    Some(g) => {
+                        for ((kv, gv), &d) in k.iter_mut().zip(g.iter_mut()).zip(&block.sq_dist) {
+                            let s = d * inv;
+                            *kv = exp_neg(0.5 * s);
+                            *gv = *kv * s;
+                        }
+                    }
+                    None => {
+                        for (kv, &d) in k.iter_mut().zip(&block.sq_dist) {
+                            *kv = exp_neg(0.5 * d * inv);
+                        }
+                    }
+                }
+            }
+            Kernel::RbfArd { lengths } => {
+                let dim = lengths.len();
+                debug_assert_eq!(block.diff_sq.len(), dim * m);
+                let mut s = vec![0.0; m];
+                for (d, l) in lengths.iter().enumerate() {
+                    let inv = 1.0 / (l.value * l.value);
+                    for (sv, &p) in s.iter_mut().zip(&block.diff_sq[d * m..(d + 1) * m]) {
+                        *sv += p * inv;
+                    }
+                }
+                for (kv, &sv) in k.iter_mut().zip(&s) {
+                    *kv = exp_neg(0.5 * sv);
+                }
+                if let Some(g) = grad {
+                    for (d, l) in lengths.iter().enumerate() {
+                        let inv = 1.0 / (l.value * l.value);
+                        let part = &block.diff_sq[d * m..(d + 1) * m];
+                        for ((gv, &p), &kv) in g[d * m..(d + 1) * m].iter_mut().zip(part).zip(&*k) {
+                            *gv = kv * p * inv;
+                        }
+                    }
+                }
+            }
+            Kernel::Matern { nu, length } => {
+                let inv = 1.0 / length.value;
+                let mut g = grad;
+                for (t, (kv, &d)) in k.iter_mut().zip(&block.sq_dist).enumerate() {
+                    let r = d.sqrt() * inv;
+                    let (value, dv) = match nu {
+                        MaternNu::Half => {
+                            let e = exp_neg(r);
+                            (e, r * e)
+                        }
+                        MaternNu::ThreeHalves => {
+                            let u = 3f64.sqrt() * r;
+                            let e = exp_neg(u);
+                            ((1.0 + u) * e, u * u * e)
+                        }
+                        MaternNu::FiveHalves => {
+                            let u = 5f64.sqrt() * r;
+                            let e = exp_neg(u);
+                            ((1.0 + u + u * u / 3.0) * e, u * u * (1.0 + u) / 3.0 * e)
+                        }
+                    };
+                    *kv = value;
+                    if let Some(g) = g.as_deref_mut() {
+                        g[t] = dv;
+                    }
+                }
+            }
+            Kernel::RationalQuadratic { length, alpha } => {
+                let (l, al) = (length.value, alpha.value);
+                let scale = 1.0 / (2.0 * al * l * l);
+                let mut g = grad;
+                for (t, (kv, &d)) in k.iter_mut().zip(&block.sq_dist).enumerate() {
+                    let u = d * scale;
+                    let base = 1.0 + u;
+                    let value = base.powf(-al);
+                    *kv = value;
+                    if let Some(g) = g.as_deref_mut() {
+                        g[t] = value * 2.0 * al * u / base;
+                        g[m + t] = value * al * (u / base - base.ln());
+                    }
+                }
+            }
+            Kernel::GammaExponential { length, gamma } => {
+                let (inv, gm) = (1.0 / length.value, gamma.value);
+                let mut g = grad;
+                for (t, (kv, &d)) in k.iter_mut().zip(&block.sq_dist).enumerate() {
+                    let r = d.sqrt() * inv;
+                    if r == 0.0 {
+                        *kv = 1.0;
+                        if let Some(g) = g.as_deref_mut() {
+                            g[t] = 0.0;
+                            g[m + t] = 0.0;
+                        }
+                        continue;
+                    }
+                    let p = r.powf(gm);
+                    let value = exp_neg(p);
+                    *kv = value;
+                    if let Some(g) = g.as_deref_mut() {
+                        g[t] = value * gm * p;
+                        g[m + t] = -value * p * r.ln() * gm;
+                    }
+                }
+            }
+            Kernel::Linear { sigma0_sq } => {
+                let s0 = sigma0_sq.value;
+                for (kv, &d) in k.iter_mut().zip(&block.dot) {
+                    *kv = s0 + d;
+                }
+                if let Some(g) = grad {
+                    g.fill(s0);
+                }
+            }
+            Kernel::White { noise } => {
+                k.fill(0.0);
+                for &t in &block.same {
+                    k[t] = noise.value;
+                }
+                if let Some(g) = grad {
+                    g.fill(0.0);
+                    for &t in &block.same {
+                        g[t] = noise.value;
+                    }
+                }
+            }
+            Kernel::Sum(a, b) => {
+                let pa = a.n_params() * m;
+                let mut kb = vec![0.0; m];
+                match grad {
+                    Some(g) => {
+                        let (ga, gb) = g.split_at_mut(pa);
+                        a.eval_block(block, k, Some(ga));
+                        b.eval_block(block, &mut kb, Some(gb));
+                    }
+                    None => {
+                        a.eval_block(block, k, None);
+                        b.eval_block(block, &mut kb, None);
+                    }
+                }
+                for (x, y) in k.iter_mut().zip(&kb) {
+                    *x += y;
+                }
+            }
+            Kernel::Product(a, b) => {
+                let pa = a.n_params() * m;
+                let mut kb = vec![0.0; m];
+                match grad {
+                    Some(g) => {
+                        let (ga, gb) = g.split_at_mut(pa);
+                        a.eval_block(block, k, Some(ga));
+                        b.eval_block(block, &mut kb, Some(gb));
+                        for row in ga.chunks_exact_mut(m) {
+                            for (x, y) in row.iter_mut().zip(&kb) {
+                                *x *= y;
+                            }
+                        }
+                        for row in gb.chunks_exact_mut(m) {
+                            for (x, y) in row.iter_mut().zip(&*k) {
+                                *x *= y;
+                            }
+                        }
+                    }
+                    None => {
+                        a.eval_block(block, k, None);
+                        b.eval_block(block, &mut kb, None);
+                    }
+                }
+                for (x, y) in k.iter_mut().zip(&kb) {
+                    *x *= y;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn points(n: usize, dim: usize) -> Inputs {
+        // A fixed, irregular cloud, with one point repeated so that r = 0 off the diagonal
+        // is covered too.
+        let mut v: Vec<f64> = (0..n * dim)
+            .map(|i| ((i as f64 * 0.618_033_988_75).fract() - 0.5) * 2.0)
+            .collect();
+        v.copy_within(0..dim, dim);
+        Inputs::new(v, dim).unwrap()
+    }
+
+    /// Every kernel of the crate, alone and combined, at non-default values.
+    fn kernels() -> Vec<Kernel> {
+        let specs = [
+            "rbf",
+            "rbf-ard",
+            "matern12",
+            "matern32",
+            "matern52",
+            "rq",
+            "gamma-exp",
+            "linear",
+            "white",
+            "rbf+white",
+            "rbf*linear+matern32",
+        ];
+        // A product of a sum, which the text form cannot write.
+        let nested = Kernel::rational_quadratic(1.0, 1.0)
+            .plus(Kernel::rbf_ard(&[0.5, 1.0, 2.0]))
+            .times(Kernel::gamma_exponential(1.0, 1.5));
+        specs
+            .iter()
+            .map(|s| Kernel::from_spec(s).unwrap())
+            .chain([nested])
+            .map(|k| {
+                let mut k = k.for_input_dim(3);
+                let theta: Vec<f64> = (0..k.n_params()).map(|i| -0.4 + 0.3 * i as f64).collect();
+                k.set_theta(&theta).unwrap();
+                k
+            })
+            .collect()
+    }
+
+    #[test]
+    fn blocks_equal_the_per_pair_definition() {
+        let x = points(23, 3);
+        let n = x.len();
+        for kernel in kernels() {
+            let p = kernel.n_params();
+            for cols in [0..n, 5..11, 22..23] {
+                let block = PairBlock::lower(&kernel, &x, cols.clone());
+                let m = block.len();
+                let mut k = vec![0.0; m];
+                let mut g = vec![0.0; p * m];
+                kernel.eval_block(&block, &mut k, Some(&mut g));
+                let mut k_only = vec![0.0; m];
+                kernel.eval_block(&block, &mut k_only, None);
+                let mut t = 0;
+                let mut want = vec![0.0; p];
+                for j in cols.clone() {
+                    for i in j..n {
+                        let v = kernel.eval_with_gradient(x.row(i), x.row(j), i == j, &mut want);
+                        let tol = 1e-13 * (1.0 + v.abs());
+                        assert!((k[t] - v).abs() <= tol, "{} k({i},{j})", kernel.spec());
+                        assert!((k_only[t] - v).abs() <= tol, "{} k({i},{j})", kernel.spec());
+                        for q in 0..p {
+                            let (got, w) = (g[q * m + t], want[q]);
+                            assert!(
+                                (got - w).abs() <= 1e-13 * (1.0 + w.abs()),
+                                "{} ∂k/∂θ{q} at ({i},{j}): {got} against {w}",
+                                kernel.spec()
+                            );
+                        }
+                        t += 1;
+                    }
+                }
+                assert_eq!(t, m);
+            }
+        }
+    }
+
+    #[test]
+    fn packed_offsets_follow_the_columns() {
+        let n = 7;
+        let mut off = 0;
+        for j in 0..n {
+            assert_eq!(packed_offset(n, j), off);
+            off += n - j;
+        }
+        assert_eq!(packed_offset(n, n), n * (n + 1) / 2);
+    }
+}
