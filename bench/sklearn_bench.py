@@ -5,6 +5,9 @@ min-max scaled with the training minimum and maximum and the target is
 e = |Bs| - b_ref, as in tamcal's gpr.
 
 usage: python sklearn_bench.py DATA_DIR TAMCAL_JSON [--restarts N]
+Each fit is repeated as often as tamcal repeated it (its JSON says), and the medians
+are compared. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
+count its likelihood evaluations.
 Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios.
 """
 import json
@@ -12,6 +15,7 @@ import sys
 import time
 
 import numpy as np
+import scipy.optimize
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
@@ -24,6 +28,24 @@ def load(path):
     return (x - lo) / np.where(hi > lo, hi - lo, 1.0), e
 
 
+def counting_optimizer(counts):
+    """scikit-learn's default optimiser ("fmin_l_bfgs_b" = scipy's L-BFGS-B with the
+    same call), recording how many evaluations each start used."""
+
+    def optimizer(obj_func, initial_theta, bounds):
+        calls = [0]
+
+        def f(theta):
+            calls[0] += 1
+            return obj_func(theta, eval_gradient=True)
+
+        r = scipy.optimize.minimize(f, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds)
+        counts.append(calls[0])
+        return r.x, r.fun
+
+    return optimizer
+
+
 def main():
     data_dir, tamcal_json = sys.argv[1], sys.argv[2]
     restarts = int(sys.argv[sys.argv.index("--restarts") + 1]) if "--restarts" in sys.argv else 0
@@ -34,15 +56,24 @@ def main():
             continue
         n = fit["n"]
         x, e = load(f"{data_dir}/fit_{n}.csv")
-        kernel = ConstantKernel() * RBF() + WhiteKernel()
-        gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=restarts, random_state=0)
-        t = time.perf_counter()
-        gpr.fit(x, e)
-        secs = time.perf_counter() - t
+        times = []
+        for _ in range(fit.get("repeats", 1)):
+            counts = []
+            kernel = ConstantKernel() * RBF() + WhiteKernel()
+            gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=restarts,
+                                           random_state=0, optimizer=counting_optimizer(counts))
+            t = time.perf_counter()
+            gpr.fit(x, e)
+            times.append(time.perf_counter() - t)
+        secs = float(np.median(times))
         lml = float(gpr.log_marginal_likelihood_value_)
         out["fits"].append({
             "n": n,
+            "repeats": len(times),
             "sklearn_seconds": secs,
+            "sklearn_seconds_min": min(times),
+            "sklearn_evaluations": sum(counts),
+            "tamcal_evaluations": fit["evaluations"],
             "sklearn_lml": lml,
             "tamcal_seconds": fit["seconds"],
             "tamcal_lml": fit["lml"],

@@ -496,7 +496,8 @@ impl Factor {
         // Measured on 2 cores at n = 1000: the inverse gains from threads (16 → 10 ms)
         // where the factorisation does not.
         let par = if n >= 400 { Par::rayon(0) } else { Par::Seq };
-        let mut out = take_buffer(n * n);
+        // faer writes the lower triangle, the only part read: no zeroing needed.
+        let mut out = take_scratch(n * n);
         let mut mem = MemBuffer::new(llt::inverse::inverse_scratch::<f64>(n, par));
         let stack = MemStack::new(&mut mem);
         llt::inverse::inverse(

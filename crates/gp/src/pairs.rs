@@ -269,6 +269,33 @@ impl Kernel {
                     *x += y;
                 }
             }
+            Kernel::Product(a, b) if matches!(**a, Kernel::Constant { .. }) => {
+                // c·k(x, x'), the amplitude of every term of a kernel spec: scaling in
+                // place saves a block-sized buffer and two passes over it.
+                let Kernel::Constant { value } = &**a else {
+                    unreachable!("matched above")
+                };
+                let c = value.value;
+                match grad {
+                    Some(g) => {
+                        let (ga, gb) = g.split_at_mut(m);
+                        b.eval_block(block, k, Some(gb));
+                        for v in gb.iter_mut() {
+                            *v *= c;
+                        }
+                        for (kv, gv) in k.iter_mut().zip(ga.iter_mut()) {
+                            *kv *= c;
+                            *gv = *kv;
+                        }
+                    }
+                    None => {
+                        b.eval_block(block, k, None);
+                        for v in k.iter_mut() {
+                            *v *= c;
+                        }
+                    }
+                }
+            }
             Kernel::Product(a, b) => {
                 let pa = a.n_params() * m;
                 let mut kb = vec![0.0; m];

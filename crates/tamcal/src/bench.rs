@@ -51,7 +51,12 @@ pub struct FitTiming {
     pub kind: String,
     pub inducing: Option<usize>,
     pub restarts: usize,
+    /// Median over `repeats` identical fits (the first one in the process included).
     pub seconds: f64,
+    pub repeats: usize,
+    pub seconds_min: f64,
+    /// The first fit alone: it also pays for starting the thread pool.
+    pub seconds_first: f64,
     /// Log marginal likelihood of the normalised targets (sparse: its lower bound).
     pub lml: f64,
     pub evaluations: usize,
@@ -67,16 +72,21 @@ impl FitTiming {
         kind: &str,
         inducing: Option<usize>,
         restarts: usize,
-        seconds: f64,
+        times: &[f64],
         lml: f64,
         report: Option<&gp::OptimizationReport>,
     ) -> FitTiming {
+        let mut sorted = times.to_vec();
+        sorted.sort_by(f64::total_cmp);
         FitTiming {
             n,
             kind: kind.into(),
             inducing,
             restarts,
-            seconds,
+            seconds: sorted[sorted.len() / 2],
+            repeats: times.len(),
+            seconds_min: sorted[0],
+            seconds_first: times[0],
             lml,
             evaluations: report.map_or(0, |r| r.evaluations),
             iterations: report.map_or(0, |r| r.iterations),
@@ -154,6 +164,30 @@ pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
     }
 }
 
+/// How many times a fit of n points is timed: small fits take milliseconds, and one
+/// timing of them is mostly noise (and the thread pool's start); `bench/sklearn_bench.py`
+/// repeats its fits as often.
+pub fn fit_repeats(n: usize) -> usize {
+    match n {
+        0..=200 => 15,
+        201..=1000 => 3,
+        _ => 1,
+    }
+}
+
+/// Runs `fit` `repeats` times; returns the seconds of each run and the last result.
+fn timed<T>(repeats: usize, mut fit: impl FnMut() -> Result<T>) -> Result<(Vec<f64>, T)> {
+    let mut times = Vec::with_capacity(repeats);
+    let mut last = None;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let r = fit()?;
+        times.push(t.elapsed().as_secs_f64());
+        last = Some(r);
+    }
+    Ok((times, last.expect("at least one run")))
+}
+
 fn variance(v: &[f64]) -> f64 {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
@@ -177,15 +211,15 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         let (x, e) = fit_data(n);
         let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
         let settings = sklearn_like(o.restarts, variance(&e));
-        let t = Instant::now();
-        let g = GaussianProcess::fit(&inputs, &e, &settings)?;
-        let seconds = t.elapsed().as_secs_f64();
+        let (times, g) = timed(fit_repeats(n), || {
+            Ok(GaussianProcess::fit(&inputs, &e, &settings)?)
+        })?;
         let mut t = FitTiming::new(
             n,
             "exact",
             None,
             o.restarts,
-            seconds,
+            &times,
             g.log_marginal_likelihood(),
             g.optimization(),
         );
@@ -198,15 +232,13 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         let (x, e) = fit_data(n);
         let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
         let settings = sklearn_like(0, variance(&e));
-        let t = Instant::now();
-        let g = SparseGp::fit(&inputs, &e, &settings, o.inducing)?;
-        let seconds = t.elapsed().as_secs_f64();
+        let (times, g) = timed(1, || Ok(SparseGp::fit(&inputs, &e, &settings, o.inducing)?))?;
         let mut t = FitTiming::new(
             n,
             "sparse",
             Some(o.inducing),
             0,
-            seconds,
+            &times,
             g.bound(),
             g.optimization(),
         );

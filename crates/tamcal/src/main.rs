@@ -663,11 +663,12 @@ fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
         println!("{} ({} cores)", r.machine.cpu, r.machine.cores);
         for f in &r.fits {
             println!(
-                "fit {:<7} n = {:>6}{}: {:>9.3} s, LML {:.2}, {} evaluations",
+                "fit {:<7} n = {:>6}{}: {:>9.4} s (median of {}), LML {:.2}, {} evaluations",
                 f.kind,
                 f.n,
                 f.inducing.map_or(String::new(), |m| format!(", m = {m}")),
                 f.seconds,
+                f.repeats,
                 f.lml,
                 f.evaluations
             );
