@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::optimize::{minimize, LbfgsbSettings, Termination};
-use crate::pairs::{packed_offset, PairBlock};
+use crate::pairs::{cross_into, packed_offset, PairBlock};
 use crate::{GpError, InputScaler, InputScaling, Inputs, Kernel};
 
 /// The observation-noise variance σn², in the units of the targets squared.
@@ -246,6 +246,15 @@ pub(crate) fn take_scratch(len: usize) -> Vec<f64> {
         }
         None => vec![0.0; len],
     }
+}
+
+/// Empties the pools of this thread and of the thread pool's workers. Called when a fit
+/// ends: the pools serve the evaluations of one fit, and holding a sparse fit's
+/// hundreds of MB after it was measured to halve the speed of what the process did next
+/// (CSV apply at 1 M rows: 1.8 → 0.9 M rows/s).
+pub(crate) fn release_buffers() {
+    BUFFERS.with(|b| b.borrow_mut().clear());
+    rayon::broadcast(|_| BUFFERS.with(|b| b.borrow_mut().clear()));
 }
 
 /// Returns a buffer to this thread's pool (at most four are kept: K, ∂K, L, K⁻¹).
@@ -714,7 +723,7 @@ impl<'a> Problem<'a> {
 
 /// Σ aᵢbᵢ with eight partial sums, so that the loop is vectorised and not bound by the
 /// latency of one chain of additions; the order is fixed, so the result is reproducible.
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f64 = ca
@@ -1023,12 +1032,14 @@ impl GaussianProcess {
     ) -> Result<Self, GpError> {
         let prep = Prepared::new(inputs, targets, settings)?;
         let problem = Problem::new(&prep.kernel, &prep.x, &prep.y, prep.fixed_noise);
-        let (theta, report) = search(&prep, settings, on_start, &|t| {
+        let result = search(&prep, settings, on_start, &|t| {
             problem
                 .lml_and_gradient(t)
                 .ok()
                 .map(|(l, g, _)| (-l, g.into_iter().map(|v| -v).collect()))
-        })?;
+        });
+        release_buffers();
+        let (theta, report) = result?;
         let prep_kernel = prep.kernel.clone();
         let Prepared {
             scaler,
@@ -1141,18 +1152,15 @@ impl GaussianProcess {
         let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
             let b = mean.len();
             let mut kstar = vec![0.0; n * b];
-            for (c, col) in kstar.chunks_mut(n).enumerate() {
-                let qr = q.row(start + c);
-                for (i, v) in col.iter_mut().enumerate() {
-                    *v = self.kernel.eval(self.train_x.row(i), qr, false);
-                }
-                mean[c] = col
-                    .iter()
-                    .zip(&self.factor.alpha)
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>()
-                    * self.target_scale
-                    + self.target_mean;
+            cross_into(
+                &self.kernel,
+                &self.train_x,
+                &q,
+                start..start + b,
+                &mut kstar,
+            );
+            for (c, col) in kstar.chunks(n).enumerate() {
+                mean[c] = dot(col, &self.factor.alpha) * self.target_scale + self.target_mean;
             }
             if !var.is_empty() {
                 solve_lower_triangular_in_place(

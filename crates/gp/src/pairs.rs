@@ -101,6 +101,47 @@ impl PairBlock {
         }
     }
 
+    /// Pairs (aᵢ, bⱼ) for every i and j in `cols`, i varying fastest: the columns
+    /// `cols` of the cross-covariance K(A, B), column-major. No pair counts as a point
+    /// with itself.
+    pub fn cross(kernel: &Kernel, a: &Inputs, b: &Inputs, cols: Range<usize>) -> PairBlock {
+        let dim = a.dim();
+        debug_assert_eq!(dim, b.dim());
+        let need = needs(kernel);
+        let len = a.len() * cols.len();
+        let mut sq_dist = Vec::with_capacity(len);
+        let mut diff_sq = if need.diff_sq {
+            vec![0.0; dim * len]
+        } else {
+            Vec::new()
+        };
+        let mut dot = Vec::with_capacity(if need.dot { len } else { 0 });
+        for j in cols {
+            let bj = b.row(j);
+            for i in 0..a.len() {
+                let ai = a.row(i);
+                if need.diff_sq {
+                    let t = sq_dist.len();
+                    for d in 0..dim {
+                        let v = ai[d] - bj[d];
+                        diff_sq[d * len + t] = v * v;
+                    }
+                }
+                sq_dist.push(ai.iter().zip(bj).map(|(p, q)| (p - q) * (p - q)).sum());
+                if need.dot {
+                    dot.push(ai.iter().zip(bj).map(|(p, q)| p * q).sum());
+                }
+            }
+        }
+        PairBlock {
+            len,
+            sq_dist,
+            diff_sq,
+            dot,
+            same: Vec::new(),
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.len
     }
@@ -110,6 +151,18 @@ impl PairBlock {
         let need = needs(kernel);
         1 + if need.diff_sq { dim } else { 0 } + usize::from(need.dot)
     }
+}
+
+/// Columns `cols` of K(A, B), column-major, into `out` (`a.len() · cols.len()` numbers).
+pub(crate) fn cross_into(
+    kernel: &Kernel,
+    a: &Inputs,
+    b: &Inputs,
+    cols: Range<usize>,
+    out: &mut [f64],
+) {
+    let block = PairBlock::cross(kernel, a, b, cols);
+    kernel.eval_block(&block, out, None);
 }
 
 impl Kernel {
@@ -408,6 +461,41 @@ mod tests {
                     }
                 }
                 assert_eq!(t, m);
+            }
+        }
+    }
+
+    #[test]
+    fn cross_blocks_equal_the_per_pair_definition() {
+        let a = points(9, 3);
+        let b = points(14, 3);
+        for kernel in kernels() {
+            let p = kernel.n_params();
+            let block = PairBlock::cross(&kernel, &a, &b, 3..10);
+            let m = block.len();
+            assert_eq!(m, 9 * 7);
+            let mut k = vec![0.0; m];
+            let mut g = vec![0.0; p * m];
+            kernel.eval_block(&block, &mut k, Some(&mut g));
+            let mut want = vec![0.0; p];
+            for (c, j) in (3..10).enumerate() {
+                for i in 0..9 {
+                    let t = c * 9 + i;
+                    let v = kernel.eval_with_gradient(a.row(i), b.row(j), false, &mut want);
+                    assert!(
+                        (k[t] - v).abs() <= 1e-13 * (1.0 + v.abs()),
+                        "{}",
+                        kernel.spec()
+                    );
+                    for q in 0..p {
+                        let (got, w) = (g[q * m + t], want[q]);
+                        assert!(
+                            (got - w).abs() <= 1e-13 * (1.0 + w.abs()),
+                            "{}",
+                            kernel.spec()
+                        );
+                    }
+                }
             }
         }
     }

@@ -16,7 +16,11 @@ use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{give_back, predict_in_batches, search, split_theta, take_scratch, Prepared};
+use crate::model::{
+    dot, give_back, predict_in_batches, release_buffers, search, split_theta, take_scratch,
+    Prepared,
+};
+use crate::pairs::{cross_into, PairBlock};
 use crate::{GpError, GpSettings, InputScaler, Inputs, Kernel, OptimizationReport, Prediction};
 
 /// Kmm's diagonal is multiplied by 1 + KMM_JITTER. Relative to the kernel's own scale, it
@@ -24,6 +28,9 @@ use crate::{GpError, GpSettings, InputScaler, Inputs, Kernel, OptimizationReport
 /// lose at most ~1e-10 to rounding; the bound moves by ~1e-6 relative. Being a fixed
 /// factor, it is differentiated with the rest.
 pub const KMM_JITTER: f64 = 1e-6;
+
+/// Data points per block of the Kmn passes: with m = 256, 16 k pairs (128 kB per array).
+const BLOCK: usize = 64;
 
 /// A fitted sparse (VFE) Gaussian process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -125,14 +132,11 @@ fn evaluate(
     // U = Kmn, column j = k(Z, x_j), column-major in a buffer reused between evaluations
     // (fresh 40 MB allocations per evaluation were measured to cost more than the maths).
     let mut ubuf = take_scratch(m * n);
-    ubuf.par_chunks_mut(m)
-        .with_min_len(64)
+    ubuf.par_chunks_mut(m * BLOCK)
         .enumerate()
-        .for_each(|(j, col)| {
-            let xj = x.row(j);
-            for (i, c) in col.iter_mut().enumerate() {
-                *c = kernel.eval(z.row(i), xj, false);
-            }
+        .for_each(|(b, cols)| {
+            let from = b * BLOCK;
+            cross_into(&kernel, z, x, from..from + cols.len() / m, cols);
         });
     let u = MatRef::from_column_major_slice(&ubuf, m, n);
     let kmm = Mat::from_fn(m, m, |a, b| {
@@ -260,30 +264,32 @@ fn evaluate(
         1.0,
         par,
     );
-    let ru = MatRef::from_column_major_slice(&rubuf, m, n);
-    let w: Vec<f64> = (0..n)
-        .map(|j| (0..m).map(|i| u[(i, j)] * v[i]).sum())
-        .collect();
+    let w: Vec<f64> = ubuf.chunks(m).map(|col| dot(col, &v)).collect();
     let zvec: Vec<f64> = (0..n)
         .map(|j| y[j] / (s2 * s2) - w[j] / (s2 * s2 * s2))
         .collect();
-    // Contract with ∂Kmn, ∂Kmm and ∂diag(Knn) pair by pair, in fixed blocks of data
-    // points so the sum does not depend on scheduling.
-    const BLOCK: usize = 512;
+    // Contract with ∂Kmn, ∂Kmm and ∂diag(Knn), in fixed blocks of data points so the
+    // sum does not depend on scheduling.
     let blocks: Vec<Vec<f64>> = (0..n.div_ceil(BLOCK))
         .into_par_iter()
         .map(|blk| {
-            let mut acc = vec![0.0; p];
-            let mut g = vec![0.0; p];
-            for j in blk * BLOCK..((blk + 1) * BLOCK).min(n) {
-                let xj = x.row(j);
-                for i in 0..m {
-                    kernel.eval_with_gradient(z.row(i), xj, false, &mut g);
-                    let c = ru[(i, j)] + v[i] * zvec[j];
-                    for (a, gk) in acc.iter_mut().zip(&g) {
-                        *a += c * gk;
-                    }
+            let cols = blk * BLOCK..((blk + 1) * BLOCK).min(n);
+            let pairs = PairBlock::cross(&kernel, z, x, cols.clone());
+            let len = pairs.len();
+            let mut kv = vec![0.0; len];
+            let mut gv = vec![0.0; p * len];
+            kernel.eval_block(&pairs, &mut kv, Some(&mut gv));
+            let mut c = vec![0.0; len];
+            for (cc, j) in cols.clone().enumerate() {
+                let ru_j = &rubuf[j * m..(j + 1) * m];
+                for ((cv, &r), &vi) in c[cc * m..(cc + 1) * m].iter_mut().zip(ru_j).zip(&v) {
+                    *cv = r + vi * zvec[j];
                 }
+            }
+            let mut acc: Vec<f64> = gv.chunks_exact(len).map(|g| dot(g, &c)).collect();
+            let mut g = vec![0.0; p];
+            for j in cols {
+                let xj = x.row(j);
                 kernel.eval_with_gradient(xj, xj, false, &mut g);
                 for (a, gk) in acc.iter_mut().zip(&g) {
                     *a -= 0.5 / s2 * gk;
@@ -393,7 +399,7 @@ impl SparseGp {
         // optimiser's gradient and progress tolerances mean the same at n = 1000 and
         // n = 100 000 (with the raw bound, 1e5 points took 282 evaluations).
         let per_point = 1.0 / n as f64;
-        let (theta, mut report) = search(&prep, settings, on_start, &|t| {
+        let result = search(&prep, settings, on_start, &|t| {
             evaluate(
                 &prep.kernel,
                 prep.fixed_noise,
@@ -411,7 +417,9 @@ impl SparseGp {
                     e.gradient.into_iter().map(|g| -g * per_point).collect(),
                 )
             })
-        })?;
+        });
+        release_buffers();
+        let (theta, mut report) = result?;
         if let Some(r) = report.as_mut() {
             for v in r.start_lml.iter_mut().flatten() {
                 *v *= n as f64;
@@ -522,17 +530,18 @@ impl SparseGp {
         let s2 = self.target_scale * self.target_scale;
         let work = |start: usize, mean: &mut [f64], var: &mut [f64]| {
             let b = mean.len();
-            let mut k = Mat::<f64>::zeros(m, b);
-            for c in 0..b {
-                let qr = q.row(start + c);
-                let mut acc = 0.0;
-                for i in 0..m {
-                    let v = self.kernel.eval(self.inducing.row(i), qr, false);
-                    k[(i, c)] = v;
-                    acc += v * self.alpha[i];
-                }
-                mean[c] = acc * self.target_scale + self.target_mean;
+            let mut kbuf = vec![0.0; m * b];
+            cross_into(
+                &self.kernel,
+                &self.inducing,
+                &q,
+                start..start + b,
+                &mut kbuf,
+            );
+            for (c, col) in kbuf.chunks(m).enumerate() {
+                mean[c] = dot(col, &self.alpha) * self.target_scale + self.target_mean;
             }
+            let mut k = MatMut::from_column_major_slice_mut(&mut kbuf, m, b);
             if !var.is_empty() {
                 solve_lower_triangular_in_place(l, k.as_mut(), Par::Seq);
                 let a2: Vec<f64> = (0..b)

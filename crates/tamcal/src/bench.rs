@@ -103,9 +103,16 @@ pub struct ApplyTiming {
     pub method: String,
     pub train_rows: usize,
     pub rows: usize,
+    /// Median over `repeats` runs: each writes (and syncs) a 119 MB file, and this
+    /// machine's disk makes single runs vary by 2×.
     pub seconds: f64,
+    pub repeats: usize,
     pub rows_per_second: f64,
+    pub rows_per_second_best: f64,
 }
+
+/// Runs of each apply timing.
+const APPLY_REPEATS: usize = 3;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct BenchResults {
@@ -295,32 +302,37 @@ fn apply_timings(
             .model;
         let in_path = input.display().to_string();
         let out_file = dir.join(format!("out_{}.csv", method.name()));
-        let t = Instant::now();
-        let file = std::fs::File::open(input).map_err(|e| Error::io(&in_path, e))?;
-        let mut reader = DataReader::new(
-            std::io::BufReader::with_capacity(1 << 20, file),
-            &in_path,
-            &VectorColumns::default(),
-        )?;
         let mut rows = 0;
-        crate::io::write_atomically(&out_file, |w| {
-            rows = apply_stream(
-                &model,
-                &mut reader,
-                w,
+        let (times, ()) = timed(APPLY_REPEATS, || {
+            let file = std::fs::File::open(input).map_err(|e| Error::io(&in_path, e))?;
+            let mut reader = DataReader::new(
+                std::io::BufReader::with_capacity(1 << 20, file),
                 &in_path,
-                &out_file.display().to_string(),
-                &|_| {},
+                &VectorColumns::default(),
             )?;
-            Ok(())
+            crate::io::write_atomically(&out_file, |w| {
+                rows = apply_stream(
+                    &model,
+                    &mut reader,
+                    w,
+                    &in_path,
+                    &out_file.display().to_string(),
+                    &|_| {},
+                )?;
+                Ok(())
+            })
         })?;
-        let seconds = t.elapsed().as_secs_f64();
+        let mut sorted = times.clone();
+        sorted.sort_by(f64::total_cmp);
+        let seconds = sorted[sorted.len() / 2];
         out.push(ApplyTiming {
             method: method.name().into(),
             train_rows: 80,
             rows,
             seconds,
+            repeats: times.len(),
             rows_per_second: rows as f64 / seconds,
+            rows_per_second_best: rows as f64 / sorted[0],
         });
     }
     Ok(out)

@@ -149,9 +149,10 @@ struct FitArgs {
     rows: RowRange,
     #[command(flatten)]
     data_args: DataArgs,
-    /// Random restarts of the hyperparameter search.
-    #[arg(long, default_value_t = 2)]
-    restarts: usize,
+    /// Random restarts of the hyperparameter search [default: 2 for an exact fit, 0 for
+    /// a sparse one]
+    #[arg(long)]
+    restarts: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Lower bound of the GP noise σ in the data's units (default: from an ellipsoid fit's residual; 0: no bound).
@@ -211,8 +212,9 @@ struct CompareArgs {
     test_file: Option<String>,
     #[command(flatten)]
     data_args: DataArgs,
-    #[arg(long, default_value_t = 2)]
-    restarts: usize,
+    /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
+    #[arg(long)]
+    restarts: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long)]
@@ -418,7 +420,10 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     }
     spec.robust = a.robust;
     spec.allow_low_coverage = a.allow_low_coverage;
-    let bar = log.progress((a.restarts + 1) as u64, "fitting");
+    let bar = log.progress(
+        (a.restarts.unwrap_or(tamcal::calibrate::DEFAULT_RESTARTS) + 1) as u64,
+        "fitting",
+    );
     let (file, _model, fitted) =
         ops::fit_dataset(&ds, a.rows, a.data_args.field, &spec, &|done, _| {
             bar.set_position(done as u64)
@@ -448,13 +453,25 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         None => log.info(&format!("fitted {} on {} rows; wrote {}", file.method.name(), file.training.rows, a.output.display())),
     }
     log.detail(
-        &serde_json::to_string_pretty(&file.params)
-            .unwrap_or_default()
-            .chars()
-            .take(4000)
-            .collect::<String>(),
+        &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),
     );
     Ok(())
+}
+
+/// The model's parameters with long arrays (training points, weights, factors) replaced
+/// by their length: what `-v` shows is the hyperparameters and the optimiser's report.
+fn without_long_arrays(v: &serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match v {
+        Value::Array(a) if a.len() > 12 => Value::String(format!("[{} values]", a.len())),
+        Value::Array(a) => Value::Array(a.iter().map(without_long_arrays).collect()),
+        Value::Object(o) => Value::Object(
+            o.iter()
+                .map(|(k, x)| (k.clone(), without_long_arrays(x)))
+                .collect(),
+        ),
+        other => other.clone(),
+    }
 }
 
 fn load_model(path: &str) -> Result<(ModelFile, Model)> {

@@ -55,12 +55,12 @@ impl Default for PaperOptions {
 /// The calibrators every table compares, by label.
 fn methods(restarts: usize, seed: u64) -> Vec<(&'static str, FitSpec)> {
     let mut bounded = FitSpec::with_method(Method::Gpr);
-    bounded.gp.restarts = restarts;
+    bounded.gp.restarts = Some(restarts);
     bounded.gp.seed = seed;
     let mut free = bounded.clone();
     free.gp.sensor_noise = Some(0.0);
     let mut hybrid = FitSpec::with_method(Method::Hybrid);
-    hybrid.gp.restarts = restarts;
+    hybrid.gp.restarts = Some(restarts);
     hybrid.gp.seed = seed;
     vec![
         ("gpr", bounded),
@@ -366,7 +366,7 @@ pub fn run(
 
     // §3.2: kernels and methods on the 96-sample experiment, over the seeds.
     let mut base = FitSpec::default();
-    base.gp.restarts = options.restarts;
+    base.gp.restarts = Some(options.restarts);
     let specs = comparison_specs(&base);
     let mut first = None;
     let mut by_spec: Vec<Vec<Metrics>> = vec![Vec::new(); specs.len()];

@@ -231,7 +231,7 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
     let rt: Vec<f64> = test.iter().map(|s| s.reference).collect();
     let rmse = |inducing: Option<usize>, method: Method| {
         let mut spec = FitSpec::with_method(method);
-        spec.gp.restarts = 0;
+        spec.gp.restarts = Some(0);
         spec.gp.inducing = inducing;
         let f = spec
             .fit(

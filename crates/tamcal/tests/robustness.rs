@@ -123,7 +123,7 @@ fn valid_model() -> String {
     let text = tamcal::simulate::to_csv(&s, "test");
     let ds = Dataset::from_reader(text.as_bytes(), "t.csv", &VectorColumns::default()).unwrap();
     let mut spec = FitSpec::with_method(Method::Hybrid);
-    spec.gp.restarts = 0;
+    spec.gp.restarts = Some(0);
     tamcal::ops::fit_dataset(&ds, Default::default(), None, &spec, &|_, _| {})
         .unwrap()
         .0

@@ -23,12 +23,18 @@ use super::{
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
 
+/// Random restarts of an exact fit unless asked otherwise.
+pub const DEFAULT_RESTARTS: usize = 2;
+
 /// GP settings shared by `gpr` and `hybrid`.
 #[derive(Clone, Debug)]
 pub struct GpOptions {
     /// Kernel description, e.g. `rbf`, `matern32`, `rbf+linear`.
     pub kernel: String,
-    pub restarts: usize,
+    /// Random restarts of the hyperparameter search; `None`: [`DEFAULT_RESTARTS`] for an
+    /// exact fit and none for a sparse one, where every start costs O(n m²) (measured at
+    /// n = 100 000: 17 s with one start, 50 s with three on two cores).
+    pub restarts: Option<usize>,
     pub seed: u64,
     /// Lower bound of the noise standard deviation in the data's units: `None` to estimate
     /// it from an ellipsoid fit, `Some(0.0)` for no bound (the unconstrained fit).
@@ -43,7 +49,7 @@ impl Default for GpOptions {
     fn default() -> Self {
         GpOptions {
             kernel: "rbf".into(),
-            restarts: 2,
+            restarts: None,
             seed: 0,
             sensor_noise: None,
             robust: false,
@@ -207,7 +213,6 @@ pub(crate) fn fit_gp(
         noise,
         input_scaling: scaling,
         normalize_targets: true,
-        restarts: options.restarts,
         seed: options.seed,
         ..GpSettings::default()
     };
@@ -216,6 +221,14 @@ pub(crate) fn fit_gp(
         Some(m) if m < n => Some(m),
         Some(_) => None,
         None => (n > EXACT_LIMIT).then_some(DEFAULT_INDUCING),
+    };
+    let settings = GpSettings {
+        restarts: options.restarts.unwrap_or(if inducing.is_some() {
+            0
+        } else {
+            DEFAULT_RESTARTS
+        }),
+        ..settings
     };
     Ok(match inducing {
         Some(m) => FittedGp::Sparse(SparseGp::fit_observed(

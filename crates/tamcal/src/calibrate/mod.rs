@@ -12,7 +12,7 @@ pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::hyperparameters as gpr_hyperparameters;
 pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
-    EXACT_LIMIT,
+    DEFAULT_RESTARTS, EXACT_LIMIT,
 };
 pub use hybrid::{HybridCalibrator, HybridModel};
 pub use linear9::{Linear9Calibrator, Linear9Model};
