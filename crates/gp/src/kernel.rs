@@ -120,7 +120,7 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     let shifted = z * std::f64::consts::LOG2_E + SHIFT;
     let k = shifted - SHIFT;
     let r = (z - k * LN2_HI) - k * LN2_LO;
-    let mut p = 1.0 / 6_227_020_800.0;
+    let mut p: f64 = 1.0 / 6_227_020_800.0;
     for c in [
         1.0 / 479_001_600.0,
         1.0 / 39_916_800.0,
@@ -136,7 +136,13 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
         1.0,
         1.0,
     ] {
-        p = p * r + c;
+        // A fused multiply-add where the CPU has one (this workspace builds for the host
+        // CPU); without it `mul_add` would be a slow library call.
+        p = if cfg!(target_feature = "fma") {
+            p.mul_add(r, c)
+        } else {
+            p * r + c
+        };
     }
     // k sits in the low bits of `shifted`: integer arithmetic on them, unlike `as i64`,
     // vectorises.
