@@ -2,7 +2,8 @@
 # Measures tamcal against scikit-learn on this machine, on the same simulated data:
 #   bench/run.sh [RESTARTS]
 # Installs scikit-learn into target/bench-venv (from bench/requirements.txt), runs
-# `tamcal bench`, then bench/sklearn_bench.py; results go to target/bench/.
+# `tamcal bench` for the exact fits, bench/sklearn_bench.py on the same data, then
+# `tamcal bench` for the sparse fit and apply; results go to target/bench/.
 set -eu
 cd "$(dirname "$0")/.."
 restarts=${1:-0}
@@ -12,6 +13,10 @@ if [ ! -x target/bench-venv/bin/python ]; then
     python3 -m venv target/bench-venv
     target/bench-venv/bin/pip install -q -r bench/requirements.txt
 fi
-cargo run --release -q -- bench --json --restarts "$restarts" --data-dir "$out/data" > "$out/tamcal.json"
+# The exact fits on both sides first, then the sparse fit and the apply timings: apply
+# writes ~700 MB, and scikit-learn timed while the disk flushes them ran 1.6x slower.
+cargo run --release -q -- bench --json --restarts "$restarts" --data-dir "$out/data" \
+    --sparse-n 0 --apply-rows 0 > "$out/tamcal.json"
 target/bench-venv/bin/python bench/sklearn_bench.py "$out/data" "$out/tamcal.json" --restarts "$restarts" > "$out/sklearn.json"
-cat "$out/tamcal.json" "$out/sklearn.json"
+cargo run --release -q -- bench --json --exact 0 > "$out/tamcal-sparse-apply.json"
+cat "$out/tamcal.json" "$out/sklearn.json" "$out/tamcal-sparse-apply.json"

@@ -206,7 +206,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
     if let Some(dir) = &o.data_dir {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
     }
-    for &n in &o.exact_sizes {
+    for &n in o.exact_sizes.iter().filter(|&&n| n > 0) {
         progress(&format!("exact fit, n = {n}"));
         let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
         if let Some(dir) = &o.data_dir {

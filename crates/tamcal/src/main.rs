@@ -255,7 +255,7 @@ struct BenchArgs {
     /// Rows of the apply timing (0 to skip).
     #[arg(long, default_value_t = 1_000_000)]
     apply_rows: usize,
-    /// Sizes of the exact fits, comma-separated.
+    /// Sizes of the exact fits, comma-separated (0: none).
     #[arg(long, default_value = "96,1000,2000", value_delimiter = ',')]
     exact: Vec<usize>,
 }
