@@ -78,6 +78,8 @@ def main():
             "tamcal_seconds": fit["seconds"],
             "tamcal_lml": fit["lml"],
             "speedup": secs / fit["seconds"],
+            # Ratio of the fastest runs: the least disturbed by this shared machine.
+            "speedup_min": min(times) / fit.get("seconds_min", fit["seconds"]),
             "lml_difference": fit["lml"] - lml,
             "sklearn_kernel": str(gpr.kernel_),
         })
