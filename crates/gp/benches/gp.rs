@@ -1,6 +1,7 @@
 //! `cargo bench -p gp`: the timings recorded in `crates/gp/BENCHMARKS.md`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use faer::linalg::solvers::DenseSolveCore;
 use gp::{GaussianProcess, GpSettings, Inputs, Kernel};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -36,7 +37,14 @@ fn settings() -> GpSettings {
 }
 
 fn likelihood(c: &mut Criterion) {
-    let n = 1000;
+    for n in [96, 1000] {
+        likelihood_at(c, n);
+    }
+}
+
+/// One evaluation against the dense linear algebra it cannot avoid: the factorisation
+/// (the issue's yardstick) and the inverse that the gradient needs.
+fn likelihood_at(c: &mut Criterion, n: usize) {
     let (x, y) = data(n, 1);
     let model = GaussianProcess::fit(
         &x,
@@ -48,21 +56,30 @@ fn likelihood(c: &mut Criterion) {
     )
     .unwrap();
     let theta = model.theta();
-    let mut g = c.benchmark_group("n1000");
+    let mut g = c.benchmark_group(format!("n{n}"));
     g.sample_size(20);
     g.bench_function("lml_and_gradient", |b| {
         b.iter(|| black_box(model.log_marginal_likelihood_at(&theta).unwrap()))
     });
-    // The reference the issue measures against: one Cholesky factorisation of K + σ²I.
     let kernel = model.kernel().clone();
     let xs = model.scaler().transform(&x);
     let mut k = kernel.matrix(&xs);
     for i in 0..n {
         k[(i, i)] += model.noise_variance();
     }
+    // Threads only slow faer down at the small size (measured: 77 µs against 19 µs for
+    // the factorisation at n = 96), and the likelihood runs it on one thread there.
+    let threads = faer::get_global_parallelism();
+    if n < 300 {
+        faer::set_global_parallelism(faer::Par::Seq);
+    }
     g.bench_function("cholesky", |b| {
         b.iter(|| black_box(k.llt(faer::Side::Lower).unwrap()))
     });
+    g.bench_function("cholesky_and_inverse", |b| {
+        b.iter(|| black_box(k.llt(faer::Side::Lower).unwrap().inverse()))
+    });
+    faer::set_global_parallelism(threads);
     g.finish();
 }
 
