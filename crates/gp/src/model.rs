@@ -249,9 +249,8 @@ pub(crate) fn take_scratch(len: usize) -> Vec<f64> {
 }
 
 /// Empties the pools of this thread and of the thread pool's workers. Called when a fit
-/// ends: the pools serve the evaluations of one fit, and holding a sparse fit's
-/// hundreds of MB after it was measured to halve the speed of what the process did next
-/// (CSV apply at 1 M rows: 1.8 → 0.9 M rows/s).
+/// ends: the pools serve the evaluations of one fit, and a sparse fit of 100 000 points
+/// would otherwise leave up to four 200 MB buffers per thread held for nothing.
 pub(crate) fn release_buffers() {
     BUFFERS.with(|b| b.borrow_mut().clear());
     rayon::broadcast(|_| BUFFERS.with(|b| b.borrow_mut().clear()));
@@ -392,8 +391,8 @@ fn pairs_in(n: usize, cols: &Range<usize>) -> usize {
     packed_offset(n, cols.end) - packed_offset(n, cols.start)
 }
 
-/// Above this many numbers (p·n²) the gradients are recomputed pair by pair instead of
-/// stored: 2²⁵ doubles are 256 MB.
+/// Above this many numbers (p·n(n+1)/2) the gradients are recomputed block by block
+/// instead of stored, and likewise the pair table: 2²⁵ doubles are 256 MB.
 const STORED_GRADIENT_LIMIT: usize = 1 << 25;
 
 impl Factor {

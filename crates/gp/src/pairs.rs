@@ -23,6 +23,7 @@ pub(crate) struct PairBlock {
     dot: Vec<f64>,
     /// Positions of pairs of a training point with itself (where white noise applies).
     same: Vec<usize>,
+    need: Needs,
 }
 
 /// Which per-pair quantities a kernel reads beyond the squared distance.
@@ -63,82 +64,59 @@ impl PairBlock {
     /// (the packed order of [`packed_offset`]).
     pub fn lower(kernel: &Kernel, x: &Inputs, cols: Range<usize>) -> PairBlock {
         let n = x.len();
-        let dim = x.dim();
-        let need = needs(kernel);
         let len: usize = cols.clone().map(|j| n - j).sum();
-        let mut sq_dist = Vec::with_capacity(len);
-        let mut diff_sq = if need.diff_sq {
-            vec![0.0; dim * len]
-        } else {
-            Vec::new()
-        };
-        let mut dot = Vec::with_capacity(if need.dot { len } else { 0 });
-        let mut same = Vec::with_capacity(cols.len());
+        let mut block = PairBlock::empty(kernel, x.dim(), len);
         for j in cols {
-            let xj = x.row(j);
-            same.push(sq_dist.len());
+            block.same.push(block.sq_dist.len());
             for i in j..n {
-                let xi = x.row(i);
-                if need.diff_sq {
-                    let t = sq_dist.len();
-                    for d in 0..dim {
-                        let v = xi[d] - xj[d];
-                        diff_sq[d * len + t] = v * v;
-                    }
-                }
-                sq_dist.push(xi.iter().zip(xj).map(|(a, b)| (a - b) * (a - b)).sum());
-                if need.dot {
-                    dot.push(xi.iter().zip(xj).map(|(a, b)| a * b).sum());
-                }
+                block.push(x.row(i), x.row(j));
             }
         }
-        PairBlock {
-            len,
-            sq_dist,
-            diff_sq,
-            dot,
-            same,
-        }
+        block
     }
 
     /// Pairs (aᵢ, bⱼ) for every i and j in `cols`, i varying fastest: the columns
     /// `cols` of the cross-covariance K(A, B), column-major. No pair counts as a point
     /// with itself.
     pub fn cross(kernel: &Kernel, a: &Inputs, b: &Inputs, cols: Range<usize>) -> PairBlock {
-        let dim = a.dim();
-        debug_assert_eq!(dim, b.dim());
-        let need = needs(kernel);
-        let len = a.len() * cols.len();
-        let mut sq_dist = Vec::with_capacity(len);
-        let mut diff_sq = if need.diff_sq {
-            vec![0.0; dim * len]
-        } else {
-            Vec::new()
-        };
-        let mut dot = Vec::with_capacity(if need.dot { len } else { 0 });
+        debug_assert_eq!(a.dim(), b.dim());
+        let mut block = PairBlock::empty(kernel, a.dim(), a.len() * cols.len());
         for j in cols {
-            let bj = b.row(j);
             for i in 0..a.len() {
-                let ai = a.row(i);
-                if need.diff_sq {
-                    let t = sq_dist.len();
-                    for d in 0..dim {
-                        let v = ai[d] - bj[d];
-                        diff_sq[d * len + t] = v * v;
-                    }
-                }
-                sq_dist.push(ai.iter().zip(bj).map(|(p, q)| (p - q) * (p - q)).sum());
-                if need.dot {
-                    dot.push(ai.iter().zip(bj).map(|(p, q)| p * q).sum());
-                }
+                block.push(a.row(i), b.row(j));
             }
         }
+        block
+    }
+
+    /// A block with room for `len` pairs and only the arrays `kernel` reads.
+    fn empty(kernel: &Kernel, dim: usize, len: usize) -> PairBlock {
+        let need = needs(kernel);
         PairBlock {
             len,
-            sq_dist,
-            diff_sq,
-            dot,
+            sq_dist: Vec::with_capacity(len),
+            diff_sq: if need.diff_sq {
+                vec![0.0; dim * len]
+            } else {
+                Vec::new()
+            },
+            dot: Vec::with_capacity(if need.dot { len } else { 0 }),
             same: Vec::new(),
+            need,
+        }
+    }
+
+    fn push(&mut self, p: &[f64], q: &[f64]) {
+        let t = self.sq_dist.len();
+        if self.need.diff_sq {
+            for (d, (x, y)) in p.iter().zip(q).enumerate() {
+                self.diff_sq[d * self.len + t] = (x - y) * (x - y);
+            }
+        }
+        self.sq_dist
+            .push(p.iter().zip(q).map(|(x, y)| (x - y) * (x - y)).sum());
+        if self.need.dot {
+            self.dot.push(p.iter().zip(q).map(|(x, y)| x * y).sum());
         }
     }
 
