@@ -160,6 +160,28 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     }
 }
 
+/// A Matérn kernel at r = distance/ℓ, and its derivative with respect to ln ℓ (for a
+/// function of u = c·r, that is −u·dk/du).
+#[inline(always)]
+pub(crate) fn matern(nu: MaternNu, r: f64) -> (f64, f64) {
+    match nu {
+        MaternNu::Half => {
+            let k = exp_neg(r);
+            (k, r * k)
+        }
+        MaternNu::ThreeHalves => {
+            let u = 3f64.sqrt() * r;
+            let e = exp_neg(u);
+            ((1.0 + u) * e, u * u * e)
+        }
+        MaternNu::FiveHalves => {
+            let u = 5f64.sqrt() * r;
+            let e = exp_neg(u);
+            ((1.0 + u + u * u / 3.0) * e, u * u * (1.0 + u) / 3.0 * e)
+        }
+    }
+}
+
 fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
@@ -543,24 +565,7 @@ impl Kernel {
                 k
             }
             Kernel::Matern { nu, length } => {
-                let r = sq_dist(a, b).sqrt() / length.value;
-                // d/dlnℓ of a function of u = c·r/ℓ is −u·dk/du.
-                let (k, g) = match nu {
-                    MaternNu::Half => {
-                        let k = exp_neg(r);
-                        (k, r * k)
-                    }
-                    MaternNu::ThreeHalves => {
-                        let u = 3f64.sqrt() * r;
-                        let e = exp_neg(u);
-                        ((1.0 + u) * e, u * u * e)
-                    }
-                    MaternNu::FiveHalves => {
-                        let u = 5f64.sqrt() * r;
-                        let e = exp_neg(u);
-                        ((1.0 + u + u * u / 3.0) * e, u * u * (1.0 + u) / 3.0 * e)
-                    }
-                };
+                let (k, g) = matern(*nu, sq_dist(a, b).sqrt() / length.value);
                 grad[0] = g;
                 k
             }

@@ -9,7 +9,7 @@
 
 use std::ops::Range;
 
-use crate::kernel::{exp_neg, MaternNu};
+use crate::kernel::{exp_neg, matern};
 use crate::{Inputs, Kernel};
 
 /// A set of point pairs and what the kernels need of them.
@@ -201,23 +201,7 @@ impl Kernel {
                 let inv = 1.0 / length.value;
                 let mut g = grad;
                 for (t, (kv, &d)) in k.iter_mut().zip(&block.sq_dist).enumerate() {
-                    let r = d.sqrt() * inv;
-                    let (value, dv) = match nu {
-                        MaternNu::Half => {
-                            let e = exp_neg(r);
-                            (e, r * e)
-                        }
-                        MaternNu::ThreeHalves => {
-                            let u = 3f64.sqrt() * r;
-                            let e = exp_neg(u);
-                            ((1.0 + u) * e, u * u * e)
-                        }
-                        MaternNu::FiveHalves => {
-                            let u = 5f64.sqrt() * r;
-                            let e = exp_neg(u);
-                            ((1.0 + u + u * u / 3.0) * e, u * u * (1.0 + u) / 3.0 * e)
-                        }
-                    };
+                    let (value, dv) = matern(*nu, d.sqrt() * inv);
                     *kv = value;
                     if let Some(g) = g.as_deref_mut() {
                         g[t] = dv;
