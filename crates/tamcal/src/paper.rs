@@ -118,6 +118,8 @@ pub struct Protocol {
     /// Median after-RMSE of a perfect correction (the simulated sensor's own inverse):
     /// what the noise alone leaves on the 16 held-out rows.
     pub median_noise_floor: f64,
+    /// Median p2p of the same perfect correction's magnitudes on the held-out rows.
+    pub median_noise_floor_p2p: f64,
     pub methods: Vec<MethodSummary>,
     /// Seeds on which the unconstrained fit reached a higher likelihood than the bounded.
     pub unconstrained_higher_lml: usize,
@@ -247,6 +249,7 @@ pub fn run(
     let mut before_p2p = Vec::new();
     let mut before_rmse = Vec::new();
     let mut floor = Vec::new();
+    let mut floor_p2p = Vec::new();
     let truth_inverse = inverse(&sensor.gain()).expect("the simulated gain is invertible");
     let mut higher = 0;
     let mut simulation = None;
@@ -260,7 +263,9 @@ pub fn run(
             .iter()
             .map(|v| norm(&sub(&mul_vec(&truth_inverse, v), &sensor.offset)))
             .collect();
-        floor.push(Metrics::of(&perfect, rte).rmse);
+        let perfect_metrics = Metrics::of(&perfect, rte);
+        floor.push(perfect_metrics.rmse);
+        floor_p2p.push(perfect_metrics.p2p);
         let elsewhere: Vec<(Vec<Vec3>, Vec<f64>)> = TRANSFER_FIELDS
             .iter()
             .map(|&f| {
@@ -323,6 +328,7 @@ pub fn run(
         median_before_p2p: median(&before_p2p),
         median_before_rmse: median(&before_rmse),
         median_noise_floor: median(&floor),
+        median_noise_floor_p2p: median(&floor_p2p),
         methods: labels
             .iter()
             .zip(&per_method)

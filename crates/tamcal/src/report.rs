@@ -636,7 +636,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         "noise floor (perfect correction)".into(),
         num(pr.median_noise_floor),
         "".into(),
-        "".into(),
+        num(pr.median_noise_floor_p2p),
         "".into(),
     ]];
     for m in &pr.methods {

@@ -114,8 +114,8 @@ pub fn paper(p: &PaperResults) -> String {
     );
     let _ = writeln!(
         s,
-        "noise floor (a perfect correction, the simulated sensor's own inverse): median RMSE {:.3} nT",
-        pr.median_noise_floor
+        "noise floor (a perfect correction, the simulated sensor's own inverse): median RMSE {:.3} nT, p2p {:.3} nT",
+        pr.median_noise_floor, pr.median_noise_floor_p2p
     );
     let _ = writeln!(
         s,

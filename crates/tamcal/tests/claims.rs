@@ -41,6 +41,14 @@ fn paper_protocol_transfer_and_survey() {
     let g = rmse_of(get("gpr"));
     assert!(g <= 1.15 * floor, "gpr median RMSE {g} vs floor {floor}");
     assert!(get("gpr").median_p2p < 6.0);
+    // The p2p of 16 residuals is their range: its spread between seeds is wider than the
+    // RMSE's, hence a looser margin over the perfect correction's own p2p.
+    let floor_p2p = p.median_noise_floor_p2p;
+    let gp2p = get("gpr").median_p2p;
+    assert!(
+        gp2p <= 1.2 * floor_p2p,
+        "gpr median p2p {gp2p} vs floor {floor_p2p}"
+    );
 
     // Transfer: the vector methods keep their error in other fields; gpr does not.
     for m in ["ellipsoid", "linear9", "hybrid"] {
