@@ -9,10 +9,7 @@ cd "$(dirname "$0")/.."
 restarts=${1:-0}
 out=target/bench
 mkdir -p "$out"
-if [ ! -x target/bench-venv/bin/python ]; then
-    python3 -m venv target/bench-venv
-    target/bench-venv/bin/pip install -q -r bench/requirements.txt
-fi
+. bench/venv.sh
 # The exact fits on both sides first, then the sparse fit and the apply timings: apply
 # writes ~700 MB, and scikit-learn timed while the disk flushes them ran 1.6x slower.
 cargo run --release -q -- bench --json --restarts "$restarts" --data-dir "$out/data" \
