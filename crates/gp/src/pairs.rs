@@ -143,6 +143,34 @@ pub(crate) fn cross_into(
     kernel.eval_block(&block, out, None);
 }
 
+/// The gradient parts of a sum's or product's two operands.
+type SplitGradient<'g> = Option<(&'g mut [f64], &'g mut [f64])>;
+
+/// The two operands of a sum or product: `a` into `k`, `b` into the returned buffer, each
+/// with its share of `grad`, which comes back split as (a's, b's).
+fn eval_factors<'g>(
+    a: &Kernel,
+    b: &Kernel,
+    block: &PairBlock,
+    k: &mut [f64],
+    grad: Option<&'g mut [f64]>,
+) -> (Vec<f64>, SplitGradient<'g>) {
+    let mut kb = vec![0.0; block.len];
+    let grads = grad.map(|g| g.split_at_mut(a.n_params() * block.len));
+    match grads {
+        Some((ga, gb)) => {
+            a.eval_block(block, k, Some(&mut *ga));
+            b.eval_block(block, &mut kb, Some(&mut *gb));
+            (kb, Some((ga, gb)))
+        }
+        None => {
+            a.eval_block(block, k, None);
+            b.eval_block(block, &mut kb, None);
+            (kb, None)
+        }
+    }
+}
+
 impl Kernel {
     /// k over every pair of `block` into `k`, and, when `grad` is given, ∂k/∂θ into it
     /// parameter by parameter (`grad[q·len + t]` for parameter q and pair t).
@@ -267,19 +295,7 @@ impl Kernel {
                 }
             }
             Kernel::Sum(a, b) => {
-                let pa = a.n_params() * m;
-                let mut kb = vec![0.0; m];
-                match grad {
-                    Some(g) => {
-                        let (ga, gb) = g.split_at_mut(pa);
-                        a.eval_block(block, k, Some(ga));
-                        b.eval_block(block, &mut kb, Some(gb));
-                    }
-                    None => {
-                        a.eval_block(block, k, None);
-                        b.eval_block(block, &mut kb, None);
-                    }
-                }
+                let (kb, _) = eval_factors(a, b, block, k, grad);
                 for (x, y) in k.iter_mut().zip(&kb) {
                     *x += y;
                 }
@@ -312,27 +328,17 @@ impl Kernel {
                 }
             }
             Kernel::Product(a, b) => {
-                let pa = a.n_params() * m;
-                let mut kb = vec![0.0; m];
-                match grad {
-                    Some(g) => {
-                        let (ga, gb) = g.split_at_mut(pa);
-                        a.eval_block(block, k, Some(ga));
-                        b.eval_block(block, &mut kb, Some(gb));
-                        for row in ga.chunks_exact_mut(m) {
-                            for (x, y) in row.iter_mut().zip(&kb) {
-                                *x *= y;
-                            }
-                        }
-                        for row in gb.chunks_exact_mut(m) {
-                            for (x, y) in row.iter_mut().zip(&*k) {
-                                *x *= y;
-                            }
+                let (kb, grads) = eval_factors(a, b, block, k, grad);
+                if let Some((ga, gb)) = grads {
+                    for row in ga.chunks_exact_mut(m) {
+                        for (x, y) in row.iter_mut().zip(&kb) {
+                            *x *= y;
                         }
                     }
-                    None => {
-                        a.eval_block(block, k, None);
-                        b.eval_block(block, &mut kb, None);
+                    for row in gb.chunks_exact_mut(m) {
+                        for (x, y) in row.iter_mut().zip(&*k) {
+                            *x *= y;
+                        }
                     }
                 }
                 for (x, y) in k.iter_mut().zip(&kb) {

@@ -76,16 +76,15 @@ impl FitTiming {
         lml: f64,
         report: Option<&gp::OptimizationReport>,
     ) -> FitTiming {
-        let mut sorted = times.to_vec();
-        sorted.sort_by(f64::total_cmp);
+        let (seconds, seconds_min) = median_and_min(times);
         FitTiming {
             n,
             kind: kind.into(),
             inducing,
             restarts,
-            seconds: sorted[sorted.len() / 2],
+            seconds,
             repeats: times.len(),
-            seconds_min: sorted[0],
+            seconds_min,
             seconds_first: times[0],
             lml,
             evaluations: report.map_or(0, |r| r.evaluations),
@@ -180,6 +179,13 @@ pub fn fit_repeats(n: usize) -> usize {
         201..=1000 => 3,
         _ => 1,
     }
+}
+
+/// The median (the upper one of an even count) and the smallest of `times`.
+fn median_and_min(times: &[f64]) -> (f64, f64) {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    (sorted[sorted.len() / 2], sorted[0])
 }
 
 /// Runs `fit` `repeats` times; returns the seconds of each run and the last result.
@@ -322,9 +328,7 @@ fn apply_timings(
                 Ok(())
             })
         })?;
-        let mut sorted = times.clone();
-        sorted.sort_by(f64::total_cmp);
-        let seconds = sorted[sorted.len() / 2];
+        let (seconds, fastest) = median_and_min(&times);
         out.push(ApplyTiming {
             method: method.name().into(),
             train_rows: 80,
@@ -332,7 +336,7 @@ fn apply_timings(
             seconds,
             repeats: times.len(),
             rows_per_second: rows as f64 / seconds,
-            rows_per_second_best: rows as f64 / sorted[0],
+            rows_per_second_best: rows as f64 / fastest,
         });
     }
     Ok(out)
