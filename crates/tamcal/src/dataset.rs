@@ -219,13 +219,36 @@ impl<R: std::io::Read> DataReader<R> {
                 ));
             }
         }
-        let find = |name: &str| header.iter().position(|h| h == name);
+        // The exact name, else the one name that differs only in case: spreadsheets and
+        // loggers write `Bx` or `BX` as often as `bx`.
+        let find = |name: &str| {
+            header.iter().position(|h| h == name).or_else(|| {
+                let mut same = header
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, h)| h.eq_ignore_ascii_case(name));
+                match (same.next(), same.next()) {
+                    (Some((i, _)), None) => Some(i),
+                    _ => None,
+                }
+            })
+        };
         let mut vector = [0; 3];
         for (slot, name) in vector.iter_mut().zip(&columns.0) {
             *slot = match find(name) {
                 Some(i) => i,
                 None => {
-                    let hint = if header.len() == 1
+                    let same_but_case: Vec<&str> = header
+                        .iter()
+                        .filter(|h| h.eq_ignore_ascii_case(name))
+                        .map(String::as_str)
+                        .collect();
+                    let hint = if same_but_case.len() > 1 {
+                        format!(
+                            " ({} differ only in case, so neither is taken; choose with --columns X,Y,Z)",
+                            same_but_case.join(" and ")
+                        )
+                    } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {
                         " (the header has a single column: is the file separated by something other than commas? tamcal reads comma-separated files)".to_string()

@@ -146,6 +146,33 @@ fn bom_and_crlf_simply_work() {
 }
 
 #[test]
+fn column_names_match_in_any_case_unless_ambiguous() {
+    let d = scratch("case");
+    let rows = good_rows(40);
+    std::fs::write(d.join("upper.csv"), "BX,By,bZ,B_REF\n".to_string() + &rows).unwrap();
+    ok(
+        &d,
+        &["fit", "upper.csv", "--method", "ellipsoid", "-o", "m.json"],
+    );
+    // B_REF was found too: the reference of 50 is met, with no --field given.
+    let e = json(&d, &["evaluate", "m.json", "upper.csv", "--json"]);
+    assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
+    // Two columns that differ only in case: neither is taken.
+    let twice = rows.replace(",50\n", ",50,0\n");
+    fit_fails(
+        &d,
+        "ambiguous.csv",
+        ("Bx,by,bz,b_ref,BX\n".to_string() + &twice).as_bytes(),
+        1,
+        &[
+            "ambiguous.csv:1",
+            "no column `bx`",
+            "Bx and BX differ only in case",
+        ],
+    );
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
