@@ -114,7 +114,8 @@ pub(crate) struct Layout {
 /// batches by streaming `apply`.
 pub struct DataReader<R: std::io::Read> {
     path: String,
-    inner: csv::Reader<R>,
+    inner: csv::Reader<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>,
+    delimiter: u8,
     layout: Layout,
     record: csv::StringRecord,
     rows_read: usize,
@@ -172,18 +173,58 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
                 ))
             }
         }
+        Err(_) if t.contains(',') && t.replacen(',', ".", 1).parse::<f64>().is_ok() => {
+            Err(format!(
+            "`{t}` is not a number: tamcal reads a point as the decimal separator (1.5, not 1,5)"
+        ))
+        }
         Err(_) => Err(format!("`{t}` is not a number")),
+    }
+}
+
+/// The bytes of `reader` up to and including the first line that is not a comment (the
+/// header), and the field separator that line uses: a comma, else a semicolon, else a
+/// tab, as loggers and spreadsheets in other locales write them.
+fn read_header_bytes(reader: &mut impl std::io::Read, path: &str) -> Result<(Vec<u8>, u8)> {
+    let mut head = Vec::new();
+    let mut line_start = 0;
+    let mut byte = [0u8];
+    loop {
+        let got = loop {
+            match reader.read(&mut byte) {
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                r => break r.map_err(|e| Error::io(path, e))?,
+            }
+        };
+        if got == 1 {
+            head.push(byte[0]);
+        }
+        if got == 0 || byte[0] == b'\n' {
+            let line = &head[line_start..];
+            let line = line.strip_prefix("\u{feff}".as_bytes()).unwrap_or(line);
+            if got == 0 || !line.starts_with(b"#") {
+                let count = |c: u8| line.iter().filter(|&&b| b == c).count();
+                let delimiter = [b',', b';', b'\t']
+                    .into_iter()
+                    .find(|&c| count(c) > 0)
+                    .unwrap_or(b',');
+                return Ok((head, delimiter));
+            }
+            line_start = head.len();
+        }
     }
 }
 
 impl<R: std::io::Read> DataReader<R> {
     /// Reads and checks the header. `path` is only used in messages.
-    pub fn new(reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
+    pub fn new(mut reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
+        let (head, delimiter) = read_header_bytes(&mut reader, path)?;
         let mut inner = csv::ReaderBuilder::new()
             .comment(Some(b'#'))
+            .delimiter(delimiter)
             .flexible(false)
             .has_headers(true)
-            .from_reader(reader);
+            .from_reader(std::io::Read::chain(std::io::Cursor::new(head), reader));
         let headers = inner
             .headers()
             .map_err(|e| csv_error(path, e, &[]))?
@@ -251,7 +292,7 @@ impl<R: std::io::Read> DataReader<R> {
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {
-                        " (the header has a single column: is the file separated by something other than commas? tamcal reads comma-separated files)".to_string()
+                        " (the header has a single column: is the file separated by something other than commas, semicolons or tabs? tamcal reads those three)".to_string()
                     } else {
                         format!(
                             " (the header has: {}; choose other columns with --columns X,Y,Z)",
@@ -271,6 +312,7 @@ impl<R: std::io::Read> DataReader<R> {
         Ok(DataReader {
             path: path.to_string(),
             inner,
+            delimiter,
             layout: Layout {
                 vector,
                 reference,
@@ -284,6 +326,10 @@ impl<R: std::io::Read> DataReader<R> {
 
     pub fn header(&self) -> &[String] {
         &self.layout.header
+    }
+    /// The field separator found in the header: `,`, `;` or tab.
+    pub fn delimiter(&self) -> u8 {
+        self.delimiter
     }
     pub fn has_reference(&self) -> bool {
         self.layout.reference.is_some()

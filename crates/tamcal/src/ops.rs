@@ -362,7 +362,10 @@ pub fn apply_stream<R: std::io::Read + Send, W: std::io::Write>(
     }
     header.extend(added.iter().map(|s| s.to_string()));
     let werr = |e: csv::Error| Error::io(out_path, std::io::Error::other(e));
-    let mut w = csv::Writer::from_writer(out);
+    // The output keeps the input's separator, so that it opens where the input did.
+    let mut w = csv::WriterBuilder::new()
+        .delimiter(reader.delimiter())
+        .from_writer(out);
     w.write_record(&header).map_err(werr)?;
     type Batch = (Vec<csv::StringRecord>, Vec<Vec3>);
     let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<Batch>>(1);

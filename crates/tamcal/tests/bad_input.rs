@@ -96,10 +96,20 @@ fn bad_csv_files_name_the_place() {
     );
     fit_fails(
         &d,
-        "semi.csv",
-        b"bx;by;bz\n1;2;3\n",
+        "pipe.csv",
+        b"bx|by|bz\n1|2|3\n",
         1,
-        &["semi.csv:1", "other than commas"],
+        &["pipe.csv:1", "other than commas, semicolons or tabs"],
+    );
+    fit_fails(
+        &d,
+        "decimal_comma.csv",
+        b"bx;by;bz\n1,5;2;3\n",
+        1,
+        &[
+            "decimal_comma.csv:2:1 (column `bx`)",
+            "a point as the decimal separator",
+        ],
     );
     fit_fails(
         &d,
@@ -170,6 +180,33 @@ fn column_names_match_in_any_case_unless_ambiguous() {
             "Bx and BX differ only in case",
         ],
     );
+}
+
+#[test]
+fn semicolons_and_tabs_are_read_and_kept_by_apply() {
+    let d = scratch("separators");
+    let comma = "# logged\n".to_string() + GOOD + &good_rows(40);
+    std::fs::write(d.join("comma.csv"), &comma).unwrap();
+    ok(
+        &d,
+        &["fit", "comma.csv", "--method", "ellipsoid", "-o", "m.json"],
+    );
+    ok(&d, &["apply", "m.json", "comma.csv", "-o", "comma_out.csv"]);
+    let expected = std::fs::read_to_string(d.join("comma_out.csv")).unwrap();
+    for (name, sep) in [("semi.csv", ";"), ("tab.csv", "\t")] {
+        std::fs::write(d.join(name), comma.replace(',', sep)).unwrap();
+        let out = format!("{name}.out");
+        ok(&d, &["apply", "m.json", name, "-o", &out]);
+        let got = std::fs::read_to_string(d.join(&out)).unwrap();
+        assert_eq!(got, expected.replace(',', sep), "{name}");
+        // A model fitted on the other separator is the same model.
+        ok(
+            &d,
+            &["fit", name, "--method", "ellipsoid", "-o", "again.json"],
+        );
+        let e = json(&d, &["evaluate", "again.json", "comma.csv", "--json"]);
+        assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6, "{name}");
+    }
 }
 
 #[test]
