@@ -137,7 +137,7 @@ struct DataArgs {
 
 #[derive(Args)]
 struct FitArgs {
-    /// Data file (CSV with a header).
+    /// Data file (CSV with a header; `-`: standard input).
     data: String,
     #[arg(long, value_enum, default_value = "gpr")]
     method: Method,
@@ -179,7 +179,9 @@ struct FitArgs {
 #[derive(Args)]
 struct ApplyArgs {
     model: String,
+    /// The readings to correct (`-`: standard input).
     data: String,
+    /// Where to write them (`-`: standard output, as the rows are corrected).
     #[arg(short, long)]
     output: PathBuf,
 }
@@ -187,6 +189,7 @@ struct ApplyArgs {
 #[derive(Args)]
 struct EvaluateArgs {
     model: String,
+    /// Data file (`-`: standard input).
     data: String,
     /// Rows to evaluate, e.g. 80:.
     #[arg(long, default_value = ":")]
@@ -403,7 +406,7 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
 }
 
 fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
-    let ds = Dataset::load(&a.data, &a.data_args.columns)?;
+    let ds = load_data(&a.data, &a.data_args.columns)?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
     spec.gp.restarts = a.restarts;
     spec.gp.seed = a.seed;
@@ -480,10 +483,15 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let input = std::fs::File::open(&a.data).map_err(|e| Error::io(&a.data, e))?;
+    let (input, shown_data): (Box<dyn std::io::Read + Send>, &str) = if a.data == "-" {
+        (Box::new(std::io::stdin()), STDIN)
+    } else {
+        let f = std::fs::File::open(&a.data).map_err(|e| Error::io(&a.data, e))?;
+        (Box::new(f), &a.data)
+    };
     let mut reader = DataReader::new(
         std::io::BufReader::with_capacity(1 << 20, input),
-        &a.data,
+        shown_data,
         &file.input_columns,
     )
     .map_err(|e| match e {
@@ -496,27 +504,50 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
         },
         e => e,
     })?;
-    let shown = a.output.display().to_string();
+    let to_stdout = a.output.as_os_str() == "-";
+    let shown = if to_stdout {
+        STDOUT.to_string()
+    } else {
+        a.output.display().to_string()
+    };
     let mut rows = 0usize;
     let bar = log.spinner("correcting rows");
-    write_atomically(&a.output, |w| {
-        rows = ops::apply_stream(&model, &mut reader, w, &a.data, &shown, &|n| {
-            bar.set_position(n as u64)
+    let progress = |n: usize| bar.set_position(n as u64);
+    if to_stdout {
+        // A pipe cannot be written atomically: a reader downstream sees rows as they come.
+        let mut out = std::io::BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
+        rows = ops::apply_stream(&model, &mut reader, &mut out, shown_data, &shown, &progress)?;
+        std::io::Write::flush(&mut out).map_err(|e| Error::io(&shown, e))?;
+    } else {
+        write_atomically(&a.output, |w| {
+            rows = ops::apply_stream(&model, &mut reader, w, shown_data, &shown, &progress)?;
+            Ok(())
         })?;
-        Ok(())
-    })?;
+    }
     bar.finish_and_clear();
     log.info(&format!(
-        "corrected {rows} rows with the {} model; wrote {}",
+        "corrected {rows} rows with the {} model; wrote {shown}",
         file.method.name(),
-        a.output.display()
     ));
     Ok(())
 }
 
+/// How standard input and output are named in messages.
+const STDIN: &str = "<stdin>";
+const STDOUT: &str = "<stdout>";
+
+/// A data file, or standard input for `-`.
+fn load_data(path: &str, columns: &VectorColumns) -> Result<Dataset> {
+    if path == "-" {
+        Dataset::from_reader(std::io::BufReader::new(std::io::stdin()), STDIN, columns)
+    } else {
+        Dataset::load(path, columns)
+    }
+}
+
 fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = Dataset::load(&a.data, &file.input_columns)?.rows(a.rows)?;
+    let ds = load_data(&a.data, &file.input_columns)?.rows(a.rows)?;
     let e = ops::evaluate(&model, &ds, a.field)?;
     if a.json {
         print_json(&e);
@@ -527,10 +558,10 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
 }
 
 fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
-    let ds = Dataset::load(&a.data, &a.data_args.columns)?;
+    let ds = load_data(&a.data, &a.data_args.columns)?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
-        (Some(path), _) => Dataset::load(path, &a.data_args.columns)?,
+        (Some(path), _) => load_data(path, &a.data_args.columns)?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),
     };
@@ -615,7 +646,7 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 
 fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = Dataset::load(&a.data, &file.input_columns)?;
+    let ds = load_data(&a.data, &file.input_columns)?;
     let eval = ds.rows(a.rows)?;
     let eval_reference = ops::evaluation_reference(&eval, a.field, &model)?;
     let train_range = a.train.or_else(|| {

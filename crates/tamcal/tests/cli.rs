@@ -345,3 +345,51 @@ fn paper_is_deterministic_and_shows_the_trap() {
         );
     }
 }
+
+#[test]
+fn apply_and_evaluate_read_standard_input_and_apply_writes_standard_output() {
+    let d = scratch("stdio");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "4",
+            "-o",
+            "sim.csv",
+            "-q",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    ok(&d, &["apply", "m.json", "sim.csv", "-o", "file.csv", "-q"]);
+    let data = std::fs::read(d.join("sim.csv")).unwrap();
+    let o = run_with_stdin(&d, &["apply", "m.json", "-", "-o", "-", "-q"], &data);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(o.stdout, std::fs::read(d.join("file.csv")).unwrap());
+    assert!(!d.join("-").exists(), "`-` must not become a file");
+    let from_file = json(&d, &["evaluate", "m.json", "sim.csv", "--json"]);
+    let o = run_with_stdin(&d, &["evaluate", "m.json", "-", "--json"], &data);
+    let from_stdin: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(from_stdin, from_file);
+    // Errors in piped data name standard input.
+    let o = run_with_stdin(
+        &d,
+        &["apply", "m.json", "-", "-o", "-"],
+        b"bx,by,bz\n1,2,x\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("<stdin>:2:3 (column `bz`)"));
+}

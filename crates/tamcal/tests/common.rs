@@ -31,6 +31,27 @@ pub fn run(dir: &Path, args: &[&str]) -> Output {
         .expect("runs")
 }
 
+/// Runs with `input` on standard input.
+pub fn run_with_stdin(dir: &Path, args: &[&str], input: &[u8]) -> Output {
+    use std::io::Write;
+    let mut child = Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starts");
+    let mut stdin = child.stdin.take().expect("piped");
+    let input = input.to_vec();
+    // Written from a thread: a large input could otherwise fill the pipe while tamcal
+    // waits for us to read its output.
+    let writer = std::thread::spawn(move || stdin.write_all(&input));
+    let out = child.wait_with_output().expect("runs");
+    writer.join().unwrap().expect("stdin written");
+    out
+}
+
 /// Runs and insists on success, returning stdout.
 pub fn ok(dir: &Path, args: &[&str]) -> String {
     let o = run(dir, args);
