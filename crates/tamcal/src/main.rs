@@ -570,18 +570,36 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             "no --test or --test-file: scoring on the training rows, which flatters every method",
         );
     }
-    let train_ref = train.reference(a.data_args.field)?.ok_or_else(|| {
-        Error::Usage(format!(
-            "{}: compare needs a reference: a b_ref column or --field F",
-            a.data
-        ))
-    })?;
-    let test_ref = test.reference(a.data_args.field)?.ok_or_else(|| {
-        Error::Usage(format!(
-            "{}: compare needs a reference: a b_ref column or --field F",
-            test.path
-        ))
-    })?;
+    let field = a.data_args.field;
+    // Without a reference every method is scored against one estimated constant, as if
+    // the user had typed --field F, and told so.
+    let mut estimated = None;
+    let mut reference_of = |ds: &Dataset| -> Result<Vec<f64>> {
+        if let Some(r) = ds.reference(field)? {
+            return Ok(r);
+        }
+        let f = match estimated {
+            Some(f) => f,
+            None => {
+                let f = ops::estimated_field(&train.readings).map_err(|e| {
+                    Error::Usage(format!(
+                        "{}: no b_ref column and no --field, and the field strength cannot be estimated ({e}): give --field F",
+                        ds.path
+                    ))
+                })?;
+                log.warn(&format!(
+                    "{}: no b_ref column and no --field: every method is scored against F = {f}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
+                    ds.path,
+                    f = format!("{f:.6}")
+                ));
+                estimated = Some(f);
+                f
+            }
+        };
+        Ok(vec![f; ds.len()])
+    };
+    let train_ref = reference_of(&train)?;
+    let test_ref = reference_of(&test)?;
     let mut base = FitSpec::default();
     base.gp.restarts = a.restarts;
     base.gp.seed = a.seed;
@@ -604,6 +622,20 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             spec.method.name(),
             spec.gp.kernel
         ));
+    }
+    // Each warning once, with the fits that gave it: six GP kernels warn alike.
+    let mut warned: Vec<(&str, Vec<String>)> = Vec::new();
+    for r in &cmp.results {
+        let label = r.label();
+        for w in &r.warnings {
+            match warned.iter_mut().find(|(text, _)| text == w) {
+                Some((_, labels)) => labels.push(label.clone()),
+                None => warned.push((w, vec![label.clone()])),
+            }
+        }
+    }
+    for (text, labels) in warned {
+        log.warn(&format!("{}: {text}", labels.join(", ")));
     }
     if a.json {
         print_json(&cmp);

@@ -205,6 +205,21 @@ pub fn evaluation_reference(ds: &Dataset, field: Option<f64>, model: &Model) -> 
         })
 }
 
+/// The constant field strength an ellipsoid fit of `readings` finds: the reference a
+/// comparison uses when the data have none, as `magcal` estimates it.
+pub fn estimated_field(readings: &[Vec3]) -> Result<f64> {
+    let fitted = FitSpec::with_method(Method::Ellipsoid).fit(
+        &TrainingData {
+            readings,
+            reference: None,
+        },
+        &|_, _| {},
+    )?;
+    fitted.model.fitted_field().ok_or_else(|| {
+        Error::Unsupported("the ellipsoid fit gave no field strength to compare against".into())
+    })
+}
+
 pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {
     let reference = evaluation_reference(ds, field, model)?;
     let ba = before_after(model, &ds.readings, &reference)?;
@@ -226,6 +241,19 @@ pub struct CompareResult {
     /// The corrected magnitude of every test row (for the figures; not in the JSON).
     #[serde(skip)]
     pub corrected: Vec<f64>,
+    /// What the fit warned of (as `fit` prints it; not in the JSON).
+    #[serde(skip)]
+    pub warnings: Vec<String>,
+}
+
+impl CompareResult {
+    /// `method kernel` as the comparison table shows it (`gpr rbf`, `ellipsoid`).
+    pub fn label(&self) -> String {
+        match &self.kernel {
+            Some(k) => format!("{} {}", self.method.name(), k.replace("const*", "")),
+            None => self.method.name().to_string(),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -306,6 +334,7 @@ pub fn compare(
                     fit_seconds: secs,
                     lml: f.model.lml(),
                     corrected: c.magnitude,
+                    warnings: f.warnings,
                 });
             }
             Err(e) => failures.push((spec.clone(), e)),

@@ -55,10 +55,7 @@ pub fn comparison(c: &Comparison) -> String {
     );
     let _ = writeln!(s, "{}", metrics_line("(before calibration)", &c.before));
     for r in &c.results {
-        let label = match &r.kernel {
-            Some(k) => format!("{} {}", r.method.name(), k.replace("const*", "")),
-            None => r.method.name().to_string(),
-        };
+        let label = r.label();
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
         let _ = writeln!(
             s,

@@ -393,3 +393,65 @@ fn apply_and_evaluate_read_standard_input_and_apply_writes_standard_output() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("<stdin>:2:3 (column `bz`)"));
 }
+
+#[test]
+fn compare_without_a_reference_scores_against_the_estimated_field_and_says_so() {
+    let d = scratch("compare_no_reference");
+    let data = real("sap6-hc.csv");
+    let o = run(
+        &d,
+        &[
+            "compare",
+            &data,
+            "--train",
+            ":16",
+            "--test",
+            "16:",
+            "--json",
+            "--restarts",
+            "0",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("no b_ref column and no --field"), "{err}");
+    // The GP kernels' shared warning is given once, naming them.
+    assert!(err.contains("gpr rbf, gpr matern12"), "{err}");
+    assert_eq!(err.matches("the reference is constant").count(), 1, "{err}");
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // The field compared against is the one the ellipsoid fits: so an ellipsoid model
+    // fitted on the same rows, evaluated against its own field, scores the same. Not to
+    // the last bit: compare refits the ellipsoid with that field given as the reference,
+    // another route to the same least-squares solution (they differ by ~3e-10 here).
+    ok(
+        &d,
+        &[
+            "fit",
+            &data,
+            "--method",
+            "ellipsoid",
+            "--rows",
+            ":16",
+            "-o",
+            "e.json",
+        ],
+    );
+    let e = json(
+        &d,
+        &["evaluate", "e.json", &data, "--rows", "16:", "--json"],
+    );
+    let ellipsoid = c["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["method"] == "ellipsoid")
+        .unwrap();
+    for m in ["mae", "rmse", "p2p", "max_abs"] {
+        let (a, b) = (
+            ellipsoid["after"][m].as_f64().unwrap(),
+            e["after"][m].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() <= 1e-8 * b.abs().max(1.0), "{m}: {a} vs {b}");
+        assert_eq!(c["before"][m], e["before"][m], "{m}");
+    }
+}
