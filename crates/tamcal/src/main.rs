@@ -588,9 +588,8 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
                     ))
                 })?;
                 log.warn(&format!(
-                    "{}: no b_ref column and no --field: every method is scored against F = {f}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
+                    "{}: no b_ref column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
                     ds.path,
-                    f = format!("{f:.6}")
                 ));
                 estimated = Some(f);
                 f
