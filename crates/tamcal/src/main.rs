@@ -139,6 +139,7 @@ struct DataArgs {
 struct FitArgs {
     /// Data file (CSV with a header; `-`: standard input).
     data: String,
+    /// Calibration method.
     #[arg(long, value_enum, default_value = "gpr")]
     method: Method,
     /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, joined by + or *.
@@ -153,6 +154,7 @@ struct FitArgs {
     /// a sparse one]
     #[arg(long)]
     restarts: Option<usize>,
+    /// Seed of the random restarts.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Lower bound of the GP noise σ in the data's units (default: from an ellipsoid fit's residual; 0: no bound).
@@ -178,6 +180,7 @@ struct FitArgs {
 
 #[derive(Args)]
 struct ApplyArgs {
+    /// Model file written by `tamcal fit`.
     model: String,
     /// The readings to correct (`-`: standard input).
     data: String,
@@ -188,6 +191,7 @@ struct ApplyArgs {
 
 #[derive(Args)]
 struct EvaluateArgs {
+    /// Model file written by `tamcal fit`.
     model: String,
     /// Data file (`-`: standard input).
     data: String,
@@ -197,12 +201,14 @@ struct EvaluateArgs {
     /// Reference field magnitude, instead of the b_ref column.
     #[arg(long, allow_hyphen_values = true)]
     field: Option<f64>,
+    /// Print {"rows", "before", "after"} as JSON instead of a table.
     #[arg(long)]
     json: bool,
 }
 
 #[derive(Args)]
 struct CompareArgs {
+    /// Data file (CSV with a header; `-`: standard input).
     data: String,
     /// Training rows; without it every row of DATA trains.
     #[arg(long)]
@@ -218,8 +224,10 @@ struct CompareArgs {
     /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
     #[arg(long)]
     restarts: Option<usize>,
+    /// Seed of the random restarts.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Print the comparison as JSON instead of a table.
     #[arg(long)]
     json: bool,
 }
@@ -229,19 +237,23 @@ struct PaperArgs {
     /// Also write paper.json, report.html and the figures (SVG) to this directory.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Print every result as JSON instead of tables.
     #[arg(long)]
     json: bool,
     /// First seed; the tables over seeds use SEED .. SEED + SEEDS.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Number of seeds of the protocol tables.
     #[arg(long, default_value_t = 10)]
     seeds: u64,
+    /// Random restarts of each GP fit.
     #[arg(long, default_value_t = 2)]
     restarts: usize,
 }
 
 #[derive(Args)]
 struct BenchArgs {
+    /// Print the timings as JSON instead of a table.
     #[arg(long)]
     json: bool,
     /// Also write the fit data (fit_<n>.csv) here, for bench/sklearn_bench.py.
@@ -253,6 +265,7 @@ struct BenchArgs {
     /// Rows of the sparse fit (0 to skip).
     #[arg(long, default_value_t = 100_000)]
     sparse_n: usize,
+    /// Inducing points of the sparse fit.
     #[arg(long, default_value_t = 256)]
     inducing: usize,
     /// Rows of the apply timing (0 to skip).
@@ -265,7 +278,9 @@ struct BenchArgs {
 
 #[derive(Args)]
 struct ReportArgs {
+    /// Model file written by `tamcal fit`.
     model: String,
+    /// Data file (CSV with a header; `-`: standard input).
     data: String,
     /// Directory for report.html and the figures.
     #[arg(long)]
