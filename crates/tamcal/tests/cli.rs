@@ -21,18 +21,7 @@ fn sorted(v: &[&str]) -> Vec<String> {
 #[test]
 fn fit_evaluate_apply_round_trip() {
     let d = scratch("round_trip");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "1",
-            "-o",
-            "sim.csv",
-        ],
-    );
+    simulate_96(&d, 1, "sim.csv");
     ok(
         &d,
         &[
@@ -101,18 +90,7 @@ fn fit_evaluate_apply_round_trip() {
 #[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "2",
-            "-o",
-            "sim.csv",
-        ],
-    );
+    simulate_96(&d, 2, "sim.csv");
     for method in ["ellipsoid", "linear9", "hybrid"] {
         ok(
             &d,
@@ -154,18 +132,7 @@ fn vector_methods_write_components_and_parameters() {
 #[test]
 fn compare_lists_every_method_and_kernel() {
     let d = scratch("compare");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "3",
-            "-o",
-            "sim.csv",
-        ],
-    );
+    simulate_96(&d, 3, "sim.csv");
     let c = json(
         &d,
         &[
@@ -349,19 +316,7 @@ fn paper_is_deterministic_and_shows_the_trap() {
 #[test]
 fn apply_and_evaluate_read_standard_input_and_apply_writes_standard_output() {
     let d = scratch("stdio");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "4",
-            "-o",
-            "sim.csv",
-            "-q",
-        ],
-    );
+    simulate_96(&d, 4, "sim.csv");
     ok(
         &d,
         &[

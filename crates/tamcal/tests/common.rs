@@ -31,6 +31,24 @@ pub fn run(dir: &Path, args: &[&str]) -> Output {
         .expect("runs")
 }
 
+/// `tamcal simulate --samples 96 --seed SEED -o NAME`: the paper's experiment size.
+pub fn simulate_96(dir: &Path, seed: u64, name: &str) {
+    let seed = seed.to_string();
+    ok(
+        dir,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            &seed,
+            "-o",
+            name,
+            "-q",
+        ],
+    );
+}
+
 /// Runs with `input` on standard input.
 pub fn run_with_stdin(dir: &Path, args: &[&str], input: &[u8]) -> Output {
     use std::io::Write;

@@ -37,18 +37,7 @@ fn table_row(html: &str, label: &str) -> Vec<String> {
 #[test]
 fn model_report_figures_and_tables() {
     let d = scratch("report_model");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "1",
-            "-o",
-            "sim.csv",
-        ],
-    );
+    simulate_96(&d, 1, "sim.csv");
     ok(
         &d,
         &[
