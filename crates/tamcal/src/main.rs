@@ -295,8 +295,9 @@ struct ReportArgs {
     /// Reference field magnitude, instead of the b_ref column.
     #[arg(long, allow_hyphen_values = true)]
     field: Option<f64>,
-    /// Unit of the data, for axis labels.
-    #[arg(long, default_value = "nT")]
+    /// Unit of the data, for axis labels (nT, µT, G, counts …). tamcal cannot tell it
+    /// from the numbers, so without it the axes say "data units".
+    #[arg(long, default_value = "data units")]
     unit: String,
 }
 

@@ -142,6 +142,13 @@ fn report_on_real_data_without_a_reference() {
         let svg = std::fs::read_to_string(d.join(format!("rep/{name}.svg"))).unwrap();
         roxmltree::Document::parse(&svg).expect("well-formed SVG");
     }
+    let magnitude = std::fs::read_to_string(d.join("rep/magnitude.svg")).unwrap();
+    assert!(magnitude.contains("|B| (µT)"));
+    // Without --unit the axes claim no unit.
+    ok(&d, &["report", "h.json", &data, "--out", "plain"]);
+    let magnitude = std::fs::read_to_string(d.join("plain/magnitude.svg")).unwrap();
+    assert!(magnitude.contains("|B| (data units)"));
+    assert!(!magnitude.contains("nT"));
     let e = json(&d, &["evaluate", "h.json", &data, "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 0.2 * e["before"]["rmse"].as_f64().unwrap());
 }
