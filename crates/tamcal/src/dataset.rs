@@ -173,11 +173,9 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
                 ))
             }
         }
-        Err(_) if t.contains(',') && t.replacen(',', ".", 1).parse::<f64>().is_ok() => {
-            Err(format!(
-            "`{t}` is not a number: tamcal reads a point as the decimal separator (1.5, not 1,5)"
-        ))
-        }
+        Err(_) if t.contains(',') && t.replacen(',', ".", 1).parse::<f64>().is_ok() => Err(
+            format!("`{t}` is not a number: tamcal reads a point as the decimal separator (1.5, not 1,5)"),
+        ),
         Err(_) => Err(format!("`{t}` is not a number")),
     }
 }
