@@ -213,6 +213,22 @@ fn read_header_bytes(reader: &mut impl std::io::Read, path: &str) -> Result<(Vec
     }
 }
 
+/// The position of column `name`: the exact name, else the one name that differs from it
+/// only in case (spreadsheets and loggers write `Bx` or `BX` as often as `bx`). If there
+/// is none, the error holds the names that differ only in case (two or more, or none).
+fn find_column<'h>(header: &'h [String], name: &str) -> Result<usize, Vec<&'h str>> {
+    if let Some(i) = header.iter().position(|h| h == name) {
+        return Ok(i);
+    }
+    let same: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i].eq_ignore_ascii_case(name))
+        .collect();
+    match same.as_slice() {
+        [i] => Ok(*i),
+        _ => Err(same.iter().map(|&i| header[i].as_str()).collect()),
+    }
+}
+
 impl<R: std::io::Read> DataReader<R> {
     /// Reads and checks the header. `path` is only used in messages.
     pub fn new(mut reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
@@ -258,30 +274,11 @@ impl<R: std::io::Read> DataReader<R> {
                 ));
             }
         }
-        // The exact name, else the one name that differs only in case: spreadsheets and
-        // loggers write `Bx` or `BX` as often as `bx`.
-        let find = |name: &str| {
-            header.iter().position(|h| h == name).or_else(|| {
-                let mut same = header
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, h)| h.eq_ignore_ascii_case(name));
-                match (same.next(), same.next()) {
-                    (Some((i, _)), None) => Some(i),
-                    _ => None,
-                }
-            })
-        };
         let mut vector = [0; 3];
         for (slot, name) in vector.iter_mut().zip(&columns.0) {
-            *slot = match find(name) {
-                Some(i) => i,
-                None => {
-                    let same_but_case: Vec<&str> = header
-                        .iter()
-                        .filter(|h| h.eq_ignore_ascii_case(name))
-                        .map(String::as_str)
-                        .collect();
+            *slot = match find_column(&header, name) {
+                Ok(i) => i,
+                Err(same_but_case) => {
                     let hint = if same_but_case.len() > 1 {
                         format!(
                             " ({} differ only in case, so neither is taken; choose with --columns X,Y,Z)",
@@ -306,7 +303,7 @@ impl<R: std::io::Read> DataReader<R> {
                 }
             };
         }
-        let reference = find(REFERENCE_COLUMN);
+        let reference = find_column(&header, REFERENCE_COLUMN).ok();
         Ok(DataReader {
             path: path.to_string(),
             inner,

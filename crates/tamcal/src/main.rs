@@ -589,32 +589,24 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let field = a.data_args.field;
     // Without a reference every method is scored against one estimated constant, as if
     // the user had typed --field F, and told so.
-    let mut estimated = None;
-    let mut reference_of = |ds: &Dataset| -> Result<Vec<f64>> {
-        if let Some(r) = ds.reference(field)? {
-            return Ok(r);
+    let (train_ref, test_ref) = match (train.reference(field)?, test.reference(field)?) {
+        (Some(tr), Some(te)) => (tr, te),
+        (tr, te) => {
+            let lacking = if tr.is_none() { &a.data } else { &test.path };
+            let f = ops::estimated_field(&train.readings).map_err(|e| {
+                Error::Usage(format!(
+                    "{lacking}: no b_ref column and no --field, and the field strength cannot be estimated ({e}): give --field F"
+                ))
+            })?;
+            log.warn(&format!(
+                "{lacking}: no b_ref column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it"
+            ));
+            (
+                tr.unwrap_or_else(|| vec![f; train.len()]),
+                te.unwrap_or_else(|| vec![f; test.len()]),
+            )
         }
-        let f = match estimated {
-            Some(f) => f,
-            None => {
-                let f = ops::estimated_field(&train.readings).map_err(|e| {
-                    Error::Usage(format!(
-                        "{}: no b_ref column and no --field, and the field strength cannot be estimated ({e}): give --field F",
-                        ds.path
-                    ))
-                })?;
-                log.warn(&format!(
-                    "{}: no b_ref column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
-                    ds.path,
-                ));
-                estimated = Some(f);
-                f
-            }
-        };
-        Ok(vec![f; ds.len()])
     };
-    let train_ref = reference_of(&train)?;
-    let test_ref = reference_of(&test)?;
     let mut base = FitSpec::default();
     base.gp.restarts = a.restarts;
     base.gp.seed = a.seed;
