@@ -112,7 +112,7 @@ pub(crate) struct Layout {
 
 /// A CSV reader that checks every row as it goes; used whole by [`Dataset::load`] and in
 /// batches by streaming `apply`.
-pub struct DataReader<R: std::io::Read> {
+pub struct DataReader<R: std::io::BufRead> {
     path: String,
     inner: csv::Reader<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>,
     delimiter: u8,
@@ -183,32 +183,22 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
 /// The bytes of `reader` up to and including the first line that is not a comment (the
 /// header), and the field separator that line uses: a comma, else a semicolon, else a
 /// tab, as loggers and spreadsheets in other locales write them.
-fn read_header_bytes(reader: &mut impl std::io::Read, path: &str) -> Result<(Vec<u8>, u8)> {
+fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(Vec<u8>, u8)> {
     let mut head = Vec::new();
-    let mut line_start = 0;
-    let mut byte = [0u8];
     loop {
-        let got = loop {
-            match reader.read(&mut byte) {
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                r => break r.map_err(|e| Error::io(path, e))?,
-            }
-        };
-        if got == 1 {
-            head.push(byte[0]);
-        }
-        if got == 0 || byte[0] == b'\n' {
-            let line = &head[line_start..];
-            let line = line.strip_prefix("\u{feff}".as_bytes()).unwrap_or(line);
-            if got == 0 || !line.starts_with(b"#") {
-                let count = |c: u8| line.iter().filter(|&&b| b == c).count();
-                let delimiter = [b',', b';', b'\t']
-                    .into_iter()
-                    .find(|&c| count(c) > 0)
-                    .unwrap_or(b',');
-                return Ok((head, delimiter));
-            }
-            line_start = head.len();
+        let line_start = head.len();
+        let got = reader
+            .read_until(b'\n', &mut head)
+            .map_err(|e| Error::io(path, e))?;
+        let line = &head[line_start..];
+        let line = line.strip_prefix("\u{feff}".as_bytes()).unwrap_or(line);
+        if got == 0 || !line.starts_with(b"#") {
+            let count = |c: u8| line.iter().filter(|&&b| b == c).count();
+            let delimiter = [b',', b';', b'\t']
+                .into_iter()
+                .find(|&c| count(c) > 0)
+                .unwrap_or(b',');
+            return Ok((head, delimiter));
         }
     }
 }
@@ -229,7 +219,7 @@ fn find_column<'h>(header: &'h [String], name: &str) -> Result<usize, Vec<&'h st
     }
 }
 
-impl<R: std::io::Read> DataReader<R> {
+impl<R: std::io::BufRead> DataReader<R> {
     /// Reads and checks the header. `path` is only used in messages.
     pub fn new(mut reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path)?;
@@ -453,7 +443,7 @@ impl Dataset {
     }
 
     pub fn from_reader(
-        reader: impl std::io::Read,
+        reader: impl std::io::BufRead,
         path: &str,
         columns: &VectorColumns,
     ) -> Result<Self> {
@@ -516,6 +506,35 @@ impl Dataset {
             ))),
             Some(f) => Ok(Some(vec![f; self.len()])),
             None => Ok(self.b_ref.clone()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_separator_is_the_header_lines_not_the_comments() {
+        // A comment full of commas, then a semicolon header: the header decides.
+        let text = "\u{feff}# a, b, c\r\nbx;by;bz\r\n1,5;2;3\r\n";
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        assert_eq!(sep, b';');
+        // Up to and including the header's line end, and not a byte further.
+        assert_eq!(head, "\u{feff}# a, b, c\r\nbx;by;bz\r\n".as_bytes());
+        for (text, sep) in [
+            ("bx\tby\tbz", b'\t'),
+            ("bx,by;bz", b','),
+            ("# only a comment\n", b','),
+            ("", b','),
+        ] {
+            let (head, got) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+            assert_eq!(got, sep, "{text:?}");
+            assert_eq!(
+                head,
+                text.as_bytes(),
+                "{text:?}: the whole text, having no more lines"
+            );
         }
     }
 }

@@ -371,7 +371,7 @@ pub const APPLY_BATCH: usize = 32_768;
 /// unchanged, then the added columns. A second thread parses the next batch while this
 /// one corrects and writes the last, so memory is constant and both cores work. Returns
 /// the number of rows.
-pub fn apply_stream<R: std::io::Read + Send, W: std::io::Write>(
+pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     model: &Model,
     reader: &mut crate::dataset::DataReader<R>,
     out: W,
