@@ -68,6 +68,12 @@ impl Error {
         }
     }
 
+    /// Whether this is a write to a pipe whose reader has gone (`tamcal … | head`): the
+    /// reader wanted no more, so the CLI stops quietly, as ripgrep and coreutils do.
+    pub fn is_broken_pipe(&self) -> bool {
+        matches!(self, Error::Io { source, .. } if source.kind() == std::io::ErrorKind::BrokenPipe)
+    }
+
     /// 2 for bad usage, 1 for everything else (bad data, unusable models, I/O).
     pub fn exit_code(&self) -> i32 {
         match self {

@@ -369,8 +369,18 @@ fn triple(s: &str, what: &str) -> Result<[f64; 3]> {
     Ok(out)
 }
 
-fn print_json<T: serde::Serialize>(v: &T) {
-    println!("{}", serde_json::to_string_pretty(v).expect("serialisable"));
+/// Writes `text` to standard output. Unlike `print!`, which panics, a closed pipe comes
+/// back as an error that `main` ends on quietly.
+fn print_out(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| Error::io(STDOUT, e))
+}
+
+fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
+    print_out(&(serde_json::to_string_pretty(v).expect("serialisable") + "\n"))
 }
 
 fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
@@ -566,9 +576,9 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let ds = load_data(&a.data, &file.input_columns)?.rows(a.rows)?;
     let e = ops::evaluate(&model, &ds, a.field)?;
     if a.json {
-        print_json(&e);
+        print_json(&e)?;
     } else {
-        print!("{}", tamcal::tables::evaluation(&e));
+        print_out(&tamcal::tables::evaluation(&e))?;
     }
     Ok(())
 }
@@ -645,9 +655,9 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         log.warn(&format!("{}: {text}", labels.join(", ")));
     }
     if a.json {
-        print_json(&cmp);
+        print_json(&cmp)?;
     } else {
-        print!("{}", tamcal::tables::comparison(&cmp));
+        print_out(&tamcal::tables::comparison(&cmp))?;
     }
     Ok(())
 }
@@ -676,9 +686,9 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
         ));
     }
     if a.json {
-        print_json(&results);
+        print_json(&results)?;
     } else {
-        print!("{}", tamcal::tables::paper(&results));
+        print_out(&tamcal::tables::paper(&results))?;
     }
     Ok(())
 }
@@ -745,11 +755,13 @@ fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
     };
     let r = tamcal::bench::run(&options, &|what| log.info(what))?;
     if a.json {
-        print_json(&r);
+        print_json(&r)?;
     } else {
-        println!("{} ({} cores)", r.machine.cpu, r.machine.cores);
+        use std::fmt::Write;
+        let mut text = format!("{} ({} cores)\n", r.machine.cpu, r.machine.cores);
         for f in &r.fits {
-            println!(
+            let _ = writeln!(
+                text,
                 "fit {:<7} n = {:>6}{}: {:>9.4} s (median of {}), LML {:.2}, {} evaluations",
                 f.kind,
                 f.n,
@@ -761,11 +773,13 @@ fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
             );
         }
         for p in &r.apply {
-            println!(
+            let _ = writeln!(
+                text,
                 "apply {:<9} {} rows: {:.3} s, {:.0} rows/s",
                 p.method, p.rows, p.seconds, p.rows_per_second
             );
         }
+        print_out(&text)?;
     }
     Ok(())
 }
@@ -788,6 +802,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is_broken_pipe() => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(e.exit_code() as u8)

@@ -390,7 +390,11 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         }
     }
     header.extend(added.iter().map(|s| s.to_string()));
-    let werr = |e: csv::Error| Error::io(out_path, std::io::Error::other(e));
+    // The writer's own I/O errors keep their kind, so that a closed pipe is seen as one.
+    let werr = |e: csv::Error| match e.into_kind() {
+        csv::ErrorKind::Io(io) => Error::io(out_path, io),
+        other => Error::io(out_path, std::io::Error::other(format!("{other:?}"))),
+    };
     // The output keeps the input's separator, so that it opens where the input did.
     let mut w = csv::WriterBuilder::new()
         .delimiter(reader.delimiter())

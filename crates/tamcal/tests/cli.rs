@@ -410,3 +410,54 @@ fn compare_without_a_reference_scores_against_the_estimated_field_and_says_so() 
         assert_eq!(c["before"][m], e["before"][m], "{m}");
     }
 }
+
+#[test]
+fn a_reader_that_stops_early_ends_the_output_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let d = scratch("closed_pipe");
+    // ~1 MB of output: more than a pipe holds, so tamcal is still writing when the
+    // reader goes.
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "5000",
+            "--seed",
+            "2",
+            "-o",
+            "big.csv",
+            "-q",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "big.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    let mut child = Command::new(bin())
+        .args(["apply", "m.json", "big.csv", "-o", "-"])
+        .current_dir(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    // The reader is dropped here, as `head -1` exits.
+    assert!(first.starts_with("bx,by,bz,b_ref"), "{first}");
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
+}
