@@ -84,7 +84,7 @@ struct SimulateArgs {
     /// Seed of the attitudes and the noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Output CSV (bx,by,bz,b_ref,tx,ty,tz).
+    /// Output CSV (bx,by,bz,b_ref,tx,ty,tz; `-`: standard output).
     #[arg(short, long)]
     output: PathBuf,
     /// Noise standard deviation per axis.
@@ -173,7 +173,7 @@ struct FitArgs {
     /// Fit a simpler model (offset and one gain) instead of refusing when coverage is low.
     #[arg(long)]
     allow_low_coverage: bool,
-    /// Output model file.
+    /// Output model file (`-`: standard output).
     #[arg(short, long)]
     output: PathBuf,
 }
@@ -379,6 +379,18 @@ fn print_out(text: &str) -> Result<()> {
         .map_err(|e| Error::io(STDOUT, e))
 }
 
+/// Writes `text` whole to the file `path` (a temporary file, then a rename), or to
+/// standard output for `-`; returns how the destination is named in messages.
+fn write_output(path: &std::path::Path, text: &str) -> Result<String> {
+    if path.as_os_str() == "-" {
+        print_out(text)?;
+        Ok(STDOUT.to_string())
+    } else {
+        write_text(path, text)?;
+        Ok(path.display().to_string())
+    }
+}
+
 fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
     print_out(&(serde_json::to_string_pretty(v).expect("serialisable") + "\n"))
 }
@@ -422,12 +434,8 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
         field,
         serde_json::to_string(&sensor).expect("serialisable")
     );
-    write_text(&a.output, &simulate::to_csv(&samples, &comment))?;
-    log.info(&format!(
-        "wrote {} readings to {}",
-        samples.len(),
-        a.output.display()
-    ));
+    let shown = write_output(&a.output, &simulate::to_csv(&samples, &comment))?;
+    log.info(&format!("wrote {} readings to {shown}", samples.len()));
     Ok(())
 }
 
@@ -468,18 +476,17 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             file.rejected_rows
         ));
     }
-    write_text(&a.output, &file.to_json())?;
+    let shown = write_output(&a.output, &file.to_json())?;
     let cov = 100.0 * file.coverage.fraction;
     match &file.training_metrics {
         Some(m) => log.info(&format!(
-            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {:.4} → {:.4}; wrote {}",
+            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {:.4} → {:.4}; wrote {shown}",
             file.method.name(),
             file.training.rows,
             m.before.rmse,
             m.after.rmse,
-            a.output.display()
         )),
-        None => log.info(&format!("fitted {} on {} rows; wrote {}", file.method.name(), file.training.rows, a.output.display())),
+        None => log.info(&format!("fitted {} on {} rows; wrote {shown}", file.method.name(), file.training.rows)),
     }
     log.detail(
         &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),

@@ -314,7 +314,7 @@ fn paper_is_deterministic_and_shows_the_trap() {
 }
 
 #[test]
-fn apply_and_evaluate_read_standard_input_and_apply_writes_standard_output() {
+fn standard_input_and_output_stand_in_for_files() {
     let d = scratch("stdio");
     simulate_96(&d, 4, "sim.csv");
     ok(
@@ -331,6 +331,30 @@ fn apply_and_evaluate_read_standard_input_and_apply_writes_standard_output() {
     );
     ok(&d, &["apply", "m.json", "sim.csv", "-o", "file.csv", "-q"]);
     let data = std::fs::read(d.join("sim.csv")).unwrap();
+    let piped = run(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "4",
+            "-o",
+            "-",
+            "-q",
+        ],
+    );
+    assert_eq!(piped.stdout, data, "simulate -o - writes the file's bytes");
+    // A model written to standard output is the model written to a file.
+    let o = run_with_stdin(
+        &d,
+        &["fit", "-", "--method", "ellipsoid", "-o", "-", "-q"],
+        &data,
+    );
+    std::fs::write(d.join("piped.json"), &o.stdout).unwrap();
+    let a = json(&d, &["evaluate", "piped.json", "sim.csv", "--json"]);
+    let b = json(&d, &["evaluate", "m.json", "sim.csv", "--json"]);
+    assert_eq!(a, b);
     let o = run_with_stdin(&d, &["apply", "m.json", "-", "-o", "-", "-q"], &data);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(o.stdout, std::fs::read(d.join("file.csv")).unwrap());
