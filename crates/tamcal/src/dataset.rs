@@ -442,6 +442,18 @@ impl Dataset {
         Self::from_reader(std::io::BufReader::new(file), path, columns)
     }
 
+    /// Reads a whole file from `reader`; `path` names it in messages. Column names match
+    /// in any case, and the separator is the header line's:
+    ///
+    /// ```
+    /// use tamcal::dataset::{Dataset, VectorColumns};
+    /// let text = "# logger output\nBx;By;Bz;temp\n1.5;-2;3;21.0\n";
+    /// let ds = Dataset::from_reader(text.as_bytes(), "log.csv", &VectorColumns::default())?;
+    /// assert_eq!(ds.readings, vec![[1.5, -2.0, 3.0]]);
+    /// assert_eq!(ds.header, ["Bx", "By", "Bz", "temp"]);
+    /// assert!(ds.b_ref.is_none());
+    /// # Ok::<(), tamcal::Error>(())
+    /// ```
     pub fn from_reader(
         reader: impl std::io::BufRead,
         path: &str,
