@@ -1179,6 +1179,32 @@ impl GaussianProcess {
         Ok(predict_in_batches(m, batch, with_variance, &work))
     }
 
+    /// Leave-one-out predictions of the training targets, in target units: for each i,
+    /// the mean and variance of target i given all the others, with this model's
+    /// hyperparameters. Rasmussen & Williams (2006), eq. 5.12: μ₋ᵢ = yᵢ − αᵢ/[K⁻¹]ᵢᵢ and
+    /// σ²₋ᵢ = 1/[K⁻¹]ᵢᵢ, with K including the noise, so the variance is that of a noisy
+    /// target, not of the latent function. Costs one inverse of K, O(n³).
+    ///
+    /// A model that reproduces its training targets far better than it predicts each of
+    /// them from the others has fitted their noise.
+    pub fn leave_one_out(&self) -> Prediction {
+        let n = self.n_train();
+        let w = self.factor.inverse_lower();
+        let s2 = self.target_scale * self.target_scale;
+        let (mean, variance) = (0..n)
+            .map(|i| {
+                let d = w[i * n + i];
+                let y = self.train_y[i] - self.factor.alpha[i] / d;
+                (y * self.target_scale + self.target_mean, s2 / d)
+            })
+            .unzip();
+        give_back(w);
+        Prediction {
+            mean,
+            variance: Some(variance),
+        }
+    }
+
     /// Posterior mean and full covariance at `x` (m × m: meant for modest m).
     pub fn predict_covariance(&self, x: &Inputs) -> Result<(Vec<f64>, Mat<f64>), GpError> {
         let q = self.prepare(x)?;

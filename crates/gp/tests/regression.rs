@@ -358,3 +358,58 @@ fn optimisation_never_lowers_the_likelihood_of_its_start() {
         assert_eq!(r.failed_starts, 0);
     }
 }
+
+#[test]
+fn leave_one_out_matches_refitting_without_each_point() {
+    // The closed form against its definition: a model fitted on the other n − 1 points
+    // with the same hyperparameters, predicting the left-out one (latent variance plus
+    // the noise, since the left-out target is noisy). Scaling and normalisation are off
+    // so that both fits share them; the fitted model's targets are shifted and scaled to
+    // check that leave_one_out reports in target units.
+    let mut rng = StdRng::seed_from_u64(7);
+    let rows: Vec<[f64; 2]> = (0..25)
+        .map(|_| [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)])
+        .collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| {
+            300.0 + 40.0 * (r[0].sin() + 0.5 * r[1]) + 4.0 * rng.sample::<f64, _>(StandardNormal)
+        })
+        .collect();
+    let kernel = Kernel::constant(1.3).times(Kernel::rbf(0.8));
+    let noise = 0.05;
+    // normalize_targets fits z = (y − mean)/std, and a fixed noise is given in target
+    // units: the refits use z and the noise on z's scale.
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    let std = (y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64).sqrt();
+    let mut settings = fixed(kernel, noise * std * std);
+    settings.normalize_targets = true;
+    let model = GaussianProcess::fit(&Inputs::from_rows(&rows), &y, &settings).unwrap();
+    let loo = model.leave_one_out();
+    let z: Vec<f64> = y.iter().map(|v| (v - mean) / std).collect();
+    let plain = fixed(Kernel::constant(1.3).times(Kernel::rbf(0.8)), noise);
+    for i in 0..rows.len() {
+        let (others, zo): (Vec<[f64; 2]>, Vec<f64>) = rows
+            .iter()
+            .zip(&z)
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, (r, v))| (*r, *v))
+            .unzip();
+        let refit = GaussianProcess::fit(&Inputs::from_rows(&others), &zo, &plain).unwrap();
+        let p = refit.predict(&Inputs::from_rows(&[rows[i]]), true).unwrap();
+        let want_mean = p.mean[0] * std + mean;
+        let want_var = (p.variance.unwrap()[0] + noise) * std * std;
+        let got_mean = loo.mean[i];
+        let got_var = loo.variance.as_ref().unwrap()[i];
+        // Two exact routes through well-conditioned 24- and 25-point systems.
+        assert!(
+            (got_mean - want_mean).abs() < 1e-9 * want_mean.abs(),
+            "{i}: {got_mean} vs {want_mean}"
+        );
+        assert!(
+            (got_var - want_var).abs() < 1e-9 * want_var,
+            "{i}: {got_var} vs {want_var}"
+        );
+    }
+}

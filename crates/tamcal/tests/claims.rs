@@ -268,3 +268,48 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
         );
     }
 }
+
+#[test]
+fn hybrid_says_when_its_gp_has_fitted_the_training_noise() {
+    // On a linear sensor the ellipsoid leaves only noise, and on many seeds the
+    // likelihood prefers a GP that threads every training row (a length scale far below
+    // the rows' spacing). With a cubic error of K3 = 1e-3 there is a smooth function to
+    // learn, and the GP smooths. The in-sample / leave-one-out check tells them apart.
+    let warns = |k3: f64, seed: u64| {
+        let sensor = Sensor {
+            k3,
+            ..Sensor::default()
+        };
+        let s = simulate(&sensor, Field::Constant(50_000.0), 80, seed);
+        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+        let data = TrainingData {
+            readings: &x,
+            reference: Some(&r),
+        };
+        let fitted = FitSpec::with_method(Method::Hybrid)
+            .fit(&data, &|_, _| {})
+            .unwrap();
+        let warned = fitted.warnings.iter().any(|w| w.contains("leave-one-out"));
+        // A warned fit reproduces its training rows below the noise, which no real
+        // correction can: the warning is not a false alarm.
+        let c = fitted.model.correct(&x).unwrap().magnitude;
+        let in_sample =
+            (c.iter().zip(&r).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+        if warned {
+            assert!(in_sample < 0.5 * sensor.noise, "seed {seed}: {in_sample}");
+        }
+        warned
+    };
+    let linear: Vec<bool> = (1..=6).map(|seed| warns(0.0, seed)).collect();
+    assert!(
+        linear.iter().any(|&w| w),
+        "no linear-sensor seed warned: {linear:?}"
+    );
+    for seed in 1..=6 {
+        assert!(
+            !warns(1e-3, seed),
+            "seed {seed}: a smooth fit was called noise"
+        );
+    }
+}

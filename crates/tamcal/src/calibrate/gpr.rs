@@ -79,6 +79,32 @@ impl FittedGp {
             FittedGp::Sparse(g) => g.predict(x, with_variance),
         }
     }
+    /// The RMS residual of the fit at its own training points over the RMS residual of
+    /// predicting each from the others (leave-one-out), for an exact GP: near 1 for a
+    /// smooth fit, near 0 for one that has fitted the noise of every point. `None` for a
+    /// sparse GP, which has no cheap leave-one-out.
+    pub fn in_sample_over_leave_one_out(
+        &self,
+        x: &Inputs,
+        target: &[f64],
+    ) -> Result<Option<f64>, gp::GpError> {
+        let FittedGp::Exact(g) = self else {
+            return Ok(None);
+        };
+        let rms = |pred: &[f64]| {
+            (pred
+                .iter()
+                .zip(target)
+                .map(|(p, t)| (p - t).powi(2))
+                .sum::<f64>()
+                / target.len() as f64)
+                .sqrt()
+        };
+        let in_sample = rms(&g.predict(x, false)?.mean);
+        let loo = rms(&g.leave_one_out().mean);
+        Ok((loo > 0.0).then(|| in_sample / loo))
+    }
+
     /// The log marginal likelihood (exact) or its variational lower bound (sparse).
     pub fn log_marginal_likelihood(&self) -> f64 {
         match self {

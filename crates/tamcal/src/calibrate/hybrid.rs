@@ -27,6 +27,10 @@ pub struct HybridModel {
     /// Fitted noise of the relative error (dimensionless).
     pub noise_std: f64,
     pub log_marginal_likelihood: f64,
+    /// The GP's RMS residual on its training rows over its leave-one-out RMS residual
+    /// (exact GPs only): near 0 when it has fitted the training noise.
+    #[serde(default)]
+    pub in_sample_over_leave_one_out: Option<f64>,
     pub gp: FittedGp,
     #[serde(skip)]
     base_model: Option<Box<Model>>,
@@ -87,6 +91,14 @@ impl Correction for HybridModel {
     }
 }
 
+/// Below this in-sample / leave-one-out residual ratio the hybrid's GP is said to have
+/// fitted the training noise. Measured on 80 simulated rows, seeds 1–100 (`cargo run
+/// --release --example hybrid_noise`): with a real non-linearity (K3 = 1e-3) every fit
+/// scores 0.22–0.50; at K3 = 2e-4, 96 score 0.27–0.67 and 4 interpolate (below 0.07);
+/// on the linear sensor 59 interpolate (below 0.1) and the rest spread over 0.11–1,
+/// there being nothing to learn.
+const OVERFIT_RATIO: f64 = 0.1;
+
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
     pub base: Method,
@@ -110,7 +122,7 @@ impl HybridCalibrator {
         data: &TrainingData,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
-        let (coverage, warnings, low) =
+        let (coverage, mut warnings, low) =
             check_training(data, 12, "hybrid", self.allow_low_coverage)?;
         let robust = self.gp.robust;
         let (base, rejected_rows) = match self.base {
@@ -155,6 +167,15 @@ impl HybridCalibrator {
             .filter(|s| *s > 0.0)
             .map(|s| (s / field).powi(2));
         let gp = fit_gp(&x, &target, &self.gp, InputScaling::None, min_var, on_start)?;
+        let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
+        if let Some(ratio) = overfit {
+            if ratio < OVERFIT_RATIO {
+                warnings.push(format!(
+                    "hybrid: the GP reproduces its training rows far better than it predicts each of them from the others (in-sample residual {:.0} % of the leave-one-out residual): it has fitted their noise. The training metrics flatter the model; judge it on held-out rows (evaluate --rows, compare --test)",
+                    100.0 * ratio,
+                ));
+            }
+        }
         let model = HybridModel {
             base_method: self.base,
             base: base.params(),
@@ -162,6 +183,7 @@ impl HybridCalibrator {
             hyperparameters: hyperparameters(gp.kernel(), gp.noise_variance()),
             noise_std: gp.noise_variance_in_target_units().sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),
+            in_sample_over_leave_one_out: overfit,
             gp,
             base_model: Some(Box::new(base)),
         };
