@@ -6,7 +6,9 @@
 //!   growing steps when that fails, hyperparameters by maximising the log marginal
 //!   likelihood with bounded L-BFGS ([`optimize`]) from data-driven starts plus seeded
 //!   random restarts.
-//! - Prediction of mean, variance and full covariance, in parallel batches.
+//! - Prediction of mean, variance and full covariance, in parallel batches; closed-form
+//!   leave-one-out predictions of the training targets
+//!   ([`GaussianProcess::leave_one_out`]).
 //! - [`SparseGp`]: Titsias' variational sparse GP with m inducing points, O(nm²) time
 //!   and O(nm) memory, for data too large for the exact fit.
 //! - Input scaling and target normalisation fitted on the training data and kept with
