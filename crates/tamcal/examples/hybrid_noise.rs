@@ -7,18 +7,10 @@
 //! `cargo run --release --example hybrid_noise [-- SEEDS]`
 
 use tamcal::calibrate::{Correction, Method, Model, TrainingData};
+use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
 use tamcal::simulate::{simulate, Field, Sensor};
-
-fn rmse(corrected: &[f64], reference: &[f64]) -> f64 {
-    let ss: f64 = corrected
-        .iter()
-        .zip(reference)
-        .map(|(a, b)| (a - b).powi(2))
-        .sum();
-    (ss / corrected.len() as f64).sqrt()
-}
 
 fn main() -> Result<(), tamcal::Error> {
     let seeds: u64 = std::env::args()
@@ -43,7 +35,7 @@ fn main() -> Result<(), tamcal::Error> {
                 (Method::Hybrid, &mut hybrid),
             ] {
                 let fitted = FitSpec::with_method(method).fit(&train, &|_, _| {})?;
-                out.push(rmse(&fitted.model.correct(&x[80..])?.magnitude, &r[80..]));
+                out.push(Metrics::of(&fitted.model.correct(&x[80..])?.magnitude, &r[80..]).rmse);
                 if let Model::Hybrid(h) = &fitted.model {
                     ratios.extend(h.in_sample_over_leave_one_out);
                 }
