@@ -294,8 +294,7 @@ fn hybrid_says_when_its_gp_has_fitted_the_training_noise() {
         // A warned fit reproduces its training rows below the noise, which no real
         // correction can: the warning is not a false alarm.
         let c = fitted.model.correct(&x).unwrap().magnitude;
-        let in_sample =
-            (c.iter().zip(&r).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+        let in_sample = tamcal::metrics::Metrics::of(&c, &r).rmse;
         if warned {
             assert!(in_sample < 0.5 * sensor.noise, "seed {seed}: {in_sample}");
         }
