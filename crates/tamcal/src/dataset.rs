@@ -114,7 +114,7 @@ pub(crate) struct Layout {
 /// batches by streaming `apply`.
 pub struct DataReader<R: std::io::BufRead> {
     path: String,
-    inner: csv::Reader<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>,
+    inner: csv::Reader<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>,
     delimiter: u8,
     layout: Layout,
     record: csv::StringRecord,
@@ -180,25 +180,108 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
     }
 }
 
-/// The bytes of `reader` up to and including the first line that is not a comment (the
-/// header), and the field separator that line uses: a comma, else a semicolon, else a
-/// tab, as loggers and spreadsheets in other locales write them.
+/// The bytes of `reader` up to and including the first line that is neither blank nor a
+/// comment (the header), and the field separator that line uses: a comma, else a
+/// semicolon, else a tab, as loggers and spreadsheets in other locales write them.
+/// Lines may end in LF, CRLF or a lone CR, as the CSV reader accepts; so that only the
+/// header is ever held here, a line ends at whichever comes first.
 fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(Vec<u8>, u8)> {
     let mut head = Vec::new();
     loop {
         let line_start = head.len();
-        let got = reader
-            .read_until(b'\n', &mut head)
-            .map_err(|e| Error::io(path, e))?;
+        let ended = read_through_line_end(reader, &mut head).map_err(|e| Error::io(path, e))?;
         let line = &head[line_start..];
         let line = line.strip_prefix("\u{feff}".as_bytes()).unwrap_or(line);
-        if got == 0 || !line.starts_with(b"#") {
+        let line = line
+            .strip_suffix(b"\n")
+            .or_else(|| line.strip_suffix(b"\r"))
+            .unwrap_or(line);
+        let blank_or_comment = line.is_empty() || line.starts_with(b"#");
+        if !ended || !blank_or_comment {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
             let delimiter = [b',', b';', b'\t']
                 .into_iter()
                 .find(|&c| count(c) > 0)
                 .unwrap_or(b',');
             return Ok((head, delimiter));
+        }
+    }
+}
+
+/// Appends to `buf` the bytes of `reader` through the next `\n` or `\r`; false at the
+/// end of the input (whatever was left is appended).
+fn read_through_line_end(
+    reader: &mut impl std::io::BufRead,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<bool> {
+    loop {
+        let available = match reader.fill_buf() {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            r => r?,
+        };
+        if available.is_empty() {
+            return Ok(false);
+        }
+        match available.iter().position(|&b| b == b'\n' || b == b'\r') {
+            Some(i) => {
+                buf.extend_from_slice(&available[..=i]);
+                reader.consume(i + 1);
+                return Ok(true);
+            }
+            None => {
+                let len = available.len();
+                buf.extend_from_slice(available);
+                reader.consume(len);
+            }
+        }
+    }
+}
+
+/// The input with CR LF and lone CR line ends turned into LF when `active`. The CSV
+/// reader accepts all three, but counts lines by LF only, and with CR LF it reports each
+/// record one line early (rust-csv issue #395): error messages would name the wrong
+/// line of every Windows file. Files with LF line ends pass through untouched.
+struct LfLineEnds<R> {
+    active: bool,
+    /// The last byte passed on was a CR turned into LF: an LF right after it is dropped.
+    after_cr: bool,
+    inner: R,
+}
+
+impl<R: std::io::BufRead> std::io::Read for LfLineEnds<R> {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        if !self.active {
+            return self.inner.read(out);
+        }
+        loop {
+            let input = self.inner.fill_buf()?;
+            if input.is_empty() || out.is_empty() {
+                return Ok(0);
+            }
+            let (mut taken, mut written) = (0, 0);
+            while taken < input.len() && written < out.len() {
+                let b = input[taken];
+                taken += 1;
+                match (b, self.after_cr) {
+                    (b'\n', true) => self.after_cr = false,
+                    (b'\r', _) => {
+                        out[written] = b'\n';
+                        written += 1;
+                        self.after_cr = true;
+                    }
+                    _ => {
+                        out[written] = b;
+                        written += 1;
+                        self.after_cr = false;
+                    }
+                }
+            }
+            self.inner.consume(taken);
+            // A chunk that was a single dropped LF gave nothing: read on, as returning 0
+            // would mean the end of the input.
+            if written > 0 {
+                return Ok(written);
+            }
         }
     }
 }
@@ -228,7 +311,12 @@ impl<R: std::io::BufRead> DataReader<R> {
             .delimiter(delimiter)
             .flexible(false)
             .has_headers(true)
-            .from_reader(std::io::Read::chain(std::io::Cursor::new(head), reader));
+            .from_reader(LfLineEnds {
+                // A header line that ends in CR: a Windows (CR LF) or old Mac (CR) file.
+                active: head.ends_with(b"\r"),
+                after_cr: false,
+                inner: std::io::Read::chain(std::io::Cursor::new(head), reader),
+            });
         let headers = inner
             .headers()
             .map_err(|e| csv_error(path, e, &[]))?
@@ -527,13 +615,51 @@ mod tests {
     use super::*;
 
     #[test]
+    fn cr_and_crlf_line_ends_become_lf_across_any_chunking() {
+        use std::io::Read;
+        let text = b"a\r\nb\rc\n\r\n\rd\r";
+        // Capacity 1: every byte is its own chunk, so a CR and its LF always fall into
+        // different reads, and some reads carry only a dropped LF.
+        for capacity in [1, 2, 3, 64] {
+            let mut r = LfLineEnds {
+                active: true,
+                after_cr: false,
+                inner: std::io::BufReader::with_capacity(capacity, &text[..]),
+            };
+            let mut out = Vec::new();
+            r.read_to_end(&mut out).unwrap();
+            assert_eq!(out, b"a\nb\nc\n\n\nd\n", "capacity {capacity}");
+        }
+        let mut r = LfLineEnds {
+            active: false,
+            after_cr: false,
+            inner: &text[..],
+        };
+        let mut out = Vec::new();
+        r.read_to_end(&mut out).unwrap();
+        assert_eq!(out, text, "inactive: untouched");
+    }
+
+    #[test]
     fn the_separator_is_the_header_lines_not_the_comments() {
         // A comment full of commas, then a semicolon header: the header decides.
         let text = "\u{feff}# a, b, c\r\nbx;by;bz\r\n1,5;2;3\r\n";
         let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
         assert_eq!(sep, b';');
-        // Up to and including the header's line end, and not a byte further.
-        assert_eq!(head, "\u{feff}# a, b, c\r\nbx;by;bz\r\n".as_bytes());
+        // Up to and including the header's line end (its CR: the LF that follows is left
+        // to the CSV reader, which takes CR LF as one line end), and not a byte further.
+        assert_eq!(head, "\u{feff}# a, b, c\r\nbx;by;bz\r".as_bytes());
+        // Lone-CR line ends (old loggers): the header still ends at its own line end.
+        let text = "# c\rbx;by;bz\r1;2;3\r4;5;6\r";
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        assert_eq!((head.as_slice(), sep), ("# c\rbx;by;bz\r".as_bytes(), b';'));
+        // CRLF: the LF after a comment's CR is a blank line, not the header.
+        let text = "# c\r\nbx\tby\tbz\r\n1\t2\t3\r\n";
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        assert_eq!(
+            (head.as_slice(), sep),
+            ("# c\r\nbx\tby\tbz\r".as_bytes(), b'\t')
+        );
         for (text, sep) in [
             ("bx\tby\tbz", b'\t'),
             ("bx,by;bz", b','),

@@ -210,6 +210,30 @@ fn semicolons_and_tabs_are_read_and_kept_by_apply() {
 }
 
 #[test]
+fn errors_name_the_right_line_whatever_the_line_ends() {
+    // The CSV reader alone reports CR LF records one line early and CR-only records all
+    // on line 1: every convention must name line 5 here.
+    let d = scratch("line_ends");
+    let lines = [
+        "# a comment",
+        "bx,by,bz,b_ref",
+        "1,2,3,50",
+        "4,5,6,50",
+        "7,x,9,50",
+    ];
+    for (name, end) in [("lf.csv", "\n"), ("crlf.csv", "\r\n"), ("cr.csv", "\r")] {
+        let text = lines.join(end) + end;
+        fit_fails(
+            &d,
+            name,
+            text.as_bytes(),
+            1,
+            &[&format!("{name}:5:2 (column `by`)"), "`x` is not a number"],
+        );
+    }
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
