@@ -339,7 +339,9 @@ impl<R: std::io::BufRead> DataReader<R> {
                 format!("no header: the file is empty; it needs a header line naming the columns, e.g. `{}`", columns),
             ));
         }
-        for (i, h) in header.iter().enumerate() {
+        // Unnamed columns (the trailing commas of spreadsheet exports) may repeat: no
+        // name is looked up twice among them.
+        for (i, h) in header.iter().enumerate().filter(|(_, h)| !h.is_empty()) {
             if let Some(j) = header[..i].iter().position(|g| g == h) {
                 return Err(Error::input(
                     path,

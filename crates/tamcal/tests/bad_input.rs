@@ -234,6 +234,31 @@ fn errors_name_the_right_line_whatever_the_line_ends() {
 }
 
 #[test]
+fn unnamed_columns_may_repeat_and_pass_through() {
+    let d = scratch("unnamed");
+    let rows = good_rows(40).replace('\n', ",,\n");
+    std::fs::write(
+        d.join("trailing.csv"),
+        "bx,by,bz,b_ref,,\n".to_string() + &rows,
+    )
+    .unwrap();
+    ok(
+        &d,
+        &[
+            "fit",
+            "trailing.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "m.json",
+        ],
+    );
+    ok(&d, &["apply", "m.json", "trailing.csv", "-o", "out.csv"]);
+    let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    assert!(out.starts_with("bx,by,bz,b_ref,,,b_corr,"), "{out}");
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
