@@ -164,6 +164,17 @@ fn column_names_match_in_any_case_unless_ambiguous() {
         &d,
         &["fit", "upper.csv", "--method", "ellipsoid", "-o", "m.json"],
     );
+    // Quoted names after a space, as some writers put them, are names too.
+    let spaced = rows.replace(',', ", ");
+    std::fs::write(
+        d.join("quoted.csv"),
+        "\"bx\", \"by\", \"bz\", \"b_ref\"\n".to_string() + &spaced,
+    )
+    .unwrap();
+    ok(
+        &d,
+        &["fit", "quoted.csv", "--method", "ellipsoid", "-o", "q.json"],
+    );
     // B_REF was found too: the reference of 50 is met, with no --field given.
     let e = json(&d, &["evaluate", "m.json", "upper.csv", "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
