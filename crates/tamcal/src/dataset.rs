@@ -324,21 +324,16 @@ impl<R: std::io::BufRead> DataReader<R> {
         // The reader now stands at the start of the line after the header (the header's own
         // recorded position does not count the comment lines before it).
         let header_line = inner.position().line().saturating_sub(1).max(1);
-        // `"bx", "by"`: after a space the CSV reader keeps a field's quotes as text.
-        let unquote = |h: &str| {
-            let h = h.trim();
+        // A UTF-8 byte-order mark written by spreadsheet programs (before the first name),
+        // and `"bx", "by"`: after a space the CSV reader keeps a field's quotes as text.
+        let name = |h: &str| {
+            let h = h.trim_start_matches('\u{feff}').trim();
             h.strip_prefix('"')
                 .and_then(|r| r.strip_suffix('"'))
                 .unwrap_or(h)
                 .to_string()
         };
-        let mut header: Vec<String> = headers.iter().map(unquote).collect();
-        if let Some(first) = header.first_mut() {
-            // A UTF-8 byte-order mark written by spreadsheet programs.
-            if let Some(rest) = first.strip_prefix('\u{feff}') {
-                *first = rest.to_string();
-            }
-        }
+        let header: Vec<String> = headers.iter().map(name).collect();
         if header.len() <= 1 && header.first().is_none_or(|h| h.is_empty()) {
             return Err(Error::input(
                 path,

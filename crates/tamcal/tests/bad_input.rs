@@ -164,11 +164,12 @@ fn column_names_match_in_any_case_unless_ambiguous() {
         &d,
         &["fit", "upper.csv", "--method", "ellipsoid", "-o", "m.json"],
     );
-    // Quoted names after a space, as some writers put them, are names too.
+    // Quoted names after a space, as some writers put them, are names too (behind a
+    // byte-order mark as well).
     let spaced = rows.replace(',', ", ");
     std::fs::write(
         d.join("quoted.csv"),
-        "\"bx\", \"by\", \"bz\", \"b_ref\"\n".to_string() + &spaced,
+        "\u{feff}\"bx\", \"by\", \"bz\", \"b_ref\"\n".to_string() + &spaced,
     )
     .unwrap();
     ok(
