@@ -116,6 +116,7 @@ pub struct DataReader<R: std::io::BufRead> {
     path: String,
     inner: csv::Reader<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>,
     delimiter: u8,
+    line_end: LineEnd,
     layout: Layout,
     record: csv::StringRecord,
     rows_read: usize,
@@ -237,6 +238,27 @@ fn read_through_line_end(
     }
 }
 
+/// How a file's lines end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LineEnd {
+    Lf,
+    /// Windows.
+    CrLf,
+    /// Classic Mac OS.
+    Cr,
+}
+
+impl LineEnd {
+    /// The same line end for a CSV writer.
+    pub fn terminator(self) -> csv::Terminator {
+        match self {
+            LineEnd::Lf => csv::Terminator::Any(b'\n'),
+            LineEnd::CrLf => csv::Terminator::CRLF,
+            LineEnd::Cr => csv::Terminator::Any(b'\r'),
+        }
+    }
+}
+
 /// The input with CR LF and lone CR line ends turned into LF when `active`. The CSV
 /// reader accepts all three, but counts lines by LF only, and with CR LF it reports each
 /// record one line early (rust-csv issue #395): error messages would name the wrong
@@ -306,14 +328,21 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// Reads and checks the header. `path` is only used in messages.
     pub fn new(mut reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path)?;
+        // The header line's end tells the file's: LF, or CR then (CR LF) an LF next.
+        let line_end = if !head.ends_with(b"\r") {
+            LineEnd::Lf
+        } else if reader.fill_buf().map_err(|e| Error::io(path, e))?.first() == Some(&b'\n') {
+            LineEnd::CrLf
+        } else {
+            LineEnd::Cr
+        };
         let mut inner = csv::ReaderBuilder::new()
             .comment(Some(b'#'))
             .delimiter(delimiter)
             .flexible(false)
             .has_headers(true)
             .from_reader(LfLineEnds {
-                // A header line that ends in CR: a Windows (CR LF) or old Mac (CR) file.
-                active: head.ends_with(b"\r"),
+                active: line_end != LineEnd::Lf,
                 after_cr: false,
                 inner: std::io::Read::chain(std::io::Cursor::new(head), reader),
             });
@@ -391,6 +420,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             path: path.to_string(),
             inner,
             delimiter,
+            line_end,
             layout: Layout {
                 vector,
                 reference,
@@ -408,6 +438,10 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// The field separator found in the header: `,`, `;` or tab.
     pub fn delimiter(&self) -> u8 {
         self.delimiter
+    }
+    /// How the header line ends, and so (presumably) every line of the file.
+    pub fn line_end(&self) -> LineEnd {
+        self.line_end
     }
     pub fn has_reference(&self) -> bool {
         self.layout.reference.is_some()

@@ -395,9 +395,11 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         csv::ErrorKind::Io(io) => Error::io(out_path, io),
         other => Error::io(out_path, std::io::Error::other(format!("{other:?}"))),
     };
-    // The output keeps the input's separator, so that it opens where the input did.
+    // The output keeps the input's separator and line ends, so that it opens where the
+    // input did.
     let mut w = csv::WriterBuilder::new()
         .delimiter(reader.delimiter())
+        .terminator(reader.line_end().terminator())
         .from_writer(out);
     w.write_record(&header).map_err(werr)?;
     type Batch = (Vec<csv::StringRecord>, Vec<Vec3>);

@@ -195,7 +195,7 @@ fn column_names_match_in_any_case_unless_ambiguous() {
 }
 
 #[test]
-fn semicolons_and_tabs_are_read_and_kept_by_apply() {
+fn separators_and_line_ends_are_read_and_kept_by_apply() {
     let d = scratch("separators");
     let comma = "# logged\n".to_string() + GOOD + &good_rows(40);
     std::fs::write(d.join("comma.csv"), &comma).unwrap();
@@ -218,6 +218,14 @@ fn semicolons_and_tabs_are_read_and_kept_by_apply() {
         );
         let e = json(&d, &["evaluate", "again.json", "comma.csv", "--json"]);
         assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6, "{name}");
+    }
+    // Line ends are kept as well: Windows in, Windows out.
+    for (name, end) in [("crlf.csv", "\r\n"), ("cr.csv", "\r")] {
+        std::fs::write(d.join(name), comma.replace('\n', end)).unwrap();
+        let out = format!("{name}.out");
+        ok(&d, &["apply", "m.json", name, "-o", &out]);
+        let got = std::fs::read_to_string(d.join(&out)).unwrap();
+        assert_eq!(got, expected.replace('\n', end), "{name}");
     }
 }
 
