@@ -24,6 +24,13 @@ fn good_rows(n: usize) -> String {
     s
 }
 
+/// Writes `content` to `name` and fits an ellipsoid on it into `model`, insisting on
+/// success: the files that must simply work.
+fn fit_ok(d: &Path, name: &str, content: &[u8], model: &str) {
+    std::fs::write(d.join(name), content).unwrap();
+    ok(d, &["fit", name, "--method", "ellipsoid", "-o", model]);
+}
+
 /// Runs `fit` on `content` and checks the failure.
 fn fit_fails(d: &Path, name: &str, content: &[u8], code: i32, needles: &[&str]) {
     std::fs::write(d.join(name), content).unwrap();
@@ -146,11 +153,7 @@ fn bom_and_crlf_simply_work() {
     let d = scratch("bom_crlf");
     let text = "\u{feff}# comment\r\n".to_string()
         + &(GOOD.to_string() + &good_rows(40)).replace('\n', "\r\n");
-    std::fs::write(d.join("bom.csv"), text).unwrap();
-    ok(
-        &d,
-        &["fit", "bom.csv", "--method", "ellipsoid", "-o", "m.json"],
-    );
+    fit_ok(&d, "bom.csv", text.as_bytes(), "m.json");
     let e = json(&d, &["evaluate", "m.json", "bom.csv", "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
 }
@@ -159,23 +162,13 @@ fn bom_and_crlf_simply_work() {
 fn column_names_match_in_any_case_unless_ambiguous() {
     let d = scratch("case");
     let rows = good_rows(40);
-    std::fs::write(d.join("upper.csv"), "BX,By,bZ,B_REF\n".to_string() + &rows).unwrap();
-    ok(
-        &d,
-        &["fit", "upper.csv", "--method", "ellipsoid", "-o", "m.json"],
-    );
+    let upper = "BX,By,bZ,B_REF\n".to_string() + &rows;
+    fit_ok(&d, "upper.csv", upper.as_bytes(), "m.json");
     // Quoted names after a space, as some writers put them, are names too (behind a
     // byte-order mark as well).
     let spaced = rows.replace(',', ", ");
-    std::fs::write(
-        d.join("quoted.csv"),
-        "\u{feff}\"bx\", \"by\", \"bz\", \"b_ref\"\n".to_string() + &spaced,
-    )
-    .unwrap();
-    ok(
-        &d,
-        &["fit", "quoted.csv", "--method", "ellipsoid", "-o", "q.json"],
-    );
+    let quoted = "\u{feff}\"bx\", \"by\", \"bz\", \"b_ref\"\n".to_string() + &spaced;
+    fit_ok(&d, "quoted.csv", quoted.as_bytes(), "q.json");
     // B_REF was found too: the reference of 50 is met, with no --field given.
     let e = json(&d, &["evaluate", "m.json", "upper.csv", "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
@@ -198,34 +191,24 @@ fn column_names_match_in_any_case_unless_ambiguous() {
 fn separators_and_line_ends_are_read_and_kept_by_apply() {
     let d = scratch("separators");
     let comma = "# logged\n".to_string() + GOOD + &good_rows(40);
-    std::fs::write(d.join("comma.csv"), &comma).unwrap();
-    ok(
-        &d,
-        &["fit", "comma.csv", "--method", "ellipsoid", "-o", "m.json"],
-    );
+    fit_ok(&d, "comma.csv", comma.as_bytes(), "m.json");
     ok(&d, &["apply", "m.json", "comma.csv", "-o", "comma_out.csv"]);
     let expected = std::fs::read_to_string(d.join("comma_out.csv")).unwrap();
-    for (name, sep) in [("semi.csv", ";"), ("tab.csv", "\t")] {
-        std::fs::write(d.join(name), comma.replace(',', sep)).unwrap();
-        let out = format!("{name}.out");
-        ok(&d, &["apply", "m.json", name, "-o", &out]);
-        let got = std::fs::read_to_string(d.join(&out)).unwrap();
-        assert_eq!(got, expected.replace(',', sep), "{name}");
-        // A model fitted on the other separator is the same model.
-        ok(
-            &d,
-            &["fit", name, "--method", "ellipsoid", "-o", "again.json"],
-        );
+    // The same file with another separator or line end: the output has it too (Windows
+    // in, Windows out), and a model fitted on it is the same model.
+    for (name, from, to) in [
+        ("semi.csv", ",", ";"),
+        ("tab.csv", ",", "\t"),
+        ("crlf.csv", "\n", "\r\n"),
+        ("cr.csv", "\n", "\r"),
+    ] {
+        fit_ok(&d, name, comma.replace(from, to).as_bytes(), "again.json");
         let e = json(&d, &["evaluate", "again.json", "comma.csv", "--json"]);
         assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6, "{name}");
-    }
-    // Line ends are kept as well: Windows in, Windows out.
-    for (name, end) in [("crlf.csv", "\r\n"), ("cr.csv", "\r")] {
-        std::fs::write(d.join(name), comma.replace('\n', end)).unwrap();
         let out = format!("{name}.out");
         ok(&d, &["apply", "m.json", name, "-o", &out]);
         let got = std::fs::read_to_string(d.join(&out)).unwrap();
-        assert_eq!(got, expected.replace('\n', end), "{name}");
+        assert_eq!(got, expected.replace(from, to), "{name}");
     }
 }
 
@@ -257,22 +240,8 @@ fn errors_name_the_right_line_whatever_the_line_ends() {
 fn unnamed_columns_may_repeat_and_pass_through() {
     let d = scratch("unnamed");
     let rows = good_rows(40).replace('\n', ",,\n");
-    std::fs::write(
-        d.join("trailing.csv"),
-        "bx,by,bz,b_ref,,\n".to_string() + &rows,
-    )
-    .unwrap();
-    ok(
-        &d,
-        &[
-            "fit",
-            "trailing.csv",
-            "--method",
-            "ellipsoid",
-            "-o",
-            "m.json",
-        ],
-    );
+    let text = "bx,by,bz,b_ref,,\n".to_string() + &rows;
+    fit_ok(&d, "trailing.csv", text.as_bytes(), "m.json");
     ok(&d, &["apply", "m.json", "trailing.csv", "-o", "out.csv"]);
     let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
     assert!(out.starts_with("bx,by,bz,b_ref,,,b_corr,"), "{out}");
