@@ -1,33 +1,13 @@
 //! `cargo bench -p gp`: the timings recorded in `crates/gp/BENCHMARKS.md`.
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+use common::data;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use faer::linalg::solvers::DenseSolveCore;
-use gp::{GaussianProcess, GpSettings, Inputs, Kernel};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
+use gp::{GaussianProcess, GpSettings, Kernel};
 use std::hint::black_box;
 use std::time::Duration;
-
-/// 3-D inputs in the unit cube and a smooth target with 5 % noise.
-fn data(n: usize, seed: u64) -> (Inputs, Vec<f64>) {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let rows: Vec<[f64; 3]> = (0..n)
-        .map(|_| {
-            [
-                rng.random_range(0.0..1.0),
-                rng.random_range(0.0..1.0),
-                rng.random_range(0.0..1.0),
-            ]
-        })
-        .collect();
-    let y = rows
-        .iter()
-        .map(|r| {
-            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0)
-        })
-        .collect();
-    (Inputs::from_rows(&rows), y)
-}
 
 fn settings() -> GpSettings {
     GpSettings {

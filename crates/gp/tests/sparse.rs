@@ -1,29 +1,9 @@
 //! The sparse (VFE) GP against the exact one, and its bound's gradient against finite
 //! differences.
 
-use gp::{GaussianProcess, GpSettings, Inputs, Kernel, NoiseVariance, SparseGp};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
-
-fn data(n: usize, seed: u64) -> (Inputs, Vec<f64>) {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let rows: Vec<[f64; 3]> = (0..n)
-        .map(|_| {
-            [
-                rng.random_range(0.0..1.0),
-                rng.random_range(0.0..1.0),
-                rng.random_range(0.0..1.0),
-            ]
-        })
-        .collect();
-    let y = rows
-        .iter()
-        .map(|r| {
-            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0)
-        })
-        .collect();
-    (Inputs::from_rows(&rows), y)
-}
+mod common;
+use common::data;
+use gp::{GaussianProcess, GpSettings, Kernel, NoiseVariance, SparseGp};
 
 #[test]
 fn with_every_point_inducing_the_bound_is_the_exact_likelihood() {
