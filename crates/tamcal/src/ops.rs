@@ -391,9 +391,14 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     }
     header.extend(added.iter().map(|s| s.to_string()));
     // The writer's own I/O errors keep their kind, so that a closed pipe is seen as one.
-    let werr = |e: csv::Error| match e.into_kind() {
-        csv::ErrorKind::Io(io) => Error::io(out_path, io),
-        other => Error::io(out_path, std::io::Error::other(format!("{other:?}"))),
+    let werr = |e: csv::Error| {
+        if !matches!(e.kind(), csv::ErrorKind::Io(_)) {
+            return Error::io(out_path, std::io::Error::other(e));
+        }
+        match e.into_kind() {
+            csv::ErrorKind::Io(io) => Error::io(out_path, io),
+            _ => unreachable!("checked to be an I/O error"),
+        }
     };
     // The output keeps the input's separator and line ends, so that it opens where the
     // input did.
