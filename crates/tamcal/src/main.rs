@@ -516,27 +516,20 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let (input, shown_data): (Box<dyn std::io::Read + Send>, &str) = if a.data == "-" {
-        (Box::new(std::io::stdin()), STDIN)
-    } else {
-        let f = std::fs::File::open(&a.data).map_err(|e| Error::io(&a.data, e))?;
-        (Box::new(f), &a.data)
-    };
-    let mut reader = DataReader::new(
-        std::io::BufReader::with_capacity(1 << 20, input),
-        shown_data,
-        &file.input_columns,
-    )
-    .map_err(|e| match e {
-        Error::Input { location, message } if message.starts_with("no column") => Error::Input {
-            message: format!(
-                "{message}; the model {} was fitted on columns {}",
-                a.model, file.input_columns
-            ),
-            location,
-        },
-        e => e,
-    })?;
+    let (input, shown_data) = open_data(&a.data)?;
+    let mut reader =
+        DataReader::new(input, shown_data, &file.input_columns).map_err(|e| match e {
+            Error::Input { location, message } if message.starts_with("no column") => {
+                Error::Input {
+                    message: format!(
+                        "{message}; the model {} was fitted on columns {}",
+                        a.model, file.input_columns
+                    ),
+                    location,
+                }
+            }
+            e => e,
+        })?;
     let to_stdout = a.output.as_os_str() == "-";
     let shown = if to_stdout {
         STDOUT.to_string()
@@ -569,13 +562,21 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
 const STDIN: &str = "<stdin>";
 const STDOUT: &str = "<stdout>";
 
-/// A data file, or standard input for `-`.
-fn load_data(path: &str, columns: &VectorColumns) -> Result<Dataset> {
-    if path == "-" {
-        Dataset::from_reader(std::io::BufReader::new(std::io::stdin()), STDIN, columns)
+/// The data file `path`, or standard input for `-`, buffered; and its name for messages.
+fn open_data(path: &str) -> Result<(std::io::BufReader<Box<dyn std::io::Read + Send>>, &str)> {
+    let (input, shown): (Box<dyn std::io::Read + Send>, &str) = if path == "-" {
+        (Box::new(std::io::stdin()), STDIN)
     } else {
-        Dataset::load(path, columns)
-    }
+        let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        (Box::new(f), path)
+    };
+    Ok((std::io::BufReader::with_capacity(1 << 20, input), shown))
+}
+
+/// A whole data file, or standard input for `-`.
+fn load_data(path: &str, columns: &VectorColumns) -> Result<Dataset> {
+    let (input, shown) = open_data(path)?;
+    Dataset::from_reader(input, shown, columns)
 }
 
 fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
