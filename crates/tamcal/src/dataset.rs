@@ -9,6 +9,21 @@ pub const DEFAULT_COLUMNS: [&str; 3] = ["bx", "by", "bz"];
 /// Name of the optional reference-magnitude column.
 pub const REFERENCE_COLUMN: &str = "b_ref";
 
+/// Which column holds the reference magnitude.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReferenceColumn<'a> {
+    /// This column if the file has it (by default `b_ref`); else the file has no reference.
+    IfPresent(&'a str),
+    /// This column, which the file must have: the user named it.
+    Required(&'a str),
+}
+
+impl Default for ReferenceColumn<'_> {
+    fn default() -> Self {
+        ReferenceColumn::IfPresent(REFERENCE_COLUMN)
+    }
+}
+
 /// Which columns hold the vector, as given on the command line (`--columns bx,by,bz`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VectorColumns(pub [String; 3]);
@@ -118,6 +133,7 @@ pub struct DataReader<R: std::io::BufRead> {
     delimiter: u8,
     line_end: LineEnd,
     layout: Layout,
+    columns: VectorColumns,
     record: csv::StringRecord,
     rows_read: usize,
     header_line: u64,
@@ -324,9 +340,56 @@ fn find_column<'h>(header: &'h [String], name: &str) -> Result<usize, Vec<&'h st
     }
 }
 
+/// The position of the reference column the user named, or an error saying what the
+/// header has.
+fn named_reference(
+    header: &[String],
+    name: &str,
+    vector: &[usize; 3],
+    path: &str,
+    header_line: u64,
+) -> Result<usize> {
+    let i = find_column(header, name).map_err(|same_but_case| {
+        let hint = if same_but_case.len() > 1 {
+            format!(
+                "{} differ only in case, so neither is taken",
+                same_but_case.join(" and ")
+            )
+        } else {
+            format!("the header has: {}", header.join(","))
+        };
+        Error::input(
+            path,
+            header_line,
+            None,
+            format!("no reference column `{name}` in the header ({hint})"),
+        )
+    })?;
+    if vector.contains(&i) {
+        return Err(Error::input(
+            path,
+            header_line,
+            Some((i + 1, &header[i])),
+            "the reference column is also one of the vector columns: the reference must be a separate measurement of the field strength",
+        ));
+    }
+    Ok(i)
+}
+
 impl<R: std::io::BufRead> DataReader<R> {
-    /// Reads and checks the header. `path` is only used in messages.
-    pub fn new(mut reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
+    /// Reads and checks the header. `path` is only used in messages. The reference
+    /// magnitude is the `b_ref` column, if the file has one.
+    pub fn new(reader: R, path: &str, columns: &VectorColumns) -> Result<Self> {
+        Self::with_reference_column(reader, path, columns, ReferenceColumn::default())
+    }
+
+    /// As [`DataReader::new`], with the reference magnitude taken from `reference`.
+    pub fn with_reference_column(
+        mut reader: R,
+        path: &str,
+        columns: &VectorColumns,
+        reference: ReferenceColumn,
+    ) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path)?;
         // The header line's end tells the file's: LF, or CR then (CR LF) an LF next.
         let line_end = if !head.ends_with(b"\r") {
@@ -415,7 +478,25 @@ impl<R: std::io::BufRead> DataReader<R> {
                 }
             };
         }
-        let reference = find_column(&header, REFERENCE_COLUMN).ok();
+        let reference = match reference {
+            ReferenceColumn::Required(name) => {
+                Some(named_reference(&header, name, &vector, path, header_line)?)
+            }
+            ReferenceColumn::IfPresent(name) => match find_column(&header, name) {
+            Ok(i) => (!vector.contains(&i)).then_some(i),
+            Err(same_but_case) if same_but_case.len() > 1 => {
+                return Err(Error::input(
+                    path,
+                    header_line,
+                    None,
+                    format!(
+                        "{} differ only in case, so neither is taken as the reference: choose one with --reference-column NAME",
+                        same_but_case.join(" and ")
+                    ),
+                ))
+            }
+            Err(_) => None,
+        }};
         Ok(DataReader {
             path: path.to_string(),
             inner,
@@ -426,6 +507,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                 reference,
                 header,
             },
+            columns: columns.clone(),
             record: csv::StringRecord::new(),
             rows_read: 0,
             header_line,
@@ -446,6 +528,13 @@ impl<R: std::io::BufRead> DataReader<R> {
     pub fn has_reference(&self) -> bool {
         self.layout.reference.is_some()
     }
+    /// The header's name of the reference column, if there is one.
+    pub fn reference_column(&self) -> Option<&str> {
+        self.layout
+            .reference
+            .map(|i| self.layout.header[i].as_str())
+    }
+
     pub fn rows_read(&self) -> usize {
         self.rows_read
     }
@@ -491,7 +580,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                     return Err(Error::input(
                         &self.path,
                         line,
-                        Some((i + 1, REFERENCE_COLUMN)),
+                        Some((i + 1, &self.layout.header[i])),
                         format!("reference magnitude {r} must be above zero"),
                     ));
                 }
@@ -530,7 +619,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                     return Err(Error::input(
                         &self.path,
                         line,
-                        Some((i + 1, REFERENCE_COLUMN)),
+                        Some((i + 1, &self.layout.header[i])),
                         format!("reference magnitude {v} must be above zero"),
                     ));
                 }
@@ -559,8 +648,11 @@ pub struct Dataset {
     pub records: Vec<csv::StringRecord>,
     pub lines: Vec<u64>,
     pub readings: Vec<[f64; 3]>,
-    /// The `b_ref` column, if the file has one.
+    /// The reference column (`b_ref`, or the one named with
+    /// [`DataReader::with_reference_column`]), if the file has one.
     pub b_ref: Option<Vec<f64>>,
+    /// That column's name in the header.
+    pub reference_column: Option<String>,
 }
 
 impl Dataset {
@@ -586,15 +678,20 @@ impl Dataset {
         path: &str,
         columns: &VectorColumns,
     ) -> Result<Self> {
-        let mut r = DataReader::new(reader, path, columns)?;
+        Self::from_data_reader(DataReader::new(reader, path, columns)?)
+    }
+
+    /// Reads every remaining row of `r`, e.g. one given another reference column.
+    pub fn from_data_reader<R: std::io::BufRead>(mut r: DataReader<R>) -> Result<Self> {
         let mut ds = Dataset {
-            path: path.to_string(),
+            path: r.path.clone(),
             header: r.header().to_vec(),
-            columns: columns.clone(),
+            columns: r.columns.clone(),
             records: Vec::new(),
             lines: Vec::new(),
             readings: Vec::new(),
             b_ref: r.has_reference().then(Vec::new),
+            reference_column: r.reference_column().map(String::from),
         };
         while let Some(row) = r.next_row()? {
             ds.records.push(row.fields);
@@ -606,7 +703,7 @@ impl Dataset {
         }
         if ds.readings.is_empty() {
             return Err(Error::input(
-                path,
+                &ds.path,
                 r.header_line(),
                 None,
                 "the file has a header but no data rows",
@@ -633,6 +730,7 @@ impl Dataset {
             lines: self.lines[r.clone()].to_vec(),
             readings: self.readings[r.clone()].to_vec(),
             b_ref: self.b_ref.as_ref().map(|b| b[r].to_vec()),
+            reference_column: self.reference_column.clone(),
         })
     }
 

@@ -9,7 +9,9 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use tamcal::calibrate::{Method, Model, TrainingData};
-use tamcal::dataset::{DataReader, Dataset, RowRange, VectorColumns};
+use tamcal::dataset::{
+    DataReader, Dataset, ReferenceColumn, RowRange, VectorColumns, REFERENCE_COLUMN,
+};
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
 use tamcal::model_file::ModelFile;
@@ -125,11 +127,21 @@ struct SimulateArgs {
     nonlinear: f64,
 }
 
+/// Where the reference magnitude comes from: the `b_ref` column by default.
+#[derive(Args, Clone)]
+struct ReferenceArgs {
+    /// Reference field magnitude for every row, in the data's units (instead of a reference column).
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "reference_column")]
+    field: Option<f64>,
+    /// The column holding each row's reference magnitude [default: b_ref, if the file has it].
+    #[arg(long, value_name = "NAME")]
+    reference_column: Option<String>,
+}
+
 #[derive(Args, Clone)]
 struct DataArgs {
-    /// Reference field magnitude for every row, in the data's units (instead of a b_ref column).
-    #[arg(long, allow_hyphen_values = true)]
-    field: Option<f64>,
+    #[command(flatten)]
+    reference: ReferenceArgs,
     /// The three columns holding the vector.
     #[arg(long, value_name = "X,Y,Z", default_value = "bx,by,bz")]
     columns: VectorColumns,
@@ -198,9 +210,8 @@ struct EvaluateArgs {
     /// Rows to evaluate, e.g. 80:.
     #[arg(long, default_value = ":")]
     rows: RowRange,
-    /// Reference field magnitude, instead of the b_ref column.
-    #[arg(long, allow_hyphen_values = true)]
-    field: Option<f64>,
+    #[command(flatten)]
+    reference: ReferenceArgs,
     /// Print {"rows", "before", "after"} as JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -292,9 +303,8 @@ struct ReportArgs {
     /// training rows when DATA is its training file; otherwise no comparison).
     #[arg(long)]
     train: Option<RowRange>,
-    /// Reference field magnitude, instead of the b_ref column.
-    #[arg(long, allow_hyphen_values = true)]
-    field: Option<f64>,
+    #[command(flatten)]
+    reference: ReferenceArgs,
     /// Unit of the data, for axis labels (nT, µT, G, counts …). tamcal cannot tell it
     /// from the numbers, so without it the axes say "data units".
     #[arg(long, default_value = "data units")]
@@ -440,7 +450,11 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
 }
 
 fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
-    let ds = load_data(&a.data, &a.data_args.columns)?;
+    let ds = load_data(
+        &a.data,
+        &a.data_args.columns,
+        a.data_args.reference.column(REFERENCE_COLUMN),
+    )?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
     spec.gp.restarts = a.restarts;
     spec.gp.seed = a.seed;
@@ -461,10 +475,13 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         (a.restarts.unwrap_or(tamcal::calibrate::DEFAULT_RESTARTS) + 1) as u64,
         "fitting",
     );
-    let (file, _model, fitted) =
-        ops::fit_dataset(&ds, a.rows, a.data_args.field, &spec, &|done, _| {
-            bar.set_position(done as u64)
-        })?;
+    let (file, _model, fitted) = ops::fit_dataset(
+        &ds,
+        a.rows,
+        a.data_args.reference.field,
+        &spec,
+        &|done, _| bar.set_position(done as u64),
+    )?;
     bar.finish_and_clear();
     for w in &fitted.warnings {
         log.warn(w);
@@ -574,15 +591,44 @@ fn open_data(path: &str) -> Result<(std::io::BufReader<Box<dyn std::io::Read + S
 }
 
 /// A whole data file, or standard input for `-`.
-fn load_data(path: &str, columns: &VectorColumns) -> Result<Dataset> {
+fn load_data(path: &str, columns: &VectorColumns, reference: ReferenceColumn) -> Result<Dataset> {
     let (input, shown) = open_data(path)?;
-    Dataset::from_reader(input, shown, columns)
+    Dataset::from_data_reader(DataReader::with_reference_column(
+        input, shown, columns, reference,
+    )?)
 }
 
-fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
+impl ReferenceArgs {
+    /// The column named with --reference-column, else `default` if the file has it.
+    fn column<'a>(&'a self, default: &'a str) -> ReferenceColumn<'a> {
+        match &self.reference_column {
+            Some(name) => ReferenceColumn::Required(name),
+            None => ReferenceColumn::IfPresent(default),
+        }
+    }
+
+    /// For a model's evaluation: by default the column it was trained against.
+    fn column_for<'a>(&'a self, file: &'a ModelFile) -> ReferenceColumn<'a> {
+        self.column(
+            file.training
+                .reference_column
+                .as_deref()
+                .unwrap_or(REFERENCE_COLUMN),
+        )
+    }
+}
+
+fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = load_data(&a.data, &file.input_columns)?.rows(a.rows)?;
-    let e = ops::evaluate(&model, &ds, a.field)?;
+    let ds =
+        load_data(&a.data, &file.input_columns, a.reference.column_for(&file))?.rows(a.rows)?;
+    if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
+        log.warn(&format!(
+            "{}: no reference column and no --field: scored against F = {f:.6}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
+            ds.path
+        ));
+    }
+    let e = ops::evaluate(&model, &ds, a.reference.field)?;
     if a.json {
         print_json(&e)?;
     } else {
@@ -592,10 +638,18 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
 }
 
 fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
-    let ds = load_data(&a.data, &a.data_args.columns)?;
+    let ds = load_data(
+        &a.data,
+        &a.data_args.columns,
+        a.data_args.reference.column(REFERENCE_COLUMN),
+    )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
-        (Some(path), _) => load_data(path, &a.data_args.columns)?,
+        (Some(path), _) => load_data(
+            path,
+            &a.data_args.columns,
+            a.data_args.reference.column(REFERENCE_COLUMN),
+        )?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),
     };
@@ -604,7 +658,7 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             "no --test or --test-file: scoring on the training rows, which flatters every method",
         );
     }
-    let field = a.data_args.field;
+    let field = a.data_args.reference.field;
     // Without a reference every method is scored against one estimated constant, as if
     // the user had typed --field F, and told so.
     let (train_ref, test_ref) = match (train.reference(field)?, test.reference(field)?) {
@@ -613,11 +667,11 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             let lacking = if tr.is_none() { &a.data } else { &test.path };
             let f = ops::estimated_field(&train.readings).map_err(|e| {
                 Error::Usage(format!(
-                    "{lacking}: no b_ref column and no --field, and the field strength cannot be estimated ({e}): give --field F"
+                    "{lacking}: no reference column and no --field, and the field strength cannot be estimated ({e}): give --field F"
                 ))
             })?;
             log.warn(&format!(
-                "{lacking}: no b_ref column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it"
+                "{lacking}: no reference column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it"
             ));
             (
                 tr.unwrap_or_else(|| vec![f; train.len()]),
@@ -703,9 +757,10 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 
 fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = load_data(&a.data, &file.input_columns)?;
+    let ds = load_data(&a.data, &file.input_columns, a.reference.column_for(&file))?;
     let eval = ds.rows(a.rows)?;
-    let eval_reference = ops::evaluation_reference(&eval, a.field, &model)?;
+    let field = a.reference.field;
+    let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let train_range = a.train.or_else(|| {
         (file.training.source == a.data)
             .then(|| file.training.row_range.parse().ok())
@@ -714,7 +769,7 @@ fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let train = match train_range {
         Some(r) => {
             let t = ds.rows(r)?;
-            match (t.reference(a.field)?, model.fitted_field()) {
+            match (t.reference(field)?, model.fitted_field()) {
                 (Some(rf), _) => Some((t, rf)),
                 // No reference at all: every method is judged against the constant field
                 // this model fitted, i.e. by the spread of its corrected magnitude.
@@ -802,7 +857,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd_simulate(a, &log),
         Command::Fit(a) => cmd_fit(a, &log),
         Command::Apply(a) => cmd_apply(a, &log),
-        Command::Evaluate(a) => cmd_evaluate(a),
+        Command::Evaluate(a) => cmd_evaluate(a, &log),
         Command::Compare(a) => cmd_compare(a, &log),
         Command::Paper(a) => cmd_paper(a, &log),
         Command::Report(a) => cmd_report(a, &log),

@@ -20,6 +20,10 @@ pub struct TrainingSummary {
     pub row_range: String,
     /// `column b_ref`, `constant F` (from `--field`), or `none` (unknown constant fitted).
     pub reference: String,
+    /// The reference column's name, which `evaluate` and `report` then look for too.
+    /// Absent in files written before tamcal read other reference columns.
+    #[serde(default)]
+    pub reference_column: Option<String>,
     pub reference_min: Option<f64>,
     pub reference_max: Option<f64>,
 }

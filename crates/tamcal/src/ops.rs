@@ -142,9 +142,9 @@ pub fn fit_dataset(
             }
         }
     };
-    let reference_desc = match (field, &ds.b_ref) {
+    let reference_desc = match (field, &ds.reference_column) {
         (Some(f), _) => format!("constant {f}"),
-        (None, Some(_)) => "column b_ref".to_string(),
+        (None, Some(name)) => format!("column {name}"),
         (None, None) => "none: unknown constant field fitted".to_string(),
     };
     let file = ModelFile {
@@ -159,6 +159,10 @@ pub fn fit_dataset(
             rows: train.len(),
             row_range: range.to_string(),
             reference: reference_desc,
+            reference_column: field
+                .is_none()
+                .then(|| ds.reference_column.clone())
+                .flatten(),
             reference_min: reference
                 .as_ref()
                 .map(|r| r.iter().copied().fold(f64::INFINITY, f64::min)),
@@ -199,7 +203,7 @@ pub fn evaluation_reference(ds: &Dataset, field: Option<f64>, model: &Model) -> 
         .map(|f| vec![f; ds.len()])
         .ok_or_else(|| {
             Error::Usage(format!(
-                "{}: no `b_ref` column to evaluate against: give the reference with --field F",
+                "{}: no `b_ref` column to evaluate against: give the reference with --field F, or name its column with --reference-column NAME",
                 ds.path
             ))
         })

@@ -188,6 +188,78 @@ fn column_names_match_in_any_case_unless_ambiguous() {
 }
 
 #[test]
+fn a_reference_column_named_by_the_user_must_exist_and_be_unambiguous() {
+    let d = scratch("reference_column");
+    let rows = good_rows(40);
+    let named = "bx,by,bz,F\n".to_string() + &rows;
+    std::fs::write(d.join("named.csv"), &named).unwrap();
+    let fails = |args: &[&str], code: i32, needles: &[&str]| {
+        let o = run(&d, args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "{args:?}: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+        }
+        assert!(!d.join("m.json").exists(), "{args:?}: a model was written");
+    };
+    let fit = ["fit", "named.csv", "--method", "ellipsoid", "-o", "m.json"];
+    let with = |extra: &[&'static str]| [&fit[..], extra].concat();
+    fails(
+        &with(&["--reference-column", "G"]),
+        1,
+        &[
+            "named.csv:1",
+            "no reference column `G`",
+            "the header has: bx,by,bz,F",
+        ],
+    );
+    fails(
+        &with(&["--reference-column", "by"]),
+        1,
+        &["named.csv:1:2", "also one of the vector columns"],
+    );
+    fails(
+        &with(&["--reference-column", "F", "--field", "50"]),
+        2,
+        &["cannot be used with"],
+    );
+    // Two names for b_ref that differ only in case: no reference is guessed, and
+    // --reference-column chooses.
+    let twice = rows.replace(",50\n", ",50,49\n");
+    std::fs::write(
+        d.join("twice.csv"),
+        "bx,by,bz,B_ref,B_REF\n".to_string() + &twice,
+    )
+    .unwrap();
+    fails(
+        &["fit", "twice.csv", "--method", "ellipsoid", "-o", "m.json"],
+        1,
+        &[
+            "twice.csv:1",
+            "B_ref and B_REF differ only in case",
+            "--reference-column",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "twice.csv",
+            "--method",
+            "ellipsoid",
+            "--reference-column",
+            "B_REF",
+            "-o",
+            "m.json",
+        ],
+    );
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+    assert_eq!(m["training"]["reference"], "column B_REF");
+    assert_eq!(m["training"]["reference_max"], 49.0);
+}
+
+#[test]
 fn separators_and_line_ends_are_read_and_kept_by_apply() {
     let d = scratch("separators");
     let comma = "# logged\n".to_string() + GOOD + &good_rows(40);

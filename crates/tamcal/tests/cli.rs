@@ -88,6 +88,69 @@ fn fit_evaluate_apply_round_trip() {
 }
 
 #[test]
+fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model() {
+    let d = scratch("reference_column_cli");
+    simulate_96(&d, 2, "sim.csv");
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let renamed = text.replacen("bx,by,bz,b_ref,", "bx,by,bz,F_scalar,", 1);
+    assert_ne!(text, renamed);
+    std::fs::write(d.join("renamed.csv"), renamed).unwrap();
+    let fit = |data: &str, out: &str, extra: &[&str]| {
+        let args = [
+            &[
+                "fit", data, "--method", "hybrid", "--rows", ":80", "-o", out,
+            ][..],
+            extra,
+        ]
+        .concat();
+        ok(&d, &args);
+    };
+    fit("sim.csv", "b_ref.json", &[]);
+    fit(
+        "renamed.csv",
+        "named.json",
+        &["--reference-column", "f_scalar"],
+    );
+    let model = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join(name)).unwrap()).unwrap()
+    };
+    let (a, b) = (model("b_ref.json"), model("named.json"));
+    assert_eq!(b["training"]["reference"], "column F_scalar");
+    assert_eq!(b["training"]["reference_column"], "F_scalar");
+    assert_eq!(a["params"], b["params"]);
+    assert_eq!(a["training_metrics"], b["training_metrics"]);
+    // evaluate looks for the column the model was trained against, as it does for the
+    // vector columns, and a model without one (older files) falls back to b_ref.
+    let evaluate =
+        |m: &str, data: &str| json(&d, &["evaluate", m, data, "--rows", "80:", "--json"]);
+    let expected = evaluate("b_ref.json", "sim.csv");
+    assert_eq!(evaluate("named.json", "renamed.csv"), expected);
+    let mut old = a.clone();
+    old["training"]
+        .as_object_mut()
+        .unwrap()
+        .remove("reference_column");
+    std::fs::write(d.join("old.json"), old.to_string()).unwrap();
+    assert_eq!(evaluate("old.json", "sim.csv"), expected);
+    // Without the column, a vector model is scored against its own fitted field, and
+    // says so.
+    let o = run(
+        &d,
+        &[
+            "evaluate",
+            "b_ref.json",
+            "renamed.csv",
+            "--rows",
+            "80:",
+            "--json",
+        ],
+    );
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no reference column and no --field"), "{err}");
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");
@@ -393,7 +456,7 @@ fn compare_without_a_reference_scores_against_the_estimated_field_and_says_so() 
     );
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
-    assert!(err.contains("no b_ref column and no --field"), "{err}");
+    assert!(err.contains("no reference column and no --field"), "{err}");
     // The GP kernels' shared warning is given once, naming them.
     assert!(err.contains("gpr rbf, gpr matern12"), "{err}");
     assert_eq!(err.matches("the reference is constant").count(), 1, "{err}");
