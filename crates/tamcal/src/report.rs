@@ -202,8 +202,49 @@ pub fn size_figure(rows: &[usize], series: &[(&str, Vec<f64>)], unit: &str) -> F
     }
 }
 
-/// Fig. 5: the error curves of every method and kernel on the same test rows.
-pub fn comparison_figure(curves: &[(String, Vec<f64>)], unit: &str) -> Figure {
+/// Fig. 5: the error curves of every method and kernel on the same test rows, against
+/// `reference`. Curves worse than 10× the best would flatten every other curve, and the
+/// palette has eight colours: what is not drawn is in the table, and the caption names it.
+pub fn comparison_figure(
+    results: &[crate::ops::CompareResult],
+    reference: &[f64],
+    unit: &str,
+) -> Figure {
+    let best = results
+        .iter()
+        .map(|r| r.after.rmse)
+        .fold(f64::INFINITY, f64::min);
+    let (on_scale, off_scale): (Vec<_>, Vec<_>) =
+        results.iter().partition(|r| r.after.rmse <= 10.0 * best);
+    let names = |rs: &[&crate::ops::CompareResult]| {
+        rs.iter()
+            .map(|r| label(r.method, &r.kernel))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let drawn = on_scale.len().min(PALETTE.len());
+    let curves: Vec<(String, Vec<f64>)> = on_scale[..drawn]
+        .iter()
+        .map(|r| {
+            let error = r.corrected.iter().zip(reference).map(|(a, b)| a - b);
+            (label(r.method, &r.kernel), error.collect())
+        })
+        .collect();
+    let mut caption =
+        "Error after calibration on the test rows, for each method and kernel (paper Fig. 5)."
+            .to_string();
+    if !off_scale.is_empty() {
+        caption += &format!(
+            " Not drawn, being off the scale (see the table): {}.",
+            names(&off_scale)
+        );
+    }
+    if drawn < on_scale.len() {
+        caption += &format!(
+            " Not drawn, for want of colours (see the table): {}.",
+            names(&on_scale[drawn..])
+        );
+    }
     let n = curves.first().map_or(0, |c| c.1.len());
     let xs: Vec<f64> = (0..n).map(|i| i as f64).collect();
     let s: Vec<(&str, &[f64])> = curves
@@ -212,9 +253,7 @@ pub fn comparison_figure(curves: &[(String, Vec<f64>)], unit: &str) -> Figure {
         .collect();
     Figure {
         name: "comparison".into(),
-        caption:
-            "Error after calibration on the test rows, for each method and kernel (paper Fig. 5)."
-                .into(),
+        caption,
         svg: line_chart(
             "Error of each method on the test rows",
             "test row",
@@ -561,42 +600,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         .iter()
         .map(|s| s.reference)
         .collect();
-    // Curves worse than 10× the best would flatten every other curve: they are listed in
-    // the table and left out of the figure, which says so.
-    let best = first
-        .results
-        .iter()
-        .map(|r| r.after.rmse)
-        .fold(f64::INFINITY, f64::min);
-    let (shown, hidden): (Vec<_>, Vec<_>) = first
-        .results
-        .iter()
-        .partition(|r| r.after.rmse <= 10.0 * best);
-    let curves: Vec<(String, Vec<f64>)> = shown
-        .iter()
-        .take(PALETTE.len())
-        .map(|r| {
-            (
-                label(r.method, &r.kernel),
-                r.corrected
-                    .iter()
-                    .zip(&test_ref)
-                    .map(|(a, b)| a - b)
-                    .collect(),
-            )
-        })
-        .collect();
-    let mut f4 = comparison_figure(&curves, "nT");
-    if !hidden.is_empty() {
-        f4.caption += &format!(
-            " Not drawn, being off the scale (see the table): {}.",
-            hidden
-                .iter()
-                .map(|r| label(r.method, &r.kernel))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-    }
+    let f4 = comparison_figure(&first.results, &test_ref, "nT");
     let train: Vec<Vec3> = samples[..sim.train_rows]
         .iter()
         .map(|s| s.measured)
@@ -876,27 +880,6 @@ pub fn model_report(
             r.eval_reference,
             &|_, _| {},
         )?;
-        let best = cmp
-            .results
-            .iter()
-            .map(|x| x.after.rmse)
-            .fold(f64::INFINITY, f64::min);
-        let curves: Vec<(String, Vec<f64>)> = cmp
-            .results
-            .iter()
-            .filter(|x| x.after.rmse <= 10.0 * best)
-            .take(PALETTE.len())
-            .map(|x| {
-                (
-                    label(x.method, &x.kernel),
-                    x.corrected
-                        .iter()
-                        .zip(r.eval_reference)
-                        .map(|(a, b)| a - b)
-                        .collect(),
-                )
-            })
-            .collect();
         let rows: Vec<Vec<String>> = cmp
             .results
             .iter()
@@ -921,7 +904,7 @@ pub fn model_report(
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
             html: note + &table(&METRIC_HEADER, &rows),
-            figures: vec![comparison_figure(&curves, r.unit)],
+            figures: vec![comparison_figure(&cmp.results, r.eval_reference, r.unit)],
         });
     }
     // Transfer: the error by reference field, when the evaluated rows span several.

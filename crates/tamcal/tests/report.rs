@@ -67,7 +67,28 @@ fn model_report_figures_and_tables() {
     // The comparison draws every method that is not off the scale: at least the vector
     // methods and the RBF GP.
     let cmp = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
-    assert!(series_colours(&cmp).len() >= 4);
+    let drawn = series_colours(&cmp).len();
+    assert!(drawn >= 4);
+    // What is not drawn, the caption names: with the table's rows, nothing goes missing.
+    let figure = &html[html.find("<figure id=\"comparison\">").unwrap()..];
+    let caption =
+        &figure[figure.find("<figcaption>").unwrap()..figure.find("</figcaption>").unwrap()];
+    let not_drawn: usize = caption
+        .split("Not drawn")
+        .skip(1)
+        .map(|s| {
+            s[s.find("): ").unwrap() + 3..s.find('.').unwrap()]
+                .split(", ")
+                .count()
+        })
+        .sum();
+    let section = &html[html.find("All methods on the same rows").unwrap()..];
+    let table = &section[..section.find("</table>").unwrap()];
+    assert_eq!(
+        drawn + not_drawn,
+        table.matches("<tr>").count() - 1,
+        "{caption}"
+    );
     // The error figure has the GP's ±2σ band.
     assert!(std::fs::read_to_string(d.join("rep/error.svg"))
         .unwrap()

@@ -171,7 +171,7 @@ impl HybridCalibrator {
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {
                 warnings.push(format!(
-                    "hybrid: the GP reproduces its training rows far better than it predicts each of them from the others (in-sample residual {:.0} % of the leave-one-out residual): it has fitted their noise. The training metrics flatter the model; judge it on held-out rows (evaluate --rows, compare --test)",
+                    "the hybrid's GP reproduces its training rows far better than it predicts each of them from the others (in-sample residual {:.0} % of the leave-one-out residual): it has fitted their noise. The training metrics flatter the model; judge it on held-out rows (evaluate --rows, compare --test)",
                     100.0 * ratio,
                 ));
             }
