@@ -12,8 +12,11 @@ mkdir -p "$out"
 . bench/venv.sh
 # The exact fits on both sides first, then the sparse fit and the apply timings: apply
 # writes ~700 MB, and scikit-learn timed while the disk flushes them ran 1.6x slower.
-cargo run --release -q -- bench --json --restarts "$restarts" --data-dir "$out/data" \
+# Built first and then run directly, so that nothing of cargo's runs beside the timings.
+cargo build --release -q
+tamcal=target/release/tamcal
+"$tamcal" bench --json --restarts "$restarts" --data-dir "$out/data" \
     --sparse-n 0 --apply-rows 0 > "$out/tamcal.json"
 target/bench-venv/bin/python bench/sklearn_bench.py "$out/data" "$out/tamcal.json" --restarts "$restarts" > "$out/sklearn.json"
-cargo run --release -q -- bench --json --exact 0 > "$out/tamcal-sparse-apply.json"
+"$tamcal" bench --json --exact 0 > "$out/tamcal-sparse-apply.json"
 cat "$out/tamcal.json" "$out/sklearn.json" "$out/tamcal-sparse-apply.json"

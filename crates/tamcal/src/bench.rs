@@ -209,18 +209,9 @@ fn variance(v: &[f64]) -> f64 {
 /// Runs every timing; `progress(what)` is called before each.
 pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
     let mut fits = Vec::new();
-    if let Some(dir) = &o.data_dir {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
-    }
-    for &n in o.exact_sizes.iter().filter(|&&n| n > 0) {
+    let exact_sizes = o.exact_sizes.iter().copied().filter(|&n| n > 0);
+    for n in exact_sizes.clone() {
         progress(&format!("exact fit, n = {n}"));
-        let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
-        if let Some(dir) = &o.data_dir {
-            crate::io::write_text(
-                &dir.join(format!("fit_{n}.csv")),
-                &to_csv(&s, &format!("tamcal bench fit data, n = {n}")),
-            )?;
-        }
         let (x, e) = fit_data(n);
         let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
         let settings = sklearn_like(o.restarts, variance(&e));
@@ -257,6 +248,19 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         );
         t.hyperparameters = crate::calibrate::gpr_hyperparameters(g.kernel(), g.noise_variance());
         fits.push(t);
+    }
+    // The fit data are written after every fit is timed: the n = 96 fits timed just after
+    // writing (and syncing) them took up to 1.4 × longer, the disk's work sharing the
+    // two cores.
+    if let Some(dir) = &o.data_dir {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        for n in exact_sizes {
+            let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
+            crate::io::write_text(
+                &dir.join(format!("fit_{n}.csv")),
+                &to_csv(&s, &format!("tamcal bench fit data, n = {n}")),
+            )?;
+        }
     }
     let mut apply = Vec::new();
     if o.apply_rows > 0 {

@@ -483,20 +483,22 @@ impl<R: std::io::BufRead> DataReader<R> {
                 Some(named_reference(&header, name, &vector, path, header_line)?)
             }
             ReferenceColumn::IfPresent(name) => match find_column(&header, name) {
-            Ok(i) => (!vector.contains(&i)).then_some(i),
-            Err(same_but_case) if same_but_case.len() > 1 => {
-                return Err(Error::input(
-                    path,
-                    header_line,
-                    None,
-                    format!(
-                        "{} differ only in case, so neither is taken as the reference: choose one with --reference-column NAME",
-                        same_but_case.join(" and ")
-                    ),
-                ))
-            }
-            Err(_) => None,
-        }};
+                Ok(i) => (!vector.contains(&i)).then_some(i),
+                // Taking either would be a guess, and so would taking neither silently.
+                Err(same_but_case) if same_but_case.len() > 1 => {
+                    return Err(Error::input(
+                        path,
+                        header_line,
+                        None,
+                        format!(
+                            "{} differ only in case, so neither is taken as the reference: choose one with --reference-column NAME",
+                            same_but_case.join(" and ")
+                        ),
+                    ));
+                }
+                Err(_) => None,
+            },
+        };
         Ok(DataReader {
             path: path.to_string(),
             inner,

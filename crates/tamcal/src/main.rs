@@ -453,7 +453,7 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     let ds = load_data(
         &a.data,
         &a.data_args.columns,
-        a.data_args.reference.column(REFERENCE_COLUMN),
+        a.data_args.reference.column(),
     )?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
     spec.gp.restarts = a.restarts;
@@ -600,16 +600,21 @@ fn load_data(path: &str, columns: &VectorColumns, reference: ReferenceColumn) ->
 
 impl ReferenceArgs {
     /// The column named with --reference-column, else `default` if the file has it.
-    fn column<'a>(&'a self, default: &'a str) -> ReferenceColumn<'a> {
+    fn column_or<'a>(&'a self, default: &'a str) -> ReferenceColumn<'a> {
         match &self.reference_column {
             Some(name) => ReferenceColumn::Required(name),
             None => ReferenceColumn::IfPresent(default),
         }
     }
 
+    /// The column named with --reference-column, else `b_ref` if the file has it.
+    fn column(&self) -> ReferenceColumn<'_> {
+        self.column_or(REFERENCE_COLUMN)
+    }
+
     /// For a model's evaluation: by default the column it was trained against.
     fn column_for<'a>(&'a self, file: &'a ModelFile) -> ReferenceColumn<'a> {
-        self.column(
+        self.column_or(
             file.training
                 .reference_column
                 .as_deref()
@@ -641,15 +646,11 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let ds = load_data(
         &a.data,
         &a.data_args.columns,
-        a.data_args.reference.column(REFERENCE_COLUMN),
+        a.data_args.reference.column(),
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
-        (Some(path), _) => load_data(
-            path,
-            &a.data_args.columns,
-            a.data_args.reference.column(REFERENCE_COLUMN),
-        )?,
+        (Some(path), _) => load_data(path, &a.data_args.columns, a.data_args.reference.column())?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),
     };
