@@ -855,12 +855,20 @@ pub fn model_report(
             figures: vec![],
         });
     }
+    // The GP's hyperparameters are those of its own scaled problem; without saying so,
+    // a noise variance of 1e-5 next to a sensor noise of 1 nT reads as a contradiction.
+    let scales = match r.model {
+        crate::calibrate::Model::Gpr(_) => "<p>The kernel's hyperparameters act on inputs min-max scaled to [0, 1] and on targets normalised to zero mean and unit variance. The noise σ is in the data's units.</p>\n",
+        crate::calibrate::Model::Hybrid(_) => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
+        _ => "",
+    };
     sections.push(Section {
         heading: "Fitted parameters".into(),
-        html: table(
-            &["parameter", "value ± standard error"],
-            &parameter_rows(r.model),
-        ),
+        html: scales.to_string()
+            + &table(
+                &["parameter", "value ± standard error"],
+                &parameter_rows(r.model),
+            ),
         figures: vec![],
     });
     if let Some((train, train_ref)) = &r.train {

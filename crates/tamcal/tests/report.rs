@@ -89,6 +89,8 @@ fn model_report_figures_and_tables() {
         table.matches("<tr>").count() - 1,
         "{caption}"
     );
+    // The GP's hyperparameters are said to be those of its scaled problem.
+    assert!(html.contains("targets normalised to zero mean and unit variance"));
     // The error figure has the GP's ±2σ band.
     assert!(std::fs::read_to_string(d.join("rep/error.svg"))
         .unwrap()
