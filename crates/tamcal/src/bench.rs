@@ -250,7 +250,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         fits.push(t);
     }
     // The fit data are written after every fit is timed: the n = 96 fits timed just after
-    // writing (and syncing) them took up to 1.4 × longer, the disk's work sharing the
+    // writing (and syncing) them took up to 1.7 × longer, the disk's work sharing the
     // two cores.
     if let Some(dir) = &o.data_dir {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
