@@ -151,6 +151,38 @@ fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model
 }
 
 #[test]
+fn inducing_points_not_below_the_rows_give_the_exact_gp_and_say_so() {
+    let d = scratch("inducing_exact");
+    simulate_96(&d, 3, "sim.csv");
+    for method in ["gpr", "hybrid"] {
+        let o = run(
+            &d,
+            &[
+                "fit",
+                "sim.csv",
+                "--method",
+                method,
+                "--rows",
+                ":80",
+                "--inducing",
+                "80",
+                "-o",
+                "m.json",
+            ],
+        );
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert!(
+            err.contains("--inducing 80 is not below the 80 training rows"),
+            "{method}: {err}"
+        );
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+        assert!(m["params"]["gp"]["exact"].is_object(), "{method}");
+    }
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");

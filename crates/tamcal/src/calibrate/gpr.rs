@@ -45,6 +45,17 @@ pub struct GpOptions {
     pub inducing: Option<usize>,
 }
 
+impl GpOptions {
+    /// What to tell the user when `--inducing` asks for no fewer inducing points than
+    /// there are training rows: the fit is then exact, which is what a sparse GP with
+    /// every row as an inducing point would equal.
+    pub(crate) fn inducing_note(&self, rows: usize) -> Option<String> {
+        self.inducing.filter(|&m| m >= rows).map(|m| {
+            format!("--inducing {m} is not below the {rows} training rows: fitted the exact GP, which a sparse one with every row as an inducing point equals")
+        })
+    }
+}
+
 impl Default for GpOptions {
     fn default() -> Self {
         GpOptions {
@@ -326,6 +337,7 @@ impl GprCalibrator {
             .zip(&refs)
             .map(|(b, r)| b - r)
             .collect();
+        warnings.extend(o.inducing_note(e.len()));
         let gp = fit_gp(
             &x,
             &e,

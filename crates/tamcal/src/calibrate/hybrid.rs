@@ -166,6 +166,7 @@ impl HybridCalibrator {
             .sensor_noise
             .filter(|s| *s > 0.0)
             .map(|s| (s / field).powi(2));
+        warnings.extend(self.gp.inducing_note(target.len()));
         let gp = fit_gp(&x, &target, &self.gp, InputScaling::None, min_var, on_start)?;
         let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
         if let Some(ratio) = overfit {
