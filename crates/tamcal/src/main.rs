@@ -419,6 +419,14 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
     if a.samples == 0 {
         return Err(Error::Usage("--samples must be at least 1".into()));
     }
+    // N is unit upper triangular, so N·S is singular exactly when a scale factor is 0:
+    // such a sensor reads nothing but noise on that axis.
+    if sensor.scale.iter().any(|s| !(s.abs() > 0.0)) {
+        return Err(Error::Usage(format!(
+            "--scale {}: every scale factor must be non-zero (1 is a perfect axis)",
+            a.scale
+        )));
+    }
     let field = match &a.field_range {
         Some(r) => {
             let (lo, hi) = r

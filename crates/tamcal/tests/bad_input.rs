@@ -344,6 +344,10 @@ fn usage_errors_exit_2() {
             vec!["fit", "a.csv", "--field", "-3", "-o", "m.json"],
             "reference field must be a positive number",
         ),
+        (
+            vec!["simulate", "--scale", "1,0,1", "-o", "m.json"],
+            "every scale factor must be non-zero",
+        ),
     ] {
         let o = run(&d, &args);
         let err = String::from_utf8_lossy(&o.stderr);
