@@ -14,6 +14,7 @@ use tamcal::dataset::{
 };
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
+use tamcal::metrics::significant;
 use tamcal::model_file::ModelFile;
 use tamcal::ops::{self, FitSpec};
 use tamcal::simulate::{self, Field, Sensor};
@@ -505,11 +506,11 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     let cov = 100.0 * file.coverage.fraction;
     match &file.training_metrics {
         Some(m) => log.info(&format!(
-            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {:.4} → {:.4}; wrote {shown}",
+            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {} → {}; wrote {shown}",
             file.method.name(),
             file.training.rows,
-            m.before.rmse,
-            m.after.rmse,
+            significant(m.before.rmse, 5),
+            significant(m.after.rmse, 5),
         )),
         None => log.info(&format!("fitted {} on {} rows; wrote {shown}", file.method.name(), file.training.rows)),
     }
@@ -637,8 +638,9 @@ fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
         load_data(&a.data, &file.input_columns, a.reference.column_for(&file))?.rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         log.warn(&format!(
-            "{}: no reference column and no --field: scored against F = {f:.6}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
-            ds.path
+            "{}: no reference column and no --field: scored against F = {}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
+            ds.path,
+            significant(f, 8)
         ));
     }
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
@@ -680,7 +682,8 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
                 ))
             })?;
             log.warn(&format!(
-                "{lacking}: no reference column and no --field: every method is scored against F = {f:.6}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it"
+                "{lacking}: no reference column and no --field: every method is scored against F = {}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
+                significant(f, 8)
             ));
             (
                 tr.unwrap_or_else(|| vec![f; train.len()]),

@@ -3,6 +3,17 @@
 
 use serde::{Deserialize, Serialize};
 
+/// `v` to `digits` significant digits, in plain decimal notation. The data's unit may be
+/// nT, µT, gauss or counts, so no fixed number of decimals suits every file: four decimals
+/// print a 2.5e-4 G error as 0.0003.
+pub fn significant(v: f64, digits: i32) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let decimals = (digits - 1 - v.abs().log10().floor() as i32).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
 /// Errors of a magnitude series against its reference, in the data's units (MAPE in %).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
@@ -64,5 +75,17 @@ mod tests {
         assert!((m.mape - 3.5).abs() < 1e-13);
         assert_eq!(m.p2p, 54.0);
         assert_eq!(m.max_abs, 3.0);
+    }
+
+    #[test]
+    fn significant_digits_whatever_the_unit() {
+        assert_eq!(significant(333.5874, 5), "333.59");
+        assert_eq!(significant(0.000_253_124, 3), "0.000253");
+        assert_eq!(significant(2.5e-4, 1), "0.0003");
+        assert_eq!(significant(50_000.0, 8), "50000.000");
+        assert_eq!(significant(1_089_426.6, 5), "1089427");
+        assert_eq!(significant(-1.5, 2), "-1.5");
+        assert_eq!(significant(0.0, 5), "0");
+        assert_eq!(significant(f64::NAN, 5), "NaN");
     }
 }

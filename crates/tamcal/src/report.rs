@@ -398,11 +398,7 @@ pub fn num(v: f64) -> String {
     if !v.is_finite() {
         return "–".into();
     }
-    if v == 0.0 {
-        return "0".into();
-    }
-    let digits = (5 - v.abs().log10().floor() as i32).max(0) as usize;
-    format!("{v:.digits$}")
+    crate::metrics::significant(v, 6)
 }
 
 pub fn metrics_row(label: &str, m: &Metrics) -> Vec<String> {

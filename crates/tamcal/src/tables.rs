@@ -2,20 +2,26 @@
 
 use std::fmt::Write;
 
-use crate::metrics::Metrics;
+use crate::metrics::{significant, Metrics};
 use crate::ops::{Comparison, Evaluation};
 use crate::paper::{reference, PaperResults};
 
+/// Five significant digits, whatever the data's unit.
 fn metrics_line(label: &str, m: &Metrics) -> String {
+    let v = |x: f64| significant(x, 5);
     format!(
-        "{label:<24} {:>11.4} {:>11.4} {:>9.4} {:>11.4} {:>11.4}",
-        m.mae, m.rmse, m.mape, m.p2p, m.max_abs
+        "{label:<24} {:>11} {:>11} {:>11} {:>11} {:>11}",
+        v(m.mae),
+        v(m.rmse),
+        v(m.mape),
+        v(m.p2p),
+        v(m.max_abs)
     )
 }
 
 fn metrics_header(first: &str) -> String {
     format!(
-        "{first:<24} {:>11} {:>11} {:>9} {:>11} {:>11}",
+        "{first:<24} {:>11} {:>11} {:>11} {:>11} {:>11}",
         "MAE", "RMSE", "MAPE %", "p2p", "max |e|"
     )
 }

@@ -22,6 +22,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
+use crate::metrics::significant;
 
 /// Random restarts of an exact fit unless asked otherwise.
 pub const DEFAULT_RESTARTS: usize = 2;
@@ -378,7 +379,9 @@ impl GprCalibrator {
         if let Some(s) = estimate {
             if rmse < 0.5 * s {
                 warnings.push(format!(
-                    "the in-sample error after calibration ({rmse:.3}) is far below the sensor noise ({s:.3}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor"
+                    "the in-sample error after calibration ({}) is far below the sensor noise ({}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor",
+                    significant(rmse, 3),
+                    significant(s, 3)
                 ));
             }
         }
