@@ -294,7 +294,7 @@ impl GprCalibrator {
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
         let reference = data.reference.ok_or_else(|| {
-            Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data, or --field F in the data's units".into())
+            Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data (or another, named with --reference-column NAME), or --field F in the data's units".into())
         })?;
         let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
         let o = &self.options;
