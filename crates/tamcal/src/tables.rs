@@ -61,7 +61,10 @@ pub fn comparison(c: &Comparison) -> String {
     );
     let _ = writeln!(s, "{}", metrics_line("(before calibration)", &c.before));
     for r in &c.results {
-        let label = r.label();
+        // A fit that warned may head the table for the wrong reason (a gpr that learnt
+        // the constant reference scores best of all): the mark sends the reader to why.
+        let mark = if r.warnings.is_empty() { "" } else { " *" };
+        let label = format!("{}{mark}", r.label());
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
         let _ = writeln!(
             s,
@@ -69,6 +72,12 @@ pub fn comparison(c: &Comparison) -> String {
             metrics_line(&label, &r.after),
             r.fit_seconds,
             lml
+        );
+    }
+    if c.results.iter().any(|r| !r.warnings.is_empty()) {
+        let _ = writeln!(
+            s,
+            "* the fit gave a warning (on stderr, unless --quiet): its scores may not mean what they seem"
         );
     }
     s

@@ -259,6 +259,32 @@ fn compare_lists_every_method_and_kernel() {
         assert_eq!(r["kernel"].is_string(), has_kernel);
         assert_eq!(r["lml"].is_number(), has_kernel);
     }
+    // The table marks the fits that warned: every gpr, whose reference is constant here,
+    // and no vector method.
+    let table = ok(
+        &d,
+        &[
+            "compare",
+            "sim.csv",
+            "--train",
+            ":80",
+            "--test",
+            "80:",
+            "--restarts",
+            "0",
+            "-q",
+        ],
+    );
+    let line = |label: &str| {
+        table
+            .lines()
+            .find(|l| l.starts_with(&format!("{label} ")))
+            .unwrap_or_else(|| panic!("no {label} in {table}"))
+            .to_string()
+    };
+    assert!(line("gpr rbf").starts_with("gpr rbf *"), "{table}");
+    assert!(!line("ellipsoid").contains('*'), "{table}");
+    assert!(table.contains("* the fit gave a warning"), "{table}");
     // Against another file: the same sensor in a 45 000 nT field.
     ok(
         &d,
