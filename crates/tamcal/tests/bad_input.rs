@@ -253,8 +253,7 @@ fn a_reference_column_named_by_the_user_must_exist_and_be_unambiguous() {
             "m.json",
         ],
     );
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+    let m = read_json(d.join("m.json"));
     assert_eq!(m["training"]["reference"], "column B_REF");
     assert_eq!(m["training"]["reference_max"], 49.0);
 }
@@ -426,8 +425,7 @@ fn data_that_cannot_support_a_fit_says_what_to_do() {
         ],
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("cap.json")).unwrap()).unwrap();
+    let m = read_json(d.join("cap.json"));
     assert_eq!(m["params"]["mode"], "sphere");
     // gpr without any reference.
     let noref = "bx,by,bz\n".to_string()

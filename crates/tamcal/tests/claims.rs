@@ -147,8 +147,7 @@ fn sap6_ellipsoid_centre_matches_the_device_calibration() {
     ] {
         let (_, model) = fit_real(name, Method::Ellipsoid);
         let Model::Ellipsoid(m) = model else { panic!() };
-        let dev: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(common::real(json)).unwrap()).unwrap();
+        let dev = common::read_json(common::real(json));
         let mag = &dev["calib"]["mag"];
         assert_eq!(mag["axes"], "+X+Y-Z");
         // The device reads its z axis reversed (axes +X+Y−Z): flip our z before comparing.

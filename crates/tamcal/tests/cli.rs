@@ -58,8 +58,7 @@ fn fit_evaluate_apply_round_trip() {
     let mape = e["before"]["mape"].as_f64().unwrap();
     assert!((0.1..2.0).contains(&mape), "{mape}");
 
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("model.json")).unwrap()).unwrap();
+    let m = read_json(d.join("model.json"));
     assert_eq!(m["format"], "tamcal-model");
     assert_eq!(m["version"], 1);
     assert_eq!(m["method"], "gpr");
@@ -111,10 +110,10 @@ fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model
         "named.json",
         &["--reference-column", "f_scalar"],
     );
-    let model = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(d.join(name)).unwrap()).unwrap()
-    };
-    let (a, b) = (model("b_ref.json"), model("named.json"));
+    let (a, b) = (
+        read_json(d.join("b_ref.json")),
+        read_json(d.join("named.json")),
+    );
     assert_eq!(b["training"]["reference"], "column F_scalar");
     assert_eq!(b["training"]["reference_column"], "F_scalar");
     assert_eq!(a["params"], b["params"]);
@@ -176,8 +175,7 @@ fn inducing_points_not_below_the_rows_give_the_exact_gp_and_say_so() {
             err.contains("--inducing 80 is not below the 80 training rows"),
             "{method}: {err}"
         );
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+        let m = read_json(d.join("m.json"));
         assert!(m["params"]["gp"]["exact"].is_object(), "{method}");
     }
 }
@@ -197,8 +195,7 @@ fn vector_methods_write_components_and_parameters() {
         let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
         let header = text.lines().next().unwrap();
         assert!(header.ends_with("cx,cy,cz"), "{method}: {header}");
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("m.json")).unwrap()).unwrap();
+        let m = read_json(d.join("m.json"));
         match method {
             "ellipsoid" => {
                 assert_eq!(m["params"]["offset"].as_array().unwrap().len(), 3);

@@ -144,8 +144,7 @@ fn paper_report_has_every_figure() {
     ] {
         assert!(html.contains(needle), "{needle}");
     }
-    let paper: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("p/paper.json")).unwrap()).unwrap();
+    let paper = read_json(d.join("p/paper.json"));
     let sim = &paper["simulation"]["test_after"];
     let cells = table_row(&html, "held-out rows, gpr");
     assert_eq!(cells[2], num(sim["rmse"].as_f64().unwrap()));
