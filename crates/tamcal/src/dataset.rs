@@ -340,6 +340,14 @@ fn find_column<'h>(header: &'h [String], name: &str) -> Result<usize, Vec<&'h st
     }
 }
 
+/// Why none of `names`, which match a wanted column but for case, is taken.
+fn differ_in_case(names: &[&str]) -> String {
+    format!(
+        "{} differ only in case, so neither is taken",
+        names.join(" and ")
+    )
+}
+
 /// The position of the reference column the user named, or an error saying what the
 /// header has.
 fn named_reference(
@@ -351,10 +359,7 @@ fn named_reference(
 ) -> Result<usize> {
     let i = find_column(header, name).map_err(|same_but_case| {
         let hint = if same_but_case.len() > 1 {
-            format!(
-                "{} differ only in case, so neither is taken",
-                same_but_case.join(" and ")
-            )
+            differ_in_case(&same_but_case)
         } else {
             format!("the header has: {}", header.join(","))
         };
@@ -456,8 +461,8 @@ impl<R: std::io::BufRead> DataReader<R> {
                 Err(same_but_case) => {
                     let hint = if same_but_case.len() > 1 {
                         format!(
-                            " ({} differ only in case, so neither is taken; choose with --columns X,Y,Z)",
-                            same_but_case.join(" and ")
+                            " ({}; choose with --columns X,Y,Z)",
+                            differ_in_case(&same_but_case)
                         )
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
@@ -491,8 +496,8 @@ impl<R: std::io::BufRead> DataReader<R> {
                         header_line,
                         None,
                         format!(
-                            "{} differ only in case, so neither is taken as the reference: choose one with --reference-column NAME",
-                            same_but_case.join(" and ")
+                            "{} as the reference: choose one with --reference-column NAME",
+                            differ_in_case(&same_but_case)
                         ),
                     ));
                 }
