@@ -447,11 +447,22 @@ fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
         None => return Err(Error::Usage("--field must be a positive number".into())),
     };
     let samples = simulate::simulate(&sensor, field, a.samples, a.seed);
+    // The comment is the command that writes the same rows again (Rust prints an f64 with
+    // the fewest digits that read back to it), so a file carries how it was made.
+    let triple = |v: [f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
+    let field_arg = match field {
+        Field::Constant(f) => format!("--field {f}"),
+        Field::Uniform(lo, hi) => format!("--field-range {lo}:{hi}"),
+    };
     let comment = format!(
-        "tamcal simulate: seed {} field {:?} sensor {}",
+        "tamcal simulate --samples {} --seed {} {field_arg} --noise {} --offset {} --scale {} --nonorth {} --nonlinear {}",
+        a.samples,
         a.seed,
-        field,
-        serde_json::to_string(&sensor).expect("serialisable")
+        sensor.noise,
+        triple(sensor.offset),
+        triple(sensor.scale),
+        triple(sensor.nonorthogonality),
+        sensor.k3,
     );
     let shown = write_output(&a.output, &simulate::to_csv(&samples, &comment))?;
     log.info(&format!("wrote {} readings to {shown}", samples.len()));

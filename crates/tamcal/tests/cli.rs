@@ -381,6 +381,44 @@ fn simulate_options_shape_the_sensor() {
         .collect();
     assert!(refs.iter().all(|r| (45_000.0..55_000.0).contains(r)));
     assert!(refs.iter().any(|r| (r - refs[0]).abs() > 100.0));
+
+    // The comment line is the command that made the file: run again, with a cubic term
+    // and non-default values in every option, it writes the same bytes.
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "30",
+            "--seed",
+            "7",
+            "--field-range",
+            "40000.5:60000",
+            "--noise",
+            "0.25",
+            "--offset",
+            "-1.5,2,1e-3",
+            "--scale",
+            "0.99,1.01,1",
+            "--nonorth",
+            "0.01,-0.02,0.003",
+            "--nonlinear",
+            "-0.004",
+            "-o",
+            "c.csv",
+        ],
+    );
+    let text = std::fs::read_to_string(d.join("c.csv")).unwrap();
+    let command = text
+        .lines()
+        .next()
+        .unwrap()
+        .strip_prefix("# tamcal ")
+        .unwrap();
+    let mut again: Vec<&str> = command.split(' ').collect();
+    again.extend(["-o", "d.csv"]);
+    ok(&d, &again);
+    assert_eq!(std::fs::read_to_string(d.join("d.csv")).unwrap(), text);
 }
 
 #[test]
