@@ -148,6 +148,39 @@ struct DataArgs {
     columns: VectorColumns,
 }
 
+/// The columns of a data file that hold the vector a model corrects.
+#[derive(Args, Clone)]
+struct ModelColumnsArgs {
+    /// The three columns holding the vector, in the order of the model's axes, for a file
+    /// whose columns are named or ordered differently [default: the columns the model was
+    /// fitted on]
+    #[arg(long, value_name = "X,Y,Z")]
+    columns: Option<VectorColumns>,
+}
+
+impl ModelColumnsArgs {
+    fn for_model<'a>(&'a self, file: &'a ModelFile) -> &'a VectorColumns {
+        self.columns.as_ref().unwrap_or(&file.input_columns)
+    }
+
+    /// Adds to a missing-column error which columns the model was fitted on (the error
+    /// itself already says how to choose others).
+    fn explain(model: &str, file: &ModelFile, e: Error) -> Error {
+        match e {
+            Error::Input { location, message } if message.starts_with("no column") => {
+                Error::Input {
+                    message: format!(
+                        "{message}; the model {model} was fitted on columns {}",
+                        file.input_columns
+                    ),
+                    location,
+                }
+            }
+            e => e,
+        }
+    }
+}
+
 #[derive(Args)]
 struct FitArgs {
     /// Data file (CSV with a header; `-`: standard input).
@@ -200,6 +233,8 @@ struct ApplyArgs {
     /// Where to write them (`-`: standard output, as the rows are corrected).
     #[arg(short, long)]
     output: PathBuf,
+    #[command(flatten)]
+    columns: ModelColumnsArgs,
 }
 
 #[derive(Args)]
@@ -213,6 +248,8 @@ struct EvaluateArgs {
     rows: RowRange,
     #[command(flatten)]
     reference: ReferenceArgs,
+    #[command(flatten)]
+    columns: ModelColumnsArgs,
     /// Print {"rows", "before", "after"} as JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -306,6 +343,8 @@ struct ReportArgs {
     train: Option<RowRange>,
     #[command(flatten)]
     reference: ReferenceArgs,
+    #[command(flatten)]
+    columns: ModelColumnsArgs,
     /// Unit of the data, for axis labels (nT, µT, G, counts …). tamcal cannot tell it
     /// from the numbers, so without it the axes say "data units".
     #[arg(long, default_value = "data units")]
@@ -554,19 +593,8 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let (input, shown_data) = open_data(&a.data)?;
-    let mut reader =
-        DataReader::new(input, shown_data, &file.input_columns).map_err(|e| match e {
-            Error::Input { location, message } if message.starts_with("no column") => {
-                Error::Input {
-                    message: format!(
-                        "{message}; the model {} was fitted on columns {}",
-                        a.model, file.input_columns
-                    ),
-                    location,
-                }
-            }
-            e => e,
-        })?;
+    let mut reader = DataReader::new(input, shown_data, a.columns.for_model(&file))
+        .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
     let to_stdout = a.output.as_os_str() == "-";
     let shown = if to_stdout {
         STDOUT.to_string()
@@ -645,8 +673,13 @@ impl ReferenceArgs {
 
 fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds =
-        load_data(&a.data, &file.input_columns, a.reference.column_for(&file))?.rows(a.rows)?;
+    let ds = load_data(
+        &a.data,
+        a.columns.for_model(&file),
+        a.reference.column_for(&file),
+    )
+    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?
+    .rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         log.warn(&format!(
             "{}: no reference column and no --field: scored against F = {}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
@@ -780,7 +813,12 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 
 fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = load_data(&a.data, &file.input_columns, a.reference.column_for(&file))?;
+    let ds = load_data(
+        &a.data,
+        a.columns.for_model(&file),
+        a.reference.column_for(&file),
+    )
+    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
     let eval = ds.rows(a.rows)?;
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;

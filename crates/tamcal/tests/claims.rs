@@ -126,7 +126,12 @@ fn linear9_recovers_table_1_over_seeds() {
 }
 
 fn fit_real(name: &str, method: Method) -> (Dataset, Model) {
-    let ds = Dataset::load(&common::real(name), &VectorColumns::default()).unwrap();
+    fit_real_columns(name, &VectorColumns::default(), method)
+}
+
+/// As [`fit_real`], with the vector read from `columns`.
+fn fit_real_columns(name: &str, columns: &VectorColumns, method: Method) -> (Dataset, Model) {
+    let ds = Dataset::load(&common::real(name), columns).unwrap();
     let f = FitSpec::with_method(method)
         .fit(
             &TrainingData {
@@ -174,6 +179,32 @@ fn hmc5883l_full_sphere_magnitude_spread_falls() {
     let after = rel_std(&model.correct(&ds.readings).unwrap().magnitude);
     assert!((before - 0.136).abs() < 0.001, "raw {before}");
     assert!(after <= 0.0047, "after {after}");
+}
+
+#[test]
+fn the_two_hmc5883l_recordings_differ_by_a_swap_of_their_y_and_z_columns() {
+    // One sensor made both recordings, so the ellipsoid's matrix (its scale factors and
+    // axis misalignment, a property of the sensor) should be the same in both; the offset
+    // (hard iron near the sensor) may move between sessions. Read in their own column
+    // order, the matrices differ by ~0.19: the y and z scale factors (0.92 and 1.11) trade
+    // places, and so do the xy and xz terms. With the tilt file read as bx,bz,by they
+    // agree about twenty times better. The swap is in the files, not in tamcal: the
+    // HMC5883L's output registers come in X, Z, Y order.
+    let matrix = |name: &str, columns: &str| {
+        let (_, model) = fit_real_columns(name, &columns.parse().unwrap(), Method::Ellipsoid);
+        let Model::Ellipsoid(m) = model else { panic!() };
+        m.matrix
+    };
+    let largest_difference = |a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]| {
+        (0..9).fold(0.0f64, |d, k| {
+            d.max((a[k / 3][k % 3] - b[k / 3][k % 3]).abs())
+        })
+    };
+    let full = matrix("hmc5883l-full-sphere.csv", "bx,by,bz");
+    let own = largest_difference(&full, &matrix("hmc5883l-tilt-sphere.csv", "bx,by,bz"));
+    let swapped = largest_difference(&full, &matrix("hmc5883l-tilt-sphere.csv", "bx,bz,by"));
+    assert!(own > 0.1, "own order: {own}");
+    assert!(swapped < 0.1 * own, "swapped: {swapped} against {own}");
 }
 
 #[test]

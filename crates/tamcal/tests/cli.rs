@@ -150,6 +150,128 @@ fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model
 }
 
 #[test]
+fn a_model_reads_a_file_whose_columns_are_named_and_ordered_otherwise() {
+    let d = scratch("model_columns");
+    simulate_96(&d, 3, "sim.csv");
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "hybrid",
+            "-o",
+            "model.json",
+            "-q",
+        ],
+    );
+    // The same rows with the vector columns renamed and moved: z first, then x, then y.
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let mut moved = String::new();
+    for line in text.lines() {
+        if line.starts_with('#') {
+            moved.push_str(line);
+        } else {
+            let f: Vec<&str> = line.split(',').collect();
+            let (bx, by, bz) = if f[0] == "bx" {
+                ("mag_x", "mag_y", "mag_z")
+            } else {
+                (f[0], f[1], f[2])
+            };
+            moved.push_str(&[bz, bx, by].join(","));
+            moved.push(',');
+            moved.push_str(&f[3..].join(","));
+        }
+        moved.push('\n');
+    }
+    std::fs::write(d.join("moved.csv"), moved).unwrap();
+    let columns = ["--columns", "mag_x,mag_y,mag_z"];
+
+    let evaluate = |data: &str, extra: &[&str]| {
+        json(
+            &d,
+            &[&["evaluate", "model.json", data, "--json"][..], extra].concat(),
+        )
+    };
+    assert_eq!(evaluate("moved.csv", &columns), evaluate("sim.csv", &[]));
+
+    ok(&d, &["apply", "model.json", "sim.csv", "-o", "a.csv"]);
+    ok(
+        &d,
+        &[
+            &["apply", "model.json", "moved.csv", "-o", "b.csv"][..],
+            &columns,
+        ]
+        .concat(),
+    );
+    let last_five = |name: &str| -> Vec<String> {
+        std::fs::read_to_string(d.join(name))
+            .unwrap()
+            .lines()
+            .map(|l| l.rsplitn(6, ',').take(5).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    // b_corr, b_std, cx, cy, cz are the same, whatever the input's column order.
+    assert_eq!(last_five("b.csv"), last_five("a.csv"));
+
+    ok(
+        &d,
+        &[
+            &["report", "model.json", "moved.csv", "--out", "report"][..],
+            &columns,
+        ]
+        .concat(),
+    );
+    // Without --columns the error says which columns the model was fitted on.
+    let o = run(&d, &["apply", "model.json", "moved.csv", "-o", "c.csv"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no column `bx`") && err.contains("was fitted on columns bx,by,bz"),
+        "{err}"
+    );
+    assert!(!d.join("c.csv").exists());
+}
+
+#[test]
+fn a_calibration_carries_over_to_a_second_recording_once_its_columns_are_matched() {
+    // The HMC5883L's two recordings have their y and z columns swapped (claims.rs shows
+    // it from the fitted matrices). A model of the full-sphere recording, scored on the
+    // tilt recording against the field it fitted, makes that file worse read as it is and
+    // better read as bx,bz,by. It does not reach the 0.0025 G of its own file: the offset
+    // (hard iron) moved between the sessions.
+    let d = scratch("second_recording");
+    let full = common::real("hmc5883l-full-sphere.csv");
+    let tilt = common::real("hmc5883l-tilt-sphere.csv");
+    ok(
+        &d,
+        &[
+            "fit",
+            &full,
+            "--method",
+            "ellipsoid",
+            "-o",
+            "full.json",
+            "-q",
+        ],
+    );
+    let rmse = |extra: &[&str]| {
+        let e = json(
+            &d,
+            &[&["evaluate", "full.json", &tilt, "--json", "-q"][..], extra].concat(),
+        );
+        (
+            e["before"]["rmse"].as_f64().unwrap(),
+            e["after"]["rmse"].as_f64().unwrap(),
+        )
+    };
+    let (before, as_is) = rmse(&[]);
+    let (_, matched) = rmse(&["--columns", "bx,bz,by"]);
+    assert!(as_is > before, "as it is: {before} → {as_is}");
+    assert!(matched < 0.6 * before, "matched: {before} → {matched}");
+}
+
+#[test]
 fn inducing_points_not_below_the_rows_give_the_exact_gp_and_say_so() {
     let d = scratch("inducing_exact");
     simulate_96(&d, 3, "sim.csv");
