@@ -348,6 +348,32 @@ fn differ_in_case(names: &[&str]) -> String {
     )
 }
 
+/// What to say when the header line is a row of numbers (a file without a header), or
+/// `None`. A line that splits only on whitespace also lacks a separator tamcal reads.
+fn numbers_not_names(header: &[String], line: u64) -> Option<String> {
+    let numeric = |fields: &mut dyn Iterator<Item = &str>| {
+        let mut any = false;
+        for f in fields {
+            if f.trim().parse::<f64>().is_err() {
+                return false;
+            }
+            any = true;
+        }
+        any
+    };
+    if numeric(&mut header.iter().map(String::as_str)) {
+        Some(format!(
+            " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first)"
+        ))
+    } else if header.len() == 1 && numeric(&mut header[0].split_whitespace()) {
+        Some(format!(
+            " (line {line} holds numbers separated by spaces: tamcal needs a header line such as bx,by,bz first, and commas, semicolons or tabs between fields)"
+        ))
+    } else {
+        None
+    }
+}
+
 /// The position of the reference column the user named, or an error saying what the
 /// header has.
 fn named_reference(
@@ -464,6 +490,8 @@ impl<R: std::io::BufRead> DataReader<R> {
                             " ({}; choose with --columns X,Y,Z)",
                             differ_in_case(&same_but_case)
                         )
+                    } else if let Some(hint) = numbers_not_names(&header, header_line) {
+                        hint
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {

@@ -56,6 +56,29 @@ fn bad_csv_files_name_the_place() {
         1,
         &["nobx.csv:1", "no column `bx`"],
     );
+    // A file without a header: its first row is taken for one, and the error says so.
+    fit_fails(
+        &d,
+        "numbers.csv",
+        b"# logged\n1.5,-2,3e4\n1,2,3\n",
+        1,
+        &[
+            "numbers.csv:2",
+            "holds numbers, not column names",
+            "bx,by,bz",
+        ],
+    );
+    fit_fails(
+        &d,
+        "spaces.txt",
+        b"1.5 -2  3e4\n1 2 3\n",
+        1,
+        &[
+            "spaces.txt:1",
+            "holds numbers separated by spaces",
+            "bx,by,bz",
+        ],
+    );
     fit_fails(
         &d,
         "dup.csv",
