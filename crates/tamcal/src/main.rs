@@ -270,6 +270,10 @@ struct CompareArgs {
     test_file: Option<String>,
     #[command(flatten)]
     data_args: DataArgs,
+    /// The vector's columns in the test file, in the order of DATA's [default: those of
+    /// --columns]
+    #[arg(long, value_name = "X,Y,Z", requires = "test_file")]
+    test_columns: Option<VectorColumns>,
     /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
     #[arg(long)]
     restarts: Option<usize>,
@@ -704,7 +708,11 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
-        (Some(path), _) => load_data(path, &a.data_args.columns, a.data_args.reference.column())?,
+        (Some(path), _) => load_data(
+            path,
+            a.test_columns.as_ref().unwrap_or(&a.data_args.columns),
+            a.data_args.reference.column(),
+        )?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),
     };

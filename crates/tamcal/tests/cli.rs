@@ -222,6 +222,39 @@ fn a_model_reads_a_file_whose_columns_are_named_and_ordered_otherwise() {
         ]
         .concat(),
     );
+    // compare reads its test file through --test-columns.
+    let compare = |test: &str, extra: &[&str]| {
+        let c = json(
+            &d,
+            &[
+                &[
+                    "compare",
+                    "sim.csv",
+                    "--train",
+                    ":80",
+                    "--test-file",
+                    test,
+                    "--restarts",
+                    "0",
+                    "--json",
+                ][..],
+                extra,
+            ]
+            .concat(),
+        );
+        let after: Vec<_> = c["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["after"].clone())
+            .collect();
+        (c["before"].clone(), after)
+    };
+    assert_eq!(
+        compare("moved.csv", &["--test-columns", "mag_x,mag_y,mag_z"]),
+        compare("sim.csv", &[])
+    );
+
     // Without --columns the error says which columns the model was fitted on.
     let o = run(&d, &["apply", "model.json", "moved.csv", "-o", "c.csv"]);
     assert_eq!(o.status.code(), Some(1));
