@@ -163,6 +163,18 @@ impl ModelColumnsArgs {
         self.columns.as_ref().unwrap_or(&file.input_columns)
     }
 
+    /// The whole data file `path`, read through these columns for the model `model_path`.
+    fn load(
+        &self,
+        path: &str,
+        model_path: &str,
+        file: &ModelFile,
+        reference: ReferenceColumn,
+    ) -> Result<Dataset> {
+        load_data(path, self.for_model(file), reference)
+            .map_err(|e| Self::explain(model_path, file, e))
+    }
+
     /// Adds to a missing-column error which columns the model was fitted on (the error
     /// itself already says how to choose others).
     fn explain(model: &str, file: &ModelFile, e: Error) -> Error {
@@ -677,13 +689,10 @@ impl ReferenceArgs {
 
 fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = load_data(
-        &a.data,
-        a.columns.for_model(&file),
-        a.reference.column_for(&file),
-    )
-    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?
-    .rows(a.rows)?;
+    let ds = a
+        .columns
+        .load(&a.data, &a.model, &file, a.reference.column_for(&file))?
+        .rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         log.warn(&format!(
             "{}: no reference column and no --field: scored against F = {}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
@@ -821,12 +830,9 @@ fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 
 fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = load_data(
-        &a.data,
-        a.columns.for_model(&file),
-        a.reference.column_for(&file),
-    )
-    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
+    let ds = a
+        .columns
+        .load(&a.data, &a.model, &file, a.reference.column_for(&file))?;
     let eval = ds.rows(a.rows)?;
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;

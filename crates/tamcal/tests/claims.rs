@@ -188,8 +188,8 @@ fn the_two_hmc5883l_recordings_differ_by_a_swap_of_their_y_and_z_columns() {
     // (hard iron near the sensor) may move between sessions. Read in their own column
     // order, the matrices differ by ~0.19: the y and z scale factors (0.92 and 1.11) trade
     // places, and so do the xy and xz terms. With the tilt file read as bx,bz,by they
-    // agree about twenty times better. The swap is in the files, not in tamcal: the
-    // HMC5883L's output registers come in X, Z, Y order.
+    // agree about twenty times better. The swap is in the files, not in tamcal; the
+    // HMC5883L's output registers come in X, Z, Y order, which may be how one file got it.
     let matrix = |name: &str, columns: &str| {
         let (_, model) = fit_real_columns(name, &columns.parse().unwrap(), Method::Ellipsoid);
         let Model::Ellipsoid(m) = model else { panic!() };
