@@ -203,8 +203,9 @@ struct FitArgs {
     /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, joined by + or *.
     #[arg(long, default_value = "rbf")]
     kernel: String,
-    /// Training rows START:END (0-based, END exclusive), e.g. :80.
-    #[arg(long, default_value = ":")]
+    /// Training rows START:END (0-based, END exclusive), e.g. :80; a bound may count from
+    /// the end (-16) or be a share of the rows (:70%).
+    #[arg(long, default_value = ":", allow_hyphen_values = true)]
     rows: RowRange,
     #[command(flatten)]
     data_args: DataArgs,
@@ -255,8 +256,8 @@ struct EvaluateArgs {
     model: String,
     /// Data file (`-`: standard input).
     data: String,
-    /// Rows to evaluate, e.g. 80:.
-    #[arg(long, default_value = ":")]
+    /// Rows to evaluate, e.g. 80:, -16: (the last 16) or 70%:.
+    #[arg(long, default_value = ":", allow_hyphen_values = true)]
     rows: RowRange,
     #[command(flatten)]
     reference: ReferenceArgs,
@@ -271,11 +272,11 @@ struct EvaluateArgs {
 struct CompareArgs {
     /// Data file (CSV with a header; `-`: standard input).
     data: String,
-    /// Training rows; without it every row of DATA trains.
-    #[arg(long)]
+    /// Training rows, e.g. :80 or :70%; without it every row of DATA trains.
+    #[arg(long, allow_hyphen_values = true)]
     train: Option<RowRange>,
-    /// Test rows of DATA.
-    #[arg(long, conflicts_with = "test_file")]
+    /// Test rows of DATA, e.g. 80:, 70%: or -16: (the last 16).
+    #[arg(long, conflicts_with = "test_file", allow_hyphen_values = true)]
     test: Option<RowRange>,
     /// Test on every row of another file.
     #[arg(long)]
@@ -350,12 +351,12 @@ struct ReportArgs {
     /// Directory for report.html and the figures.
     #[arg(long)]
     out: PathBuf,
-    /// Rows of DATA to evaluate and plot, e.g. 80:.
-    #[arg(long, default_value = ":")]
+    /// Rows of DATA to evaluate and plot, e.g. 80: or 70%:.
+    #[arg(long, default_value = ":", allow_hyphen_values = true)]
     rows: RowRange,
     /// Rows of DATA every method is fitted on for the comparison (default: the model's own
     /// training rows when DATA is its training file; otherwise no comparison).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     train: Option<RowRange>,
     #[command(flatten)]
     reference: ReferenceArgs,

@@ -157,7 +157,9 @@ pub fn fit_dataset(
         training: TrainingSummary {
             source: ds.path.clone(),
             rows: train.len(),
-            row_range: range.to_string(),
+            // The rows themselves, not the range as typed: `-16:` or `:70%` name
+            // different rows in another file, and the report reads this back.
+            row_range: format!("{}:{}", rows.start, rows.end),
             reference: reference_desc,
             reference_column: field
                 .is_none()

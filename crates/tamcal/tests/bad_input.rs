@@ -352,7 +352,7 @@ fn usage_errors_exit_2() {
         ),
         (
             vec!["fit", "a.csv", "--rows", "30:10", "-o", "m.json"],
-            "START must be below END",
+            "START must come before END",
         ),
         (
             vec!["fit", "a.csv", "--method", "banana", "-o", "m.json"],

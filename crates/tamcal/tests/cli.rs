@@ -87,6 +87,60 @@ fn fit_evaluate_apply_round_trip() {
 }
 
 #[test]
+fn rows_counted_from_the_end_or_by_share_select_the_same_rows_as_numbers() {
+    let d = scratch("row_bounds");
+    simulate_96(&d, 4, "sim.csv");
+    // 83.4 % of 96 rows is 80.06, rounded down to 80.
+    for (rows, model) in [(":80", "a.json"), (":-16", "b.json"), (":83.4%", "c.json")] {
+        ok(
+            &d,
+            &[
+                "fit",
+                "sim.csv",
+                "--method",
+                "ellipsoid",
+                "--rows",
+                rows,
+                "-o",
+                model,
+            ],
+        );
+    }
+    let a = read_json(d.join("a.json"));
+    for other in ["b.json", "c.json"] {
+        let b = read_json(d.join(other));
+        assert_eq!(a["params"], b["params"], "{other}");
+        assert_eq!(b["training"]["row_range"], "0:80", "{other}");
+    }
+    let by_number = json(
+        &d,
+        &["evaluate", "a.json", "sim.csv", "--rows", "80:", "--json"],
+    );
+    for rows in ["-16:", "83.4%:"] {
+        let e = json(
+            &d,
+            &["evaluate", "a.json", "sim.csv", "--rows", rows, "--json"],
+        );
+        assert_eq!(e, by_number, "{rows}");
+    }
+    let c = json(
+        &d,
+        &[
+            "compare", "sim.csv", "--train", ":50%", "--test", "50%:", "--json",
+        ],
+    );
+    assert_eq!(
+        (c["train_rows"].as_u64(), c["test_rows"].as_u64()),
+        (Some(48), Some(48))
+    );
+    let out = run(&d, &["evaluate", "a.json", "sim.csv", "--rows", "-100:"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    // A usage error, as clap's own are.
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("sim.csv, which has 96 data rows"), "{err}");
+}
+
+#[test]
 fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model() {
     let d = scratch("reference_column_cli");
     simulate_96(&d, 2, "sim.csv");
