@@ -188,11 +188,18 @@ pub(crate) struct Layout {
     pub header: Vec<String>,
 }
 
+/// The input as the CSV reader sees it: the header bytes already read, then the rest,
+/// with line ends made LF and runs of spaces made one separator where the file needs it.
+type Normalised<R> = SpaceRuns<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>;
+
+/// Builds the error for a wrong header: the column (position and name) and message.
+type HeaderError<'a> = dyn Fn(Option<(usize, &str)>, String) -> Error + 'a;
+
 /// A CSV reader that checks every row as it goes; used whole by [`Dataset::load`] and in
 /// batches by streaming `apply`.
 pub struct DataReader<R: std::io::BufRead> {
     path: String,
-    inner: csv::Reader<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>,
+    inner: csv::Reader<Normalised<R>>,
     delimiter: u8,
     line_end: LineEnd,
     layout: Layout,
@@ -200,6 +207,8 @@ pub struct DataReader<R: std::io::BufRead> {
     record: csv::StringRecord,
     rows_read: usize,
     header_line: u64,
+    /// The names came from the caller (`--header`): the file has no header line.
+    named_by_caller: bool,
 }
 
 /// One checked row: its raw fields, its line, the vector and the reference if present.
@@ -262,7 +271,8 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
 
 /// The bytes of `reader` up to and including the first line that is neither blank nor a
 /// comment (the header), and the field separator that line uses: a comma, else a
-/// semicolon, else a tab, as loggers and spreadsheets in other locales write them.
+/// semicolon, else a tab, as loggers and spreadsheets in other locales write them, else
+/// a space (runs of spaces, as in the input files of Magneto and many serial loggers).
 /// Lines may end in LF, CRLF or a lone CR, as the CSV reader accepts; so that only the
 /// header is ever held here, a line ends at whichever comes first.
 fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(Vec<u8>, u8)> {
@@ -279,10 +289,11 @@ fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(
         let blank_or_comment = line.is_empty() || line.starts_with(b"#");
         if !ended || !blank_or_comment {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
+            let inner_space = line.trim_ascii().contains(&b' ');
             let delimiter = [b',', b';', b'\t']
                 .into_iter()
                 .find(|&c| count(c) > 0)
-                .unwrap_or(b',');
+                .unwrap_or(if inner_space { b' ' } else { b',' });
             return Ok((head, delimiter));
         }
     }
@@ -387,6 +398,90 @@ impl<R: std::io::BufRead> std::io::Read for LfLineEnds<R> {
     }
 }
 
+/// The input with every run of spaces between fields turned into one comma, and spaces
+/// at the start and end of a line dropped, when `active`: for files whose fields are
+/// separated by spaces, which the CSV reader (one separator byte) would read as empty
+/// fields between any two spaces. Line and field counts are unchanged, so messages
+/// still name the right line and column. Fields cannot be quoted in such a file.
+struct SpaceRuns<R> {
+    active: bool,
+    inner: R,
+    buf: Vec<u8>,
+    pos: usize,
+    len: usize,
+    /// Spaces were dropped since the last field byte on this line.
+    pending: bool,
+    at_line_start: bool,
+}
+
+impl<R: std::io::Read> SpaceRuns<R> {
+    fn new(inner: R, active: bool) -> Self {
+        SpaceRuns {
+            active,
+            inner,
+            buf: if active { vec![0; 1 << 16] } else { Vec::new() },
+            pos: 0,
+            len: 0,
+            pending: false,
+            at_line_start: true,
+        }
+    }
+}
+
+impl<R: std::io::Read> std::io::Read for SpaceRuns<R> {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        if !self.active {
+            return self.inner.read(out);
+        }
+        let mut written = 0;
+        while written < out.len() {
+            if self.pos == self.len {
+                // Hand over what there is before blocking on more input (a pipe).
+                if written > 0 {
+                    break;
+                }
+                self.len = loop {
+                    match self.inner.read(&mut self.buf) {
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        r => break r?,
+                    }
+                };
+                self.pos = 0;
+                if self.len == 0 {
+                    break;
+                }
+            }
+            let b = self.buf[self.pos];
+            match b {
+                b' ' => {
+                    self.pending = !self.at_line_start;
+                    self.pos += 1;
+                }
+                b'\n' | b'\r' => {
+                    self.pending = false;
+                    self.at_line_start = true;
+                    out[written] = b;
+                    written += 1;
+                    self.pos += 1;
+                }
+                _ if self.pending => {
+                    // The comma for the spaces before this byte; the byte itself next.
+                    out[written] = b',';
+                    written += 1;
+                    self.pending = false;
+                }
+                _ => {
+                    self.at_line_start = false;
+                    out[written] = b;
+                    written += 1;
+                    self.pos += 1;
+                }
+            }
+        }
+        Ok(written)
+    }
+}
+
 /// The position of column `name`: the exact name, else the one name that differs from it
 /// only in case (spreadsheets and loggers write `Bx` or `BX` as often as `bx`). If there
 /// is none, the error holds the names that differ only in case (two or more, or none).
@@ -411,8 +506,20 @@ fn differ_in_case(names: &[&str]) -> String {
     )
 }
 
+/// `bx,by,bz` and then `c4,c5,…` up to `count` names: what `--header` could say for a
+/// file of `count` columns whose first three are the vector.
+fn example_names(count: usize) -> String {
+    let mut names: Vec<String> = ["bx", "by", "bz"]
+        .iter()
+        .take(count)
+        .map(|s| s.to_string())
+        .collect();
+    names.extend((4..=count).map(|i| format!("c{i}")));
+    names.join(",")
+}
+
 /// What to say when the header line is a row of numbers (a file without a header), or
-/// `None`. A line that splits only on whitespace also lacks a separator tamcal reads.
+/// `None`.
 fn numbers_not_names(header: &[String], line: u64) -> Option<String> {
     let numeric = |fields: &mut dyn Iterator<Item = &str>| {
         let mut any = false;
@@ -426,11 +533,9 @@ fn numbers_not_names(header: &[String], line: u64) -> Option<String> {
     };
     if numeric(&mut header.iter().map(String::as_str)) {
         Some(format!(
-            " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first)"
-        ))
-    } else if header.len() == 1 && numeric(&mut header[0].split_whitespace()) {
-        Some(format!(
-            " (line {line} holds numbers separated by spaces: tamcal needs a header line such as bx,by,bz first, and commas, semicolons or tabs between fields)"
+            " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first, or the names of its {} columns given with --header, e.g. --header {})",
+            header.len(),
+            example_names(header.len())
         ))
     } else {
         None
@@ -443,8 +548,7 @@ fn named_reference(
     header: &[String],
     name: &str,
     vector: &[usize; 3],
-    path: &str,
-    header_line: u64,
+    header_error: &HeaderError,
 ) -> Result<usize> {
     let i = find_column(header, name).map_err(|same_but_case| {
         let hint = if same_but_case.len() > 1 {
@@ -452,19 +556,15 @@ fn named_reference(
         } else {
             format!("the header has: {}", header.join(","))
         };
-        Error::input(
-            path,
-            header_line,
+        header_error(
             None,
             format!("no reference column `{name}` in the header ({hint})"),
         )
     })?;
     if vector.contains(&i) {
-        return Err(Error::input(
-            path,
-            header_line,
+        return Err(header_error(
             Some((i + 1, &header[i])),
-            "the reference column is also one of the vector columns: the reference must be a separate measurement of the field strength",
+            "the reference column is also one of the vector columns: the reference must be a separate measurement of the field strength".into(),
         ));
     }
     Ok(i)
@@ -479,12 +579,33 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// As [`DataReader::new`], with the reference magnitude taken from `reference`.
     pub fn with_reference_column(
-        mut reader: R,
+        reader: R,
         path: &str,
         columns: &VectorColumns,
         reference: ReferenceColumn,
     ) -> Result<Self> {
+        Self::with_options(reader, path, columns, reference, None)
+    }
+
+    /// As [`DataReader::with_reference_column`]; with `names`, the file has no header
+    /// line and these are its columns, in order (its first line that is not a comment
+    /// is data).
+    pub fn with_options(
+        mut reader: R,
+        path: &str,
+        columns: &VectorColumns,
+        reference: ReferenceColumn,
+        names: Option<&[String]>,
+    ) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path)?;
+        // Lines before the first row when the caller names the columns: those of `head`
+        // but its last (a CR LF counts once).
+        let lines_before = {
+            let crs = head.iter().filter(|&&b| b == b'\r').count();
+            let lfs = head.iter().filter(|&&b| b == b'\n').count();
+            let crlf = head.windows(2).filter(|w| w == b"\r\n").count();
+            (crs + lfs - crlf).saturating_sub(1) as u64
+        };
         // The header line's end tells the file's: LF, or CR then (CR LF) an LF next.
         let line_end = if !head.ends_with(b"\r") {
             LineEnd::Lf
@@ -493,23 +614,32 @@ impl<R: std::io::BufRead> DataReader<R> {
         } else {
             LineEnd::Cr
         };
+        let spaces = delimiter == b' ';
         let mut inner = csv::ReaderBuilder::new()
             .comment(Some(b'#'))
-            .delimiter(delimiter)
+            .delimiter(if spaces { b',' } else { delimiter })
             .flexible(false)
-            .has_headers(true)
-            .from_reader(LfLineEnds {
-                active: line_end != LineEnd::Lf,
-                after_cr: false,
-                inner: std::io::Read::chain(std::io::Cursor::new(head), reader),
-            });
-        let headers = inner
-            .headers()
-            .map_err(|e| csv_error(path, e, &[]))?
-            .clone();
-        // The reader now stands at the start of the line after the header (the header's own
-        // recorded position does not count the comment lines before it).
-        let header_line = inner.position().line().saturating_sub(1).max(1);
+            .has_headers(names.is_none())
+            .from_reader(SpaceRuns::new(
+                LfLineEnds {
+                    active: line_end != LineEnd::Lf,
+                    after_cr: false,
+                    inner: std::io::Read::chain(std::io::Cursor::new(head), reader),
+                },
+                spaces,
+            ));
+        let (headers, header_line) = match names {
+            Some(names) => (csv::StringRecord::from(names.to_vec()), lines_before),
+            None => {
+                let headers = inner
+                    .headers()
+                    .map_err(|e| csv_error(path, e, &[]))?
+                    .clone();
+                // The reader now stands at the start of the line after the header (the
+                // header's own recorded position does not count the comment lines before it).
+                (headers, inner.position().line().saturating_sub(1).max(1))
+            }
+        };
         // A UTF-8 byte-order mark written by spreadsheet programs (before the first name),
         // and `"bx", "by"`: after a space the CSV reader keeps a field's quotes as text.
         let name = |h: &str| {
@@ -520,10 +650,14 @@ impl<R: std::io::BufRead> DataReader<R> {
                 .to_string()
         };
         let header: Vec<String> = headers.iter().map(name).collect();
+        // What is wrong with the header: at its line in the file, or in the names the
+        // caller gave for a file without one.
+        let header_error = |column: Option<(usize, &str)>, message: String| match names {
+            None => Error::input(path, header_line, column, message),
+            Some(n) => Error::Usage(format!("--header {}: {message}", n.join(","))),
+        };
         if header.len() <= 1 && header.first().is_none_or(|h| h.is_empty()) {
-            return Err(Error::input(
-                path,
-                header_line,
+            return Err(header_error(
                 None,
                 format!("no header: the file is empty; it needs a header line naming the columns, e.g. `{}`", columns),
             ));
@@ -532,9 +666,7 @@ impl<R: std::io::BufRead> DataReader<R> {
         // name is looked up twice among them.
         for (i, h) in header.iter().enumerate().filter(|(_, h)| !h.is_empty()) {
             if let Some(j) = header[..i].iter().position(|g| g == h) {
-                return Err(Error::input(
-                    path,
-                    header_line,
+                return Err(header_error(
                     Some((i + 1, h)),
                     format!(
                         "column name `{h}` appears twice (also column {}): rename one",
@@ -558,16 +690,14 @@ impl<R: std::io::BufRead> DataReader<R> {
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {
-                        " (the header has a single column: is the file separated by something other than commas, semicolons or tabs? tamcal reads those three)".to_string()
+                        " (the header has a single column: is the file separated by something other than commas, semicolons, tabs or spaces? tamcal reads those four)".to_string()
                     } else {
                         format!(
                             " (the header has: {}; choose other columns with --columns X,Y,Z)",
                             header.join(",")
                         )
                     };
-                    return Err(Error::input(
-                        path,
-                        header_line,
+                    return Err(header_error(
                         None,
                         format!("no column `{name}` in the header{hint}"),
                     ));
@@ -576,15 +706,13 @@ impl<R: std::io::BufRead> DataReader<R> {
         }
         let reference = match reference {
             ReferenceColumn::Required(name) => {
-                Some(named_reference(&header, name, &vector, path, header_line)?)
+                Some(named_reference(&header, name, &vector, &header_error)?)
             }
             ReferenceColumn::IfPresent(name) => match find_column(&header, name) {
                 Ok(i) => (!vector.contains(&i)).then_some(i),
                 // Taking either would be a guess, and so would taking neither silently.
                 Err(same_but_case) if same_but_case.len() > 1 => {
-                    return Err(Error::input(
-                        path,
-                        header_line,
+                    return Err(header_error(
                         None,
                         format!(
                             "{} as the reference: choose one with --reference-column NAME",
@@ -609,13 +737,15 @@ impl<R: std::io::BufRead> DataReader<R> {
             record: csv::StringRecord::new(),
             rows_read: 0,
             header_line,
+            named_by_caller: names.is_some(),
         })
     }
 
     pub fn header(&self) -> &[String] {
         &self.layout.header
     }
-    /// The field separator found in the header: `,`, `;` or tab.
+    /// The field separator found in the header: `,`, `;`, tab, or a space where fields
+    /// are separated by runs of spaces.
     pub fn delimiter(&self) -> u8 {
         self.delimiter
     }
@@ -664,6 +794,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             }
             let rec = &records[k];
             let line = rec.position().map_or(0, |p| p.line());
+            self.check_width(rec, line)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
                 *slot = parse_number(&rec[i]).map_err(|m| {
@@ -690,6 +821,30 @@ impl<R: std::io::BufRead> DataReader<R> {
         Ok(k)
     }
 
+    /// Rows of a file without a header must have as many fields as the caller named
+    /// (the CSV reader holds every row to the first one's count, not to the names').
+    fn check_width(&self, record: &csv::StringRecord, line: u64) -> Result<()> {
+        if self.named_by_caller && record.len() != self.layout.header.len() {
+            return Err(Error::input(
+                &self.path,
+                line,
+                None,
+                format!(
+                    "this row has {} fields but --header names {} ({})",
+                    record.len(),
+                    self.layout.header.len(),
+                    self.layout.header.join(",")
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether the column names came from the caller (the file has no header line).
+    pub fn named_by_caller(&self) -> bool {
+        self.named_by_caller
+    }
+
     /// The next data row, checked, or `None` at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>> {
         let more = self
@@ -700,6 +855,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             return Ok(None);
         }
         let line = self.record.position().map_or(0, |p| p.line());
+        self.check_width(&self.record, line)?;
         let field = |i: usize| -> Result<f64> {
             parse_number(&self.record[i]).map_err(|m| {
                 Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
@@ -804,7 +960,11 @@ impl Dataset {
                 &ds.path,
                 r.header_line(),
                 None,
-                "the file has a header but no data rows",
+                if r.named_by_caller() {
+                    "the file has no data rows"
+                } else {
+                    "the file has a header but no data rows"
+                },
             ));
         }
         Ok(ds)
@@ -917,6 +1077,53 @@ mod tests {
             after_cr: false,
             inner: &text[..],
         };
+        let mut out = Vec::new();
+        r.read_to_end(&mut out).unwrap();
+        assert_eq!(out, text, "inactive: untouched");
+    }
+
+    /// Gives at most `step` bytes a read, as a pipe may.
+    struct Trickle<'a> {
+        data: &'a [u8],
+        step: usize,
+    }
+
+    impl std::io::Read for Trickle<'_> {
+        fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+            let k = self.step.min(out.len()).min(self.data.len());
+            out[..k].copy_from_slice(&self.data[..k]);
+            self.data = &self.data[k..];
+            Ok(k)
+        }
+    }
+
+    #[test]
+    fn runs_of_spaces_become_one_separator_across_any_chunking() {
+        use std::io::Read;
+        let text = b"  bx   by bz  \n# a  comment\n1  2   3\n\n    \n-4 5 6";
+        let want = b"bx,by,bz\n#,a,comment\n1,2,3\n\n\n-4,5,6";
+        // Reads of 1 byte (each space its own read, the comma owed across reads) and
+        // output buffers of 1 byte (the comma and the field after it in separate calls).
+        for step in [1, 2, 3, 64] {
+            for out_len in [1, 2, 5, 4096] {
+                let mut r = SpaceRuns::new(Trickle { data: text, step }, true);
+                let mut out = Vec::new();
+                let mut buf = vec![0; out_len];
+                loop {
+                    let k = r.read(&mut buf).unwrap();
+                    if k == 0 {
+                        break;
+                    }
+                    out.extend_from_slice(&buf[..k]);
+                }
+                assert_eq!(
+                    String::from_utf8_lossy(&out),
+                    String::from_utf8_lossy(want),
+                    "step {step}, out {out_len}"
+                );
+            }
+        }
+        let mut r = SpaceRuns::new(&text[..], false);
         let mut out = Vec::new();
         r.read_to_end(&mut out).unwrap();
         assert_eq!(out, text, "inactive: untouched");

@@ -146,6 +146,48 @@ struct DataArgs {
     /// The three columns holding the vector.
     #[arg(long, value_name = "X,Y,Z", default_value = "bx,by,bz")]
     columns: VectorColumns,
+    #[command(flatten)]
+    header: HeaderArgs,
+}
+
+/// Names for the columns of a file that has no header line.
+#[derive(Args, Clone)]
+struct HeaderArgs {
+    /// For a file without a header line: the names of its columns, in order (e.g.
+    /// bx,by,bz or t,bx,by,bz,b_ref); its first line that is not a comment is then data
+    #[arg(long, value_name = "NAMES")]
+    header: Option<HeaderNames>,
+}
+
+impl HeaderArgs {
+    fn names(&self) -> Option<&[String]> {
+        self.header.as_ref().map(|h| h.0.as_slice())
+    }
+}
+
+/// Column names, comma-separated, each given once.
+#[derive(Clone)]
+struct HeaderNames(Vec<String>);
+
+impl std::str::FromStr for HeaderNames {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let names: Vec<String> = s.split(',').map(|n| n.trim().to_string()).collect();
+        if let Some(i) = names.iter().position(String::is_empty) {
+            return Err(format!(
+                "name {} of `{s}` is empty: give every column a name",
+                i + 1
+            ));
+        }
+        for (i, n) in names.iter().enumerate() {
+            if names[..i].contains(n) {
+                return Err(format!(
+                    "`{n}` appears twice in `{s}`: give every column its own name"
+                ));
+            }
+        }
+        Ok(HeaderNames(names))
+    }
 }
 
 /// The columns of a data file that hold the vector a model corrects.
@@ -156,6 +198,8 @@ struct ModelColumnsArgs {
     /// fitted on]
     #[arg(long, value_name = "X,Y,Z")]
     columns: Option<VectorColumns>,
+    #[command(flatten)]
+    header: HeaderArgs,
 }
 
 impl ModelColumnsArgs {
@@ -171,7 +215,7 @@ impl ModelColumnsArgs {
         file: &ModelFile,
         reference: ReferenceColumn,
     ) -> Result<Dataset> {
-        load_data(path, self.for_model(file), reference)
+        load_data(path, self.for_model(file), reference, self.header.names())
             .map_err(|e| Self::explain(model_path, file, e))
     }
 
@@ -530,6 +574,7 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
+        a.data_args.header.names(),
     )?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
     spec.gp.restarts = a.restarts;
@@ -610,8 +655,14 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let (input, shown_data) = open_data(&a.data)?;
-    let mut reader = DataReader::new(input, shown_data, a.columns.for_model(&file))
-        .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
+    let mut reader = DataReader::with_options(
+        input,
+        shown_data,
+        a.columns.for_model(&file),
+        ReferenceColumn::default(),
+        a.columns.header.names(),
+    )
+    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
     let to_stdout = a.output.as_os_str() == "-";
     let shown = if to_stdout {
         STDOUT.to_string()
@@ -655,11 +706,17 @@ fn open_data(path: &str) -> Result<(std::io::BufReader<Box<dyn std::io::Read + S
     Ok((std::io::BufReader::with_capacity(1 << 20, input), shown))
 }
 
-/// A whole data file, or standard input for `-`.
-fn load_data(path: &str, columns: &VectorColumns, reference: ReferenceColumn) -> Result<Dataset> {
+/// A whole data file, or standard input for `-`; `header` names the columns of a file
+/// without a header line.
+fn load_data(
+    path: &str,
+    columns: &VectorColumns,
+    reference: ReferenceColumn,
+    header: Option<&[String]>,
+) -> Result<Dataset> {
     let (input, shown) = open_data(path)?;
-    Dataset::from_data_reader(DataReader::with_reference_column(
-        input, shown, columns, reference,
+    Dataset::from_data_reader(DataReader::with_options(
+        input, shown, columns, reference, header,
     )?)
 }
 
@@ -715,6 +772,7 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
+        a.data_args.header.names(),
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
@@ -722,6 +780,7 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             path,
             a.test_columns.as_ref().unwrap_or(&a.data_args.columns),
             a.data_args.reference.column(),
+            a.data_args.header.names(),
         )?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),

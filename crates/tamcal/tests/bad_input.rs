@@ -45,6 +45,97 @@ fn fit_fails(d: &Path, name: &str, content: &[u8], code: i32, needles: &[&str]) 
     assert!(!d.join(&out).exists(), "{name}: an output file was written");
 }
 
+/// Runs `fit --header NAMES` on `content` and checks the failure.
+fn fit_named_fails(d: &Path, name: &str, content: &[u8], names: &str, code: i32, needles: &[&str]) {
+    std::fs::write(d.join(name), content).unwrap();
+    let out = format!("{name}.model.json");
+    let o = run(
+        d,
+        &[
+            "fit",
+            name,
+            "--method",
+            "ellipsoid",
+            "--header",
+            names,
+            "-o",
+            &out,
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(code), "{name}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{name}: `{n}` not in: {err}");
+    }
+    assert!(!d.join(&out).exists(), "{name}: an output file was written");
+}
+
+#[test]
+fn files_without_a_header_name_the_place_too() {
+    let d = scratch("bad_headerless");
+    // Without a header line the first data line is line 2 here (after a comment), and
+    // with CR LF line ends; the bad value is on line 4, in the third field.
+    let rows: String = good_rows(20)
+        .lines()
+        .map(|l| l.replace(',', "  ") + "\r\n")
+        .collect();
+    let mut text = "# logged by hand\r\n".to_string() + &rows;
+    let mut lines: Vec<String> = text.split_inclusive("\r\n").map(String::from).collect();
+    lines[3] = "1  2  x3  50\r\n".into();
+    text = lines.concat();
+    fit_named_fails(
+        &d,
+        "bad_value.txt",
+        text.as_bytes(),
+        "bx,by,bz,b_ref",
+        1,
+        &["bad_value.txt:4:3 (column `bz`)", "`x3` is not a number"],
+    );
+    // A row short of a field, and names that miss the vector.
+    let mut short = rows.clone();
+    short.push_str("1  2  3\r\n");
+    fit_named_fails(
+        &d,
+        "short.txt",
+        short.as_bytes(),
+        "bx,by,bz,b_ref",
+        1,
+        &["short.txt:21", "3 fields", "4"],
+    );
+    fit_named_fails(
+        &d,
+        "names.txt",
+        rows.as_bytes(),
+        "x,y,z,b_ref",
+        2,
+        &["--header x,y,z,b_ref", "no column `bx`"],
+    );
+    fit_named_fails(
+        &d,
+        "too_few_names.txt",
+        rows.as_bytes(),
+        "bx,by,bz",
+        1,
+        &["too_few_names.txt:1", "4 fields but --header names 3"],
+    );
+    fit_named_fails(
+        &d,
+        "comments_only.txt",
+        b"# nothing yet\n",
+        "bx,by,bz",
+        1,
+        &["no data rows"],
+    );
+    fit_named_fails(
+        &d,
+        "twice.txt",
+        rows.as_bytes(),
+        "bx,by,bx,b_ref",
+        2,
+        &["`bx` appears twice"],
+    );
+}
+
 #[test]
 fn bad_csv_files_name_the_place() {
     let d = scratch("bad_csv");
@@ -68,6 +159,7 @@ fn bad_csv_files_name_the_place() {
             "bx,by,bz",
         ],
     );
+    // Separated by spaces and without a header: the error says how to name the columns.
     fit_fails(
         &d,
         "spaces.txt",
@@ -75,8 +167,8 @@ fn bad_csv_files_name_the_place() {
         1,
         &[
             "spaces.txt:1",
-            "holds numbers separated by spaces",
-            "bx,by,bz",
+            "holds numbers, not column names",
+            "--header bx,by,bz",
         ],
     );
     fit_fails(
@@ -129,7 +221,10 @@ fn bad_csv_files_name_the_place() {
         "pipe.csv",
         b"bx|by|bz\n1|2|3\n",
         1,
-        &["pipe.csv:1", "other than commas, semicolons or tabs"],
+        &[
+            "pipe.csv:1",
+            "other than commas, semicolons, tabs or spaces",
+        ],
     );
     fit_fails(
         &d,

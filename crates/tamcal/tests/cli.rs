@@ -87,6 +87,79 @@ fn fit_evaluate_apply_round_trip() {
 }
 
 #[test]
+fn files_separated_by_spaces_or_without_a_header_read_as_their_csv() {
+    let d = scratch("spaces_and_no_header");
+    // A real recording (µT), written as other tools write it: separated by runs of
+    // spaces, with and without its header line (Magneto's input has none).
+    let csv = std::fs::read_to_string(real("sap6-hc.csv")).unwrap();
+    let mut lines = csv.lines();
+    let comment = lines.next().unwrap();
+    let header = lines.next().unwrap();
+    let rows: Vec<&str> = lines.collect();
+    let spaced = |l: &str| format!("  {}  ", l.replace(',', "   "));
+    let with_header: String = std::iter::once(spaced(header))
+        .chain(rows.iter().map(|l| spaced(l)))
+        .map(|l| l + "\n")
+        .collect();
+    let without: String = std::iter::once(comment.to_string())
+        .chain(rows.iter().map(|l| spaced(l)))
+        .map(|l| l + "\n")
+        .collect();
+    std::fs::write(d.join("spaced.txt"), with_header).unwrap();
+    std::fs::write(d.join("magneto.txt"), without).unwrap();
+    let names = header; // bx,by,bz,gx,gy,gz
+    let fit = |data: &str, model: &str, extra: &[&str]| {
+        let mut args = vec!["fit", data, "--method", "ellipsoid", "-o", model];
+        args.extend_from_slice(extra);
+        ok(&d, &args);
+        read_json(d.join(model))["params"].clone()
+    };
+    let original = fit(&real("sap6-hc.csv"), "a.json", &[]);
+    assert_eq!(fit("spaced.txt", "b.json", &[]), original);
+    assert_eq!(fit("magneto.txt", "c.json", &["--header", names]), original);
+
+    // apply keeps the file's separator and adds the header it lacked.
+    ok(
+        &d,
+        &["apply", "a.json", &real("sap6-hc.csv"), "-o", "a.csv"],
+    );
+    ok(
+        &d,
+        &[
+            "apply",
+            "a.json",
+            "magneto.txt",
+            "--header",
+            names,
+            "-o",
+            "c.txt",
+        ],
+    );
+    let a = std::fs::read_to_string(d.join("a.csv")).unwrap();
+    let c = std::fs::read_to_string(d.join("c.txt")).unwrap();
+    assert_eq!(
+        c.lines().next().unwrap(),
+        a.lines().next().unwrap().replace(',', " ")
+    );
+    assert_eq!(c.lines().count(), rows.len() + 1);
+    for (x, y) in a.lines().zip(c.lines()).skip(1) {
+        let x: Vec<f64> = x.split(',').map(|v| v.parse().unwrap()).collect();
+        let y: Vec<f64> = y.split(' ').map(|v| v.parse().unwrap()).collect();
+        assert_eq!(x, y);
+    }
+    // evaluate reads it the same way.
+    let e = |data: &str, extra: &[&str]| {
+        let mut args = vec!["evaluate", "a.json", data, "--json"];
+        args.extend_from_slice(extra);
+        json(&d, &args)
+    };
+    assert_eq!(
+        e("magneto.txt", &["--header", names]),
+        e(&real("sap6-hc.csv"), &[])
+    );
+}
+
+#[test]
 fn rows_counted_from_the_end_or_by_share_select_the_same_rows_as_numbers() {
     let d = scratch("row_bounds");
     simulate_96(&d, 4, "sim.csv");
