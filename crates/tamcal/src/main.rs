@@ -239,7 +239,7 @@ impl ModelColumnsArgs {
 
 #[derive(Args)]
 struct FitArgs {
-    /// Data file (CSV with a header; `-`: standard input).
+    /// Data file (CSV with a header, or see --header; `-`: standard input).
     data: String,
     /// Calibration method.
     #[arg(long, value_enum, default_value = "gpr")]
@@ -314,7 +314,7 @@ struct EvaluateArgs {
 
 #[derive(Args)]
 struct CompareArgs {
-    /// Data file (CSV with a header; `-`: standard input).
+    /// Data file (CSV with a header, or see --header; `-`: standard input).
     data: String,
     /// Training rows, e.g. :80 or :70%; without it every row of DATA trains.
     #[arg(long, allow_hyphen_values = true)]
@@ -390,7 +390,7 @@ struct BenchArgs {
 struct ReportArgs {
     /// Model file written by `tamcal fit`.
     model: String,
-    /// Data file (CSV with a header; `-`: standard input).
+    /// Data file (CSV with a header, or see --header; `-`: standard input).
     data: String,
     /// Directory for report.html and the figures.
     #[arg(long)]
