@@ -189,8 +189,10 @@ pub(crate) struct Layout {
 }
 
 /// The input as the CSV reader sees it: the header bytes already read, then the rest,
-/// with line ends made LF and runs of spaces made one separator where the file needs it.
-type Normalised<R> = SpaceRuns<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>;
+/// with line ends made LF, runs of spaces made one separator where the file needs it,
+/// and comment and empty lines left out.
+type Normalised<R> =
+    SkippedLines<SpaceRuns<LfLineEnds<std::io::Chain<std::io::Cursor<Vec<u8>>, R>>>>;
 
 /// Builds the error for a wrong header: the column (position and name) and message.
 type HeaderError<'a> = dyn Fn(Option<(usize, &str)>, String) -> Error + 'a;
@@ -219,8 +221,14 @@ pub struct Row {
     pub reference: Option<f64>,
 }
 
-fn csv_error(path: &str, e: csv::Error, header: &[String]) -> Error {
-    let line = e.position().map_or(0, |p| p.line());
+/// The error of the CSV reader, at the file's line (`line_in_file` maps the reader's).
+fn csv_error(
+    path: &str,
+    e: csv::Error,
+    header: &[String],
+    line_in_file: &mut dyn FnMut(u64) -> u64,
+) -> Error {
+    let line = e.position().map_or(0, |p| line_in_file(p.line()));
     match e.kind() {
         csv::ErrorKind::UnequalLengths {
             expected_len, len, ..
@@ -286,7 +294,8 @@ fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(
             .strip_suffix(b"\n")
             .or_else(|| line.strip_suffix(b"\r"))
             .unwrap_or(line);
-        let blank_or_comment = line.is_empty() || line.starts_with(b"#");
+        // Spaces alone do not make a line that can tell the separator.
+        let blank_or_comment = line.trim_ascii().is_empty() || line.starts_with(b"#");
         if !ended || !blank_or_comment {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
             let inner_space = line.trim_ascii().contains(&b' ');
@@ -482,6 +491,94 @@ impl<R: std::io::Read> std::io::Read for SpaceRuns<R> {
     }
 }
 
+/// The input without its comment lines (starting with `#`) and empty lines, which it
+/// counts so that [`SkippedLines::line_in_file`] maps a line of what it passes on back
+/// to the file's line. The CSV reader could skip them itself, but then reports the
+/// first record after them at the line where they began (rust-csv issue #208): an
+/// error in a log with a comment between its rows would name the wrong line.
+struct SkippedLines<R> {
+    inner: R,
+    /// Lines passed on and lines of the input, both complete ones, so far.
+    passed: u64,
+    seen: u64,
+    at_line_start: bool,
+    /// The current line is being dropped.
+    dropping: bool,
+    /// Where the offset (file line − line passed on) changed: from that line passed on
+    /// (1-based), the offset. Entries for lines already read are dropped as it goes.
+    offsets: std::collections::VecDeque<(u64, u64)>,
+}
+
+impl<R: std::io::Read> SkippedLines<R> {
+    fn new(inner: R) -> Self {
+        SkippedLines {
+            inner,
+            passed: 0,
+            seen: 0,
+            at_line_start: true,
+            dropping: false,
+            offsets: std::collections::VecDeque::from([(1, 0)]),
+        }
+    }
+
+    /// The file's line number of line `line` passed on. Lines must be asked in
+    /// increasing order (as a reader meets them), which lets it forget the ones before.
+    fn line_in_file(&mut self, line: u64) -> u64 {
+        while self.offsets.len() > 1 && self.offsets[1].0 <= line {
+            self.offsets.pop_front();
+        }
+        line + self.offsets.front().map_or(0, |o| o.1)
+    }
+
+    fn start_line(&mut self, first: u8) {
+        self.at_line_start = false;
+        self.dropping = first == b'#' || first == b'\n';
+        if !self.dropping {
+            let offset = self.seen - self.passed;
+            if self.offsets.back().is_none_or(|o| o.1 != offset) {
+                self.offsets.push_back((self.passed + 1, offset));
+            }
+        }
+    }
+}
+
+impl<R: std::io::Read> std::io::Read for SkippedLines<R> {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        loop {
+            let n = self.inner.read(out)?;
+            if n == 0 {
+                return Ok(0);
+            }
+            // Kept bytes are moved down over dropped ones, in place.
+            let (mut read, mut written) = (0, 0);
+            while read < n {
+                if self.at_line_start {
+                    self.start_line(out[read]);
+                }
+                let end = memchr::memchr(b'\n', &out[read..n]).map(|i| read + i + 1);
+                let stop = end.unwrap_or(n);
+                if !self.dropping {
+                    if written != read {
+                        out.copy_within(read..stop, written);
+                    }
+                    written += stop - read;
+                }
+                if end.is_some() {
+                    self.seen += 1;
+                    self.passed += u64::from(!self.dropping);
+                    self.at_line_start = true;
+                }
+                read = stop;
+            }
+            // A read that was all dropped lines gave nothing: read on, as returning 0
+            // would mean the end of the input.
+            if written > 0 {
+                return Ok(written);
+            }
+        }
+    }
+}
+
 /// The position of column `name`: the exact name, else the one name that differs from it
 /// only in case (spreadsheets and loggers write `Bx` or `BX` as often as `bx`). If there
 /// is none, the error holds the names that differ only in case (two or more, or none).
@@ -598,6 +695,12 @@ impl<R: std::io::BufRead> DataReader<R> {
         names: Option<&[String]>,
     ) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path)?;
+        // A UTF-8 byte-order mark (spreadsheet exports) goes, so that a comment line
+        // right after it is seen as one.
+        let head = match head.strip_prefix("\u{feff}".as_bytes()) {
+            Some(rest) => rest.to_vec(),
+            None => head,
+        };
         // Lines before the first row when the caller names the columns: those of `head`
         // but its last (a CR LF counts once).
         let lines_before = {
@@ -616,28 +719,26 @@ impl<R: std::io::BufRead> DataReader<R> {
         };
         let spaces = delimiter == b' ';
         let mut inner = csv::ReaderBuilder::new()
-            .comment(Some(b'#'))
             .delimiter(if spaces { b',' } else { delimiter })
             .flexible(false)
             .has_headers(names.is_none())
-            .from_reader(SpaceRuns::new(
+            .from_reader(SkippedLines::new(SpaceRuns::new(
                 LfLineEnds {
                     active: line_end != LineEnd::Lf,
                     after_cr: false,
                     inner: std::io::Read::chain(std::io::Cursor::new(head), reader),
                 },
                 spaces,
-            ));
+            )));
         let (headers, header_line) = match names {
             Some(names) => (csv::StringRecord::from(names.to_vec()), lines_before),
             None => {
                 let headers = inner
                     .headers()
-                    .map_err(|e| csv_error(path, e, &[]))?
+                    .map_err(|e| csv_error(path, e, &[], &mut |l| l))?
                     .clone();
-                // The reader now stands at the start of the line after the header (the
-                // header's own recorded position does not count the comment lines before it).
-                (headers, inner.position().line().saturating_sub(1).max(1))
+                // The header is the first line passed on.
+                (headers, inner.get_mut().line_in_file(1))
             }
         };
         // A UTF-8 byte-order mark written by spreadsheet programs (before the first name),
@@ -785,15 +886,17 @@ impl<R: std::io::BufRead> DataReader<R> {
             if records.len() <= k {
                 records.push(csv::StringRecord::new());
             }
-            let more = self
-                .inner
-                .read_record(&mut records[k])
-                .map_err(|e| csv_error(&self.path, e, &self.layout.header))?;
+            let more = self.inner.read_record(&mut records[k]).map_err(|e| {
+                let lines = self.inner.get_mut();
+                csv_error(&self.path, e, &self.layout.header, &mut |l| {
+                    lines.line_in_file(l)
+                })
+            })?;
             if !more {
                 break;
             }
             let rec = &records[k];
-            let line = rec.position().map_or(0, |p| p.line());
+            let line = self.line_in_file(rec);
             self.check_width(rec, line)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
@@ -819,6 +922,12 @@ impl<R: std::io::BufRead> DataReader<R> {
         }
         self.rows_read += k;
         Ok(k)
+    }
+
+    /// The file's line of a record just read.
+    fn line_in_file(&mut self, record: &csv::StringRecord) -> u64 {
+        let line = record.position().map_or(0, |p| p.line());
+        self.inner.get_mut().line_in_file(line)
     }
 
     /// Rows of a file without a header must have as many fields as the caller named
@@ -847,14 +956,21 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// The next data row, checked, or `None` at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>> {
-        let more = self
-            .inner
-            .read_record(&mut self.record)
-            .map_err(|e| csv_error(&self.path, e, &self.layout.header))?;
+        let more = self.inner.read_record(&mut self.record).map_err(|e| {
+            let lines = self.inner.get_mut();
+            csv_error(&self.path, e, &self.layout.header, &mut |l| {
+                lines.line_in_file(l)
+            })
+        })?;
         if !more {
             return Ok(None);
         }
-        let line = self.record.position().map_or(0, |p| p.line());
+        let line = {
+            let record = std::mem::take(&mut self.record);
+            let line = self.line_in_file(&record);
+            self.record = record;
+            line
+        };
         self.check_width(&self.record, line)?;
         let field = |i: usize| -> Result<f64> {
             parse_number(&self.record[i]).map_err(|m| {
@@ -1127,6 +1243,35 @@ mod tests {
         let mut out = Vec::new();
         r.read_to_end(&mut out).unwrap();
         assert_eq!(out, text, "inactive: untouched");
+    }
+
+    #[test]
+    fn comment_and_empty_lines_are_left_out_and_counted_across_any_chunking() {
+        use std::io::Read;
+        let text = b"# c\nh\n\n# x\na,1\nb,2\n#\n\n\nc,3\nd";
+        // Passed on: h a,1 b,2 c,3 d, at lines 2, 5, 6, 10, 11 of the file.
+        let want_lines = [2, 5, 6, 10, 11];
+        for step in [1, 2, 3, 5, 64] {
+            for out_len in [1, 2, 7, 4096] {
+                let mut r = SkippedLines::new(Trickle { data: text, step });
+                let mut out = Vec::new();
+                let mut buf = vec![0; out_len];
+                loop {
+                    let k = r.read(&mut buf).unwrap();
+                    if k == 0 {
+                        break;
+                    }
+                    out.extend_from_slice(&buf[..k]);
+                }
+                assert_eq!(
+                    String::from_utf8_lossy(&out),
+                    "h\na,1\nb,2\nc,3\nd",
+                    "step {step}, out {out_len}"
+                );
+                let lines: Vec<u64> = (1..=5).map(|l| r.line_in_file(l)).collect();
+                assert_eq!(lines, want_lines, "step {step}, out {out_len}");
+            }
+        }
     }
 
     #[test]

@@ -187,6 +187,29 @@ fn bad_csv_files_name_the_place() {
         1,
         &["word.csv:22:2 (column `by`)", "`abc` is not a number"],
     );
+    // Comment and empty lines among the rows (a logger's "# paused"): still the right
+    // line, also for the first row after them, where the CSV reader alone is off.
+    let rows = good_rows(20);
+    let (first, rest) = rows.split_at(rows.find('\n').unwrap() + 1);
+    let text = GOOD.to_string() + first + "# paused\n\n" + rest + "\n# resumed\n1,2,3,x\n";
+    fit_fails(
+        &d,
+        "comments_among_rows.csv",
+        text.as_bytes(),
+        1,
+        &[
+            "comments_among_rows.csv:26:4 (column `b_ref`)",
+            "`x` is not a number",
+        ],
+    );
+    let text = GOOD.to_string() + first + "# paused\n\n1,y,3,50\n" + rest;
+    fit_fails(
+        &d,
+        "first_after_comments.csv",
+        text.as_bytes(),
+        1,
+        &["first_after_comments.csv:5:2 (column `by`)"],
+    );
     let text = "# a comment line\n".to_string() + GOOD + "1,2,NaN,50\n";
     fit_fails(
         &d,

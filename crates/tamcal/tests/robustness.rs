@@ -4,7 +4,7 @@ mod common;
 
 use proptest::prelude::*;
 use tamcal::calibrate::{Correction, Method, TrainingData};
-use tamcal::dataset::{Dataset, VectorColumns};
+use tamcal::dataset::{DataReader, Dataset, ReferenceColumn, VectorColumns};
 use tamcal::metrics::Metrics;
 use tamcal::model_file::ModelFile;
 use tamcal::ops::FitSpec;
@@ -170,6 +170,95 @@ proptest! {
         if let Ok((_, m)) = ModelFile::from_json(&text, "m.json") {
             // A model that loads must correct without panicking (errors are fine).
             let _ = m.correct(&[[30_000.0, 20_000.0, 30_000.0]]);
+        }
+    }
+}
+
+/// The readings of `text` read through `names` (a file without a header line).
+fn read_named(text: &str, names: &[&str]) -> tamcal::error::Result<Dataset> {
+    let names: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+    Dataset::from_data_reader(DataReader::with_options(
+        text.as_bytes(),
+        "n.txt",
+        &VectorColumns::default(),
+        ReferenceColumn::default(),
+        Some(&names),
+    )?)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
+
+    /// A file written with runs of spaces between fields, with or without its header
+    /// line, and with comment and empty lines among its rows, holds the same readings as
+    /// the same rows written with commas, and each reading's line is its line.
+    #[test]
+    fn space_separated_files_read_as_their_csv(
+        rows in proptest::collection::vec(proptest::array::uniform4(-1e6f64..1e6), 1..12),
+        gaps in proptest::collection::vec(1usize..5, 64),
+        extra in proptest::collection::vec(0usize..4, 12),
+        crlf in any::<bool>(),
+    ) {
+        let end = if crlf { "\r\n" } else { "\n" };
+        let mut gap = gaps.iter().cycle();
+        let mut spaced_line = |fields: &[String]| -> String {
+            let mut line = " ".repeat(*gap.next().unwrap() - 1);
+            for (i, f) in fields.iter().enumerate() {
+                if i > 0 {
+                    line += &" ".repeat(*gap.next().unwrap());
+                }
+                line += f;
+            }
+            line + &" ".repeat(*gap.next().unwrap() - 1) + end
+        };
+        let header = ["bx", "t", "by", "bz"].map(String::from);
+        let records: Vec<Vec<String>> = rows
+            .iter()
+            .map(|r| r.iter().map(|v| v.to_string()).collect())
+            .collect();
+        let csv: String = std::iter::once(header.join(","))
+            .chain(records.iter().map(|r| r.join(",")))
+            .map(|l| l + end)
+            .collect();
+        // Before each row: 0 to 3 lines that are comments, empty, or spaces only.
+        let filler = ["# a  comment", "", "   ", "#"];
+        let mut spaced = format!("# a comment  with  spaces{end}{}", spaced_line(&header));
+        let mut headerless = format!("# a comment{end}");
+        let (mut line_spaced, mut line_headerless) = (2u64, 1u64);
+        let (mut want_spaced, mut want_headerless) = (Vec::new(), Vec::new());
+        for (r, &k) in records.iter().zip(extra.iter().cycle()) {
+            for f in &filler[..k] {
+                spaced += &format!("{f}{end}");
+                headerless += &format!("{f}{end}");
+            }
+            let l = spaced_line(r);
+            spaced += &l;
+            headerless += &l;
+            line_spaced += k as u64 + 1;
+            line_headerless += k as u64 + 1;
+            want_spaced.push(line_spaced);
+            want_headerless.push(line_headerless);
+        }
+        let want = Dataset::from_reader(csv.as_bytes(), "c.csv", &VectorColumns::default()).unwrap();
+        let got = Dataset::from_reader(spaced.as_bytes(), "s.txt", &VectorColumns::default()).unwrap();
+        prop_assert_eq!(&got.readings, &want.readings);
+        prop_assert_eq!(&got.lines, &want_spaced);
+        let named = read_named(&headerless, &["bx", "t", "by", "bz"]).unwrap();
+        prop_assert_eq!(&named.readings, &want.readings);
+        prop_assert_eq!(&named.lines, &want_headerless);
+    }
+
+    #[test]
+    fn files_named_by_the_caller_never_panic_when_mutated(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>(), spaces in any::<bool>()) {
+        let text = valid_csv();
+        let body: String = text.lines().skip(2).map(|l| l.to_string() + "\n").collect();
+        let mut b = if spaces { body.replace(',', "  ") } else { body }.into_bytes();
+        let i = pos.index(b.len());
+        b[i] = byte;
+        b.truncate(cut.index(b.len()) + 1);
+        let text = String::from_utf8_lossy(&b);
+        if let Ok(ds) = read_named(&text, &["bx", "by", "bz", "b_ref", "tx", "ty", "tz"]) {
+            prop_assert!(ds.readings.iter().flatten().all(|v| v.is_finite()));
         }
     }
 }
