@@ -3,14 +3,20 @@
 
 use serde::{Deserialize, Serialize};
 
-/// `v` to `digits` significant digits, in plain decimal notation. The data's unit may be
-/// nT, µT, gauss or counts, so no fixed number of decimals suits every file: four decimals
-/// print a 2.5e-4 G error as 0.0003.
+/// `v` to `digits` significant digits, in plain decimal notation from 1e-5 to 1e15 and
+/// in scientific notation beyond. The data's unit may be nT, µT, gauss, counts or tesla,
+/// so no fixed number of decimals suits every file: four decimals print a 2.5e-4 G
+/// error as 0.0003, and plain decimals a 6.4e-7 T one as 0.00000064000.
 pub fn significant(v: f64, digits: i32) -> String {
     if v == 0.0 || !v.is_finite() {
         return format!("{v}");
     }
-    let decimals = (digits - 1 - v.abs().log10().floor() as i32).max(0) as usize;
+    let exponent = v.abs().log10().floor() as i32;
+    if !(-5..15).contains(&exponent) {
+        let decimals = (digits - 1).max(0) as usize;
+        return format!("{v:.decimals$e}");
+    }
+    let decimals = (digits - 1 - exponent).max(0) as usize;
     format!("{v:.decimals$}")
 }
 
@@ -87,5 +93,10 @@ mod tests {
         assert_eq!(significant(-1.5, 2), "-1.5");
         assert_eq!(significant(0.0, 5), "0");
         assert_eq!(significant(f64::NAN, 5), "NaN");
+        // Tesla-sized errors, and perfect fits, in scientific notation.
+        assert_eq!(significant(6.3649e-6, 5), "6.3649e-6");
+        assert_eq!(significant(1.00001e-5, 3), "0.0000100");
+        assert_eq!(significant(-6.5465e-21, 3), "-6.55e-21");
+        assert_eq!(significant(1.2729760307610839e19, 5), "1.2730e19");
     }
 }
