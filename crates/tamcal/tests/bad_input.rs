@@ -518,6 +518,27 @@ fn data_that_cannot_support_a_fit_says_what_to_do() {
         1,
         &["identical", "rotate it"],
     );
+    // Readings near 1e±200 cannot be squared in f64: said as such, not as a flat sphere.
+    for (name, scale) in [("huge.csv", "e200"), ("tiny.csv", "e-200")] {
+        let rows: String = good_rows(30)
+            .lines()
+            .map(|l| {
+                let v: Vec<String> = l
+                    .split(',')
+                    .take(3)
+                    .map(|x| format!("{x}{scale}"))
+                    .collect();
+                v.join(",") + ",1" + scale + "\n"
+            })
+            .collect();
+        fit_fails(
+            &d,
+            name,
+            (GOOD.to_string() + &rows).as_bytes(),
+            1,
+            &["another unit"],
+        );
+    }
     let mut plane = GOOD.to_string();
     for i in 0..60 {
         let t = i as f64 * 0.1;

@@ -238,6 +238,18 @@ pub(crate) fn check_training(
             "all {n} training readings are identical: the sensor was not rotated; rotate it through many attitudes while recording"
         )));
     }
+    // Squares of the components (|B|², the ellipsoid's quadratic terms) must stay
+    // finite and resolvable in f64; any physical unit is far inside these limits.
+    let largest = data
+        .readings
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(1e-100..=1e100).contains(&largest) {
+        return Err(Error::Unsupported(format!(
+            "the readings reach {largest:e} at most: tamcal squares them, which 64-bit floating point holds only for values between 1e-100 and 1e100; give them in another unit"
+        )));
+    }
     let cov = coverage::coverage(data.readings, None);
     let mut warnings = Vec::new();
     let pct = 100.0 * cov.fraction;
