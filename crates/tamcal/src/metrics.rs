@@ -97,6 +97,6 @@ mod tests {
         assert_eq!(significant(6.3649e-6, 5), "6.3649e-6");
         assert_eq!(significant(1.00001e-5, 3), "0.0000100");
         assert_eq!(significant(-6.5465e-21, 3), "-6.55e-21");
-        assert_eq!(significant(1.2729760307610839e19, 5), "1.2730e19");
+        assert_eq!(significant(1.272_976_030_761_084e19, 5), "1.2730e19");
     }
 }
