@@ -897,7 +897,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             }
             let rec = &records[k];
             let line = self.line_in_file(rec);
-            self.check_width(rec, line)?;
+            self.check_width(rec, line, self.rows_read == 0 && k == 0)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
                 *slot = parse_number(&rec[i]).map_err(|m| {
@@ -932,7 +932,25 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// Rows of a file without a header must have as many fields as the caller named
     /// (the CSV reader holds every row to the first one's count, not to the names').
-    fn check_width(&self, record: &csv::StringRecord, line: u64) -> Result<()> {
+    /// `first`: this is the first row, which for a file named by the caller may be a
+    /// header line after all (`compare --test-file` of a file that has one).
+    fn check_width(&self, record: &csv::StringRecord, line: u64, first: bool) -> Result<()> {
+        let named = |f: &str| {
+            let f = f.trim();
+            f.parse::<f64>().is_err()
+                && self.layout.header.iter().any(|h| h.eq_ignore_ascii_case(f))
+        };
+        if self.named_by_caller && first && record.iter().any(named) {
+            return Err(Error::input(
+                &self.path,
+                line,
+                None,
+                format!(
+                    "this line looks like a header ({}): the file has one, so leave out --header",
+                    record.iter().collect::<Vec<_>>().join(",")
+                ),
+            ));
+        }
         if self.named_by_caller && record.len() != self.layout.header.len() {
             return Err(Error::input(
                 &self.path,
@@ -971,7 +989,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             self.record = record;
             line
         };
-        self.check_width(&self.record, line)?;
+        self.check_width(&self.record, line, self.rows_read == 0)?;
         let field = |i: usize| -> Result<f64> {
             parse_number(&self.record[i]).map_err(|m| {
                 Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)

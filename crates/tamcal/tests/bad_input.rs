@@ -126,6 +126,16 @@ fn files_without_a_header_name_the_place_too() {
         1,
         &["no data rows"],
     );
+    // --header for a file that has a header after all.
+    let with_header = "# c\nBX,BY,BZ,b_ref\n".to_string() + &good_rows(20);
+    fit_named_fails(
+        &d,
+        "has_one.csv",
+        with_header.as_bytes(),
+        "bx,by,bz,b_ref",
+        1,
+        &["has_one.csv:2", "looks like a header", "leave out --header"],
+    );
     fit_named_fails(
         &d,
         "twice.txt",
