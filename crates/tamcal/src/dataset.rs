@@ -532,7 +532,8 @@ impl<R: std::io::Read> SkippedLines<R> {
 
     fn start_line(&mut self, first: u8) {
         self.at_line_start = false;
-        self.dropping = first == b'#' || first == b'\n';
+        // `\r` starts an empty CR LF line in a file whose other lines end in LF alone.
+        self.dropping = matches!(first, b'#' | b'\n' | b'\r');
         if !self.dropping {
             let offset = self.seen - self.passed;
             if self.offsets.back().is_none_or(|o| o.1 != offset) {
