@@ -159,6 +159,39 @@ fn files_separated_by_spaces_or_without_a_header_read_as_their_csv() {
     );
 }
 
+#[cfg(unix)]
+#[test]
+fn outputs_to_devices_and_links_are_written_through_them() {
+    use std::os::unix::fs::FileTypeExt;
+    let d = scratch("special_outputs");
+    simulate_96(&d, 2, "sim.csv");
+    ok(
+        &d,
+        &["fit", "sim.csv", "--method", "ellipsoid", "-o", "m.json"],
+    );
+    // Written as a temporary file renamed over it, /dev/null became a regular file that
+    // kept whatever was written to it (and fed it to every later reader).
+    ok(&d, &["apply", "m.json", "sim.csv", "-o", "/dev/null"]);
+    ok(
+        &d,
+        &["fit", "sim.csv", "--method", "ellipsoid", "-o", "/dev/null"],
+    );
+    let meta = std::fs::metadata("/dev/null").unwrap();
+    assert!(
+        meta.file_type().is_char_device(),
+        "/dev/null is no longer a device"
+    );
+    // A link stays a link, and its target (existing or not yet) gets the file.
+    std::fs::create_dir(d.join("store")).unwrap();
+    std::os::unix::fs::symlink("store/out.csv", d.join("out.csv")).unwrap();
+    ok(&d, &["apply", "m.json", "sim.csv", "-o", "out.csv"]);
+    ok(&d, &["apply", "m.json", "sim.csv", "-o", "out.csv"]);
+    let link = std::fs::symlink_metadata(d.join("out.csv")).unwrap();
+    assert!(link.file_type().is_symlink());
+    let text = std::fs::read_to_string(d.join("store/out.csv")).unwrap();
+    assert_eq!(text.lines().count(), 97);
+}
+
 #[test]
 fn rows_counted_from_the_end_or_by_share_select_the_same_rows_as_numbers() {
     let d = scratch("row_bounds");
