@@ -1232,6 +1232,19 @@ mod tests {
         }
     }
 
+    /// Everything `r` gives, asked for `len` bytes at a time.
+    fn read_in_reads_of(r: &mut impl std::io::Read, len: usize) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut buf = vec![0; len];
+        loop {
+            let k = r.read(&mut buf).unwrap();
+            if k == 0 {
+                return out;
+            }
+            out.extend_from_slice(&buf[..k]);
+        }
+    }
+
     #[test]
     fn runs_of_spaces_become_one_separator_across_any_chunking() {
         use std::io::Read;
@@ -1242,15 +1255,7 @@ mod tests {
         for step in [1, 2, 3, 64] {
             for out_len in [1, 2, 5, 4096] {
                 let mut r = SpaceRuns::new(Trickle { data: text, step }, true);
-                let mut out = Vec::new();
-                let mut buf = vec![0; out_len];
-                loop {
-                    let k = r.read(&mut buf).unwrap();
-                    if k == 0 {
-                        break;
-                    }
-                    out.extend_from_slice(&buf[..k]);
-                }
+                let out = read_in_reads_of(&mut r, out_len);
                 assert_eq!(
                     String::from_utf8_lossy(&out),
                     String::from_utf8_lossy(want),
@@ -1266,22 +1271,13 @@ mod tests {
 
     #[test]
     fn comment_and_empty_lines_are_left_out_and_counted_across_any_chunking() {
-        use std::io::Read;
         let text = b"# c\nh\n\n# x\na,1\nb,2\n#\n\n\nc,3\nd";
         // Passed on: h a,1 b,2 c,3 d, at lines 2, 5, 6, 10, 11 of the file.
         let want_lines = [2, 5, 6, 10, 11];
         for step in [1, 2, 3, 5, 64] {
             for out_len in [1, 2, 7, 4096] {
                 let mut r = SkippedLines::new(Trickle { data: text, step });
-                let mut out = Vec::new();
-                let mut buf = vec![0; out_len];
-                loop {
-                    let k = r.read(&mut buf).unwrap();
-                    if k == 0 {
-                        break;
-                    }
-                    out.extend_from_slice(&buf[..k]);
-                }
+                let out = read_in_reads_of(&mut r, out_len);
                 assert_eq!(
                     String::from_utf8_lossy(&out),
                     "h\na,1\nb,2\nc,3\nd",
