@@ -734,10 +734,13 @@ impl<R: std::io::BufRead> DataReader<R> {
         let (headers, header_line) = match names {
             Some(names) => (csv::StringRecord::from(names.to_vec()), lines_before),
             None => {
-                let headers = inner
-                    .headers()
-                    .map_err(|e| csv_error(path, e, &[], &mut |l| l))?
-                    .clone();
+                let headers = match inner.headers() {
+                    Ok(h) => h.clone(),
+                    Err(e) => {
+                        let lines = inner.get_mut();
+                        return Err(csv_error(path, e, &[], &mut |l| lines.line_in_file(l)));
+                    }
+                };
                 // The header is the first line passed on.
                 (headers, inner.get_mut().line_in_file(1))
             }

@@ -297,6 +297,14 @@ fn bad_csv_files_name_the_place() {
         1,
         &["utf8.csv:2", "UTF-8"],
     );
+    // In the header, after comment lines: the header's own line.
+    fit_fails(
+        &d,
+        "utf8_header.csv",
+        b"# c\n# d\nbx,\xff\xfe,bz\n1,2,3\n",
+        1,
+        &["utf8_header.csv:3:2", "UTF-8"],
+    );
 }
 
 #[test]
