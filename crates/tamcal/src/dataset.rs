@@ -900,7 +900,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                 break;
             }
             let rec = &records[k];
-            let line = self.line_in_file(rec);
+            let line = self.line_in_file(rec.position());
             self.check_width(rec, line, self.rows_read == 0 && k == 0)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
@@ -929,8 +929,8 @@ impl<R: std::io::BufRead> DataReader<R> {
     }
 
     /// The file's line of a record just read.
-    fn line_in_file(&mut self, record: &csv::StringRecord) -> u64 {
-        let line = record.position().map_or(0, |p| p.line());
+    fn line_in_file(&mut self, record_position: Option<&csv::Position>) -> u64 {
+        let line = record_position.map_or(0, |p| p.line());
         self.inner.get_mut().line_in_file(line)
     }
 
@@ -987,12 +987,8 @@ impl<R: std::io::BufRead> DataReader<R> {
         if !more {
             return Ok(None);
         }
-        let line = {
-            let record = std::mem::take(&mut self.record);
-            let line = self.line_in_file(&record);
-            self.record = record;
-            line
-        };
+        let position = self.record.position().cloned();
+        let line = self.line_in_file(position.as_ref());
         self.check_width(&self.record, line, self.rows_read == 0)?;
         let field = |i: usize| -> Result<f64> {
             parse_number(&self.record[i]).map_err(|m| {
