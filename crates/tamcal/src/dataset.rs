@@ -221,6 +221,12 @@ pub struct Row {
     pub reference: Option<f64>,
 }
 
+/// A line of spaces or tabs alone, or of empty fields only (`,,,`, how spreadsheets
+/// export an empty row): it holds nothing, and is passed over like an empty line.
+fn is_blank(record: &csv::StringRecord) -> bool {
+    record.iter().all(|f| f.trim().is_empty())
+}
+
 /// The error of the CSV reader, at the file's line (`line_in_file` maps the reader's).
 fn csv_error(
     path: &str,
@@ -230,21 +236,13 @@ fn csv_error(
 ) -> Error {
     let line = e.position().map_or(0, |p| line_in_file(p.line()));
     match e.kind() {
-        csv::ErrorKind::UnequalLengths {
-            expected_len, len, ..
-        } => Error::input(
-            path,
-            line,
-            None,
-            format!(
-                "this row has {len} fields but the header has {expected_len} ({}): every row needs a value in every column",
-                header.join(",")
-            ),
-        ),
         csv::ErrorKind::Utf8 { err, .. } => Error::input(
             path,
             line,
-            Some((err.field() + 1, header.get(err.field()).map_or("?", |s| s.as_str()))),
+            Some((
+                err.field() + 1,
+                header.get(err.field()).map_or("?", |s| s.as_str()),
+            )),
             "not valid UTF-8 text",
         ),
         csv::ErrorKind::Io(_) => Error::input(path, line, None, format!("cannot read: {e}")),
@@ -295,8 +293,16 @@ fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(
             .or_else(|| line.strip_suffix(b"\r"))
             .unwrap_or(line);
         // Spaces alone do not make a line that can tell the separator.
-        let blank_or_comment = line.trim_ascii().is_empty() || line.starts_with(b"#");
-        if !ended || !blank_or_comment {
+        let blank = line.trim_ascii().is_empty();
+        if ended && blank && !line.is_empty() {
+            // Left as an empty line, which the reader drops and counts: the CSV reader
+            // would take a line of spaces for the header.
+            let end = head.last().copied().unwrap_or(b'\n');
+            head.truncate(line_start);
+            head.push(end);
+            continue;
+        }
+        if !ended || !(blank || line.starts_with(b"#")) {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
             let inner_space = line.trim_ascii().contains(&b' ');
             let delimiter = [b',', b';', b'\t']
@@ -721,7 +727,7 @@ impl<R: std::io::BufRead> DataReader<R> {
         let spaces = delimiter == b' ';
         let mut inner = csv::ReaderBuilder::new()
             .delimiter(if spaces { b',' } else { delimiter })
-            .flexible(false)
+            .flexible(true)
             .has_headers(names.is_none())
             .from_reader(SkippedLines::new(SpaceRuns::new(
                 LfLineEnds {
@@ -901,6 +907,9 @@ impl<R: std::io::BufRead> DataReader<R> {
             }
             let rec = &records[k];
             let line = self.line_in_file(rec.position());
+            if is_blank(rec) {
+                continue;
+            }
             self.check_width(rec, line, self.rows_read == 0 && k == 0)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
@@ -934,8 +943,9 @@ impl<R: std::io::BufRead> DataReader<R> {
         self.inner.get_mut().line_in_file(line)
     }
 
-    /// Rows of a file without a header must have as many fields as the caller named
-    /// (the CSV reader holds every row to the first one's count, not to the names').
+    /// Every row must have as many fields as the header (or the caller's names). The CSV
+    /// reader is flexible, so that a line of spaces or of empty fields reaches
+    /// [`is_blank`] instead of failing its count; the count is checked here.
     /// `first`: this is the first row, which for a file named by the caller may be a
     /// header line after all (`compare --test-file` of a file that has one).
     fn check_width(&self, record: &csv::StringRecord, line: u64, first: bool) -> Result<()> {
@@ -955,18 +965,20 @@ impl<R: std::io::BufRead> DataReader<R> {
                 ),
             ));
         }
-        if self.named_by_caller && record.len() != self.layout.header.len() {
-            return Err(Error::input(
-                &self.path,
-                line,
-                None,
+        if record.len() != self.layout.header.len() {
+            let (names, by) = (self.layout.header.join(","), self.layout.header.len());
+            let message = if self.named_by_caller {
                 format!(
-                    "this row has {} fields but --header names {} ({})",
-                    record.len(),
-                    self.layout.header.len(),
-                    self.layout.header.join(",")
-                ),
-            ));
+                    "this row has {} fields but --header names {by} ({names})",
+                    record.len()
+                )
+            } else {
+                format!(
+                    "this row has {} fields but the header has {by} ({names}): every row needs a value in every column",
+                    record.len()
+                )
+            };
+            return Err(Error::input(&self.path, line, None, message));
         }
         Ok(())
     }
@@ -978,17 +990,22 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// The next data row, checked, or `None` at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>> {
-        let more = self.inner.read_record(&mut self.record).map_err(|e| {
-            let lines = self.inner.get_mut();
-            csv_error(&self.path, e, &self.layout.header, &mut |l| {
-                lines.line_in_file(l)
-            })
-        })?;
-        if !more {
-            return Ok(None);
-        }
-        let position = self.record.position().cloned();
-        let line = self.line_in_file(position.as_ref());
+        let line = loop {
+            let more = self.inner.read_record(&mut self.record).map_err(|e| {
+                let lines = self.inner.get_mut();
+                csv_error(&self.path, e, &self.layout.header, &mut |l| {
+                    lines.line_in_file(l)
+                })
+            })?;
+            if !more {
+                return Ok(None);
+            }
+            let position = self.record.position().cloned();
+            let line = self.line_in_file(position.as_ref());
+            if !is_blank(&self.record) {
+                break line;
+            }
+        };
         self.check_width(&self.record, line, self.rows_read == 0)?;
         let field = |i: usize| -> Result<f64> {
             parse_number(&self.record[i]).map_err(|m| {

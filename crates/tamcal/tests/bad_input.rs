@@ -443,6 +443,51 @@ fn separators_and_line_ends_are_read_and_kept_by_apply() {
 }
 
 #[test]
+fn lines_of_spaces_and_rows_of_empty_fields_are_passed_over() {
+    let d = scratch("blank_rows");
+    let rows: Vec<String> = good_rows(40).lines().map(String::from).collect();
+    let clean = GOOD.to_string() + &rows.join("\n") + "\n";
+    fit_ok(&d, "clean.csv", clean.as_bytes(), "m.json");
+    ok(&d, &["apply", "m.json", "clean.csv", "-o", "clean_out.csv"]);
+    let expected = std::fs::read_to_string(d.join("clean_out.csv")).unwrap();
+    // Before the header and among the rows: spaces, a tab, spaces before a CR, and the
+    // empty rows spreadsheets export (as many fields as the header, or fewer).
+    let blank = ["   ", "\t", "  \r", ",,,", " , ,  ,", ","];
+    let mut text = format!("{}\n{}\n", blank[0], blank[1]) + GOOD;
+    for (i, r) in rows.iter().enumerate() {
+        text += &format!("{r}\n");
+        if i % 7 == 3 {
+            text += &format!("{}\n", blank[i % blank.len()]);
+        }
+    }
+    for (name, end) in [("lf.csv", "\n"), ("crlf.csv", "\r\n")] {
+        let content = text.replace('\n', end);
+        fit_ok(&d, name, content.as_bytes(), "again.json");
+        let e = json(&d, &["evaluate", "again.json", "clean.csv", "--json"]);
+        assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6, "{name}");
+        let out = format!("{name}.out");
+        ok(&d, &["apply", "m.json", name, "-o", &out]);
+        let got = std::fs::read_to_string(d.join(&out)).unwrap();
+        assert_eq!(got, expected.replace('\n', end), "{name}");
+    }
+    // Passed over, they still count as lines; and a row with one value is no empty row.
+    fit_fails(
+        &d,
+        "after_blank.csv",
+        b"  \nbx,by,bz,b_ref\n1,2,3,50\n,,,\n \t \n4,5,x,50\n",
+        1,
+        &["after_blank.csv:6:3 (column `bz`)", "`x` is not a number"],
+    );
+    fit_fails(
+        &d,
+        "one_value.csv",
+        b"bx,by,bz,b_ref\n1,2,3,50\n,,7,\n",
+        1,
+        &["one_value.csv:3:1 (column `bx`)", "empty value"],
+    );
+}
+
+#[test]
 fn errors_name_the_right_line_whatever_the_line_ends() {
     // The CSV reader alone reports CR LF records one line early and CR-only records all
     // on line 1: every convention must name line 5 here.
