@@ -983,6 +983,26 @@ impl<R: std::io::BufRead> DataReader<R> {
         Ok(())
     }
 
+    /// The error for a file that turns out to hold no rows: at its header, or, in a file
+    /// without one, at the line after those passed over.
+    pub fn no_rows_error(&self) -> Error {
+        if self.named_by_caller {
+            Error::input(
+                &self.path,
+                self.header_line + 1,
+                None,
+                "the file has no data rows",
+            )
+        } else {
+            Error::input(
+                &self.path,
+                self.header_line,
+                None,
+                "the file has a header but no data rows",
+            )
+        }
+    }
+
     /// Whether the column names came from the caller (the file has no header line).
     pub fn named_by_caller(&self) -> bool {
         self.named_by_caller
@@ -1107,16 +1127,7 @@ impl Dataset {
             }
         }
         if ds.readings.is_empty() {
-            return Err(Error::input(
-                &ds.path,
-                r.header_line(),
-                None,
-                if r.named_by_caller() {
-                    "the file has no data rows"
-                } else {
-                    "the file has a header but no data rows"
-                },
-            ));
+            return Err(r.no_rows_error());
         }
         Ok(ds)
     }

@@ -420,6 +420,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         let _ = empty_tx.send((Vec::new(), Vec::new()));
     }
     let mut rows = 0usize;
+    let no_rows = reader.no_rows_error();
     std::thread::scope(|scope| -> Result<()> {
         scope.spawn(move || {
             while let Ok((mut recs, mut vecs)) = empty_rx.recv() {
@@ -465,12 +466,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         Ok(())
     })?;
     if rows == 0 {
-        return Err(Error::input(
-            data_path,
-            1,
-            None,
-            "the file has a header but no data rows",
-        ));
+        return Err(no_rows);
     }
     w.flush().map_err(|e| Error::io(out_path, e))?;
     Ok(rows)

@@ -121,10 +121,10 @@ fn files_without_a_header_name_the_place_too() {
     fit_named_fails(
         &d,
         "comments_only.txt",
-        b"# nothing yet\n",
+        b"# nothing yet\n\n# still nothing\n",
         "bx,by,bz",
         1,
-        &["no data rows"],
+        &["comments_only.txt:3: the file has no data rows"],
     );
     // --header for a file that has a header after all.
     let with_header = "# c\nBX,BY,BZ,b_ref\n".to_string() + &good_rows(20);
@@ -286,9 +286,9 @@ fn bad_csv_files_name_the_place() {
     fit_fails(
         &d,
         "header_only.csv",
-        GOOD.as_bytes(),
+        ("# c\n".to_string() + GOOD).as_bytes(),
         1,
-        &["header_only.csv", "no data rows"],
+        &["header_only.csv:2: the file has a header but no data rows"],
     );
     fit_fails(
         &d,
@@ -756,6 +756,15 @@ fn bad_model_files_are_refused_and_old_outputs_kept() {
     let o = run(&d, &["apply", "m.json", "late.csv", "-o", "old.csv"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("late.csv:43:3 (column `bz`)"));
+    // A header and nothing else, after a comment: an error at the header's line.
+    std::fs::write(d.join("empty.csv"), "# c\nbx,by,bz,b_ref,tx,ty,tz\n").unwrap();
+    let o = run(&d, &["apply", "m.json", "empty.csv", "-o", "old.csv"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("empty.csv:2: the file has a header but no data rows"),
+        "{err}"
+    );
     assert_eq!(
         std::fs::read_to_string(d.join("old.csv")).unwrap(),
         "precious\n"
