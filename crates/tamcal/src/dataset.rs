@@ -292,11 +292,14 @@ fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(
             .strip_suffix(b"\n")
             .or_else(|| line.strip_suffix(b"\r"))
             .unwrap_or(line);
-        // Spaces alone do not make a line that can tell the separator.
-        let blank = line.trim_ascii().is_empty();
+        // Spaces alone, or empty fields (a spreadsheet's empty row), do not make a line
+        // that can tell the separator, nor a header.
+        let blank = line
+            .iter()
+            .all(|b| b.is_ascii_whitespace() || matches!(b, b',' | b';'));
         if ended && blank && !line.is_empty() {
             // Left as an empty line, which the reader drops and counts: the CSV reader
-            // would take a line of spaces for the header.
+            // would take it for the header.
             let end = head.last().copied().unwrap_or(b'\n');
             head.truncate(line_start);
             head.push(end);

@@ -248,6 +248,45 @@ proptest! {
         prop_assert_eq!(&named.lines, &want_headerless);
     }
 
+    /// Lines of spaces or tabs and rows of empty fields, before the header and among the
+    /// rows of a comma file, are passed over, and each reading keeps its own line.
+    #[test]
+    fn blank_lines_and_empty_rows_are_passed_over(
+        rows in proptest::collection::vec(proptest::array::uniform4(-1e6f64..1e6), 1..12),
+        blanks in proptest::collection::vec(0usize..8, 13),
+        crlf in any::<bool>(),
+    ) {
+        let end = if crlf { "\r\n" } else { "\n" };
+        let filler = ["", "   ", "\t", ",,,", " , ,\t,", ",", "# c", " "];
+        let records: Vec<String> = rows
+            .iter()
+            .map(|r| r.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","))
+            .collect();
+        let csv: String = std::iter::once("bx,t,by,bz".to_string())
+            .chain(records.iter().cloned())
+            .map(|l| l + end)
+            .collect();
+        let mut text = String::new();
+        let mut line = 0u64;
+        let mut want_lines = Vec::new();
+        for (i, &b) in blanks.iter().enumerate().take(records.len() + 1) {
+            for f in &filler[..b] {
+                text += &format!("{f}{end}");
+                line += 1;
+            }
+            text += &if i == 0 { "bx,t,by,bz".to_string() } else { records[i - 1].clone() };
+            text += end;
+            line += 1;
+            if i > 0 {
+                want_lines.push(line);
+            }
+        }
+        let want = Dataset::from_reader(csv.as_bytes(), "c.csv", &VectorColumns::default()).unwrap();
+        let got = Dataset::from_reader(text.as_bytes(), "b.csv", &VectorColumns::default()).unwrap();
+        prop_assert_eq!(&got.readings, &want.readings);
+        prop_assert_eq!(&got.lines, &want_lines);
+    }
+
     #[test]
     fn files_named_by_the_caller_never_panic_when_mutated(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>(), spaces in any::<bool>()) {
         let text = valid_csv();
