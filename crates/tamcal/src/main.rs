@@ -150,6 +150,24 @@ struct DataArgs {
     header: HeaderArgs,
 }
 
+/// The methods a hybrid can start from: the vector models.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum HybridBase {
+    /// B̂ = A(Bs − b), A symmetric positive definite (what magcal, ArduPilot, PX4 fit).
+    Ellipsoid,
+    /// The paper's own sensor model: offset, scale and non-orthogonality (Eq. 13).
+    Linear9,
+}
+
+impl HybridBase {
+    fn method(self) -> Method {
+        match self {
+            HybridBase::Ellipsoid => Method::Ellipsoid,
+            HybridBase::Linear9 => Method::Linear9,
+        }
+    }
+}
+
 /// Names for the columns of a file that has no header line.
 #[derive(Args, Clone)]
 struct HeaderArgs {
@@ -265,7 +283,7 @@ struct FitArgs {
     sensor_noise: Option<f64>,
     /// Parametric base of the hybrid.
     #[arg(long, value_enum, default_value = "ellipsoid")]
-    base: Method,
+    base: HybridBase,
     /// Sparse GP with M inducing points (default: exact up to 2000 training rows, 256
     /// inducing points above).
     #[arg(long, value_name = "M")]
@@ -585,7 +603,7 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             "--sensor-noise must be a number ≥ 0 (0: no bound)".into(),
         ));
     }
-    spec.base = a.base;
+    spec.base = a.base.method();
     spec.gp.inducing = a.inducing;
     if a.inducing == Some(0) {
         return Err(Error::Usage("--inducing must be at least 1".into()));

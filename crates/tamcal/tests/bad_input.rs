@@ -540,6 +540,12 @@ fn usage_errors_exit_2() {
             "invalid value",
         ),
         (
+            vec![
+                "fit", "a.csv", "--method", "hybrid", "--base", "gpr", "-o", "m.json",
+            ],
+            "[possible values: ellipsoid, linear9]",
+        ),
+        (
             vec!["fit", "a.csv", "--kernel", "rbf+banana", "-o", "m.json"],
             "unknown kernel `banana`",
         ),
