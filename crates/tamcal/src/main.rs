@@ -32,11 +32,12 @@ tamcal evaluate model.json data.csv --rows 80:\n    \
 tamcal apply model.json data.csv -o corrected.csv"
 )]
 struct Cli {
+    // Listed after each command's own options, not among them.
     /// Print nothing on stderr but errors (no progress bar, no warnings).
-    #[arg(short, long, global = true)]
+    #[arg(short, long, global = true, display_order = 900)]
     quiet: bool,
     /// More detail on stderr (fitted hyperparameters, optimiser report).
-    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, display_order = 901)]
     verbose: u8,
     #[command(subcommand)]
     command: Command,
@@ -303,7 +304,7 @@ struct FitArgs {
 struct ApplyArgs {
     /// Model file written by `tamcal fit`.
     model: String,
-    /// The readings to correct (`-`: standard input).
+    /// The readings to correct (CSV with a header, or see --header; `-`: standard input).
     data: String,
     /// Where to write them (`-`: standard output, as the rows are corrected).
     #[arg(short, long)]
@@ -316,7 +317,7 @@ struct ApplyArgs {
 struct EvaluateArgs {
     /// Model file written by `tamcal fit`.
     model: String,
-    /// Data file (`-`: standard input).
+    /// Data file (CSV with a header, or see --header; `-`: standard input).
     data: String,
     /// Rows to evaluate, e.g. 80:, -16: (the last 16) or 70%:.
     #[arg(long, default_value = ":", allow_hyphen_values = true)]
