@@ -241,9 +241,18 @@ fn csv_error(
             line,
             Some((
                 err.field() + 1,
-                header.get(err.field()).map_or("?", |s| s.as_str()),
+                header.get(err.field()).map_or("", |s| s.as_str()),
             )),
-            "not valid UTF-8 text",
+            // Spreadsheets on Windows save "CSV" in the system's code page (µ as byte
+            // 0xB5); tamcal does not guess an encoding, so it says how to convert.
+            format!(
+                "not valid UTF-8 text: tamcal reads UTF-8 (or plain ASCII). Save the file as UTF-8 (a spreadsheet's \"CSV UTF-8\") or convert it, e.g. {}",
+                if path.starts_with('<') {
+                    "with `iconv -f WINDOWS-1252 -t UTF-8` in the pipe".to_string()
+                } else {
+                    format!("`iconv -f WINDOWS-1252 -t UTF-8 {path} > converted.csv`")
+                }
+            ),
         ),
         csv::ErrorKind::Io(_) => Error::input(path, line, None, format!("cannot read: {e}")),
         _ => Error::input(path, line, None, e.to_string()),

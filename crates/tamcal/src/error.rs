@@ -14,8 +14,11 @@ pub struct Location {
 impl fmt::Display for Location {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}:{}", self.path, self.line)?;
-        if let Some((i, name)) = &self.column {
-            write!(f, ":{i} (column `{name}`)")?;
+        match &self.column {
+            // A column without a name: an unnamed one, or the header's own.
+            Some((i, name)) if name.is_empty() => write!(f, ":{i}")?,
+            Some((i, name)) => write!(f, ":{i} (column `{name}`)")?,
+            None => {}
         }
         Ok(())
     }

@@ -295,7 +295,7 @@ fn bad_csv_files_name_the_place() {
         "utf8.csv",
         b"bx,by,bz\n1,\xff\xfe,3\n",
         1,
-        &["utf8.csv:2", "UTF-8"],
+        &["utf8.csv:2:2 (column `by`): not valid UTF-8", "CSV UTF-8"],
     );
     // In the header, after comment lines: the header's own line.
     fit_fails(
@@ -303,7 +303,10 @@ fn bad_csv_files_name_the_place() {
         "utf8_header.csv",
         b"# c\n# d\nbx,\xff\xfe,bz\n1,2,3\n",
         1,
-        &["utf8_header.csv:3:2", "UTF-8"],
+        &[
+            "utf8_header.csv:3:2: not valid UTF-8",
+            "iconv -f WINDOWS-1252 -t UTF-8 utf8_header.csv",
+        ],
     );
 }
 
