@@ -211,6 +211,22 @@ pub struct DataReader<R: std::io::BufRead> {
     header_line: u64,
     /// The names came from the caller (`--header`): the file has no header line.
     named_by_caller: bool,
+    numbers: NumberStyle,
+}
+
+/// How a file writes its numbers: what `apply` needs to write its own the same way.
+#[derive(Clone, Copy, Debug)]
+pub struct NumberStyle {
+    /// Commas may be decimal separators (the file's fields are not separated by them).
+    decimal_comma: bool,
+    vector: [usize; 3],
+}
+
+impl NumberStyle {
+    /// Whether `record`'s readings have a decimal comma.
+    pub fn decimal_comma_in(&self, record: &csv::StringRecord) -> bool {
+        self.decimal_comma && self.vector.iter().any(|&i| record[i].contains(','))
+    }
 }
 
 /// One checked row: its raw fields, its line, the vector and the reference if present.
@@ -259,13 +275,27 @@ fn csv_error(
     }
 }
 
-/// Parses one numeric field; the message says why a value is refused.
-pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
+/// Parses one numeric field; the message says why a value is refused. With
+/// `decimal_comma` (a file separated by semicolons or tabs, where a comma cannot part
+/// fields) `1,5` is 1.5, as spreadsheets write numbers in much of the world.
+pub(crate) fn parse_number(text: &str, decimal_comma: bool) -> Result<f64, String> {
     let t = text.trim();
     if t.is_empty() {
         return Err("empty value where a number is needed".into());
     }
-    match t.parse::<f64>() {
+    let pointed;
+    let number = if decimal_comma && t.contains(',') {
+        if t.contains('.') || t.matches(',').count() > 1 {
+            return Err(format!(
+                "`{t}` is not a number: it has a grouping separator (write 1234,5 or 1234.5, not 1.234,5)"
+            ));
+        }
+        pointed = t.replacen(',', ".", 1);
+        pointed.as_str()
+    } else {
+        t
+    };
+    match number.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
         Ok(_) => {
             let lower = t.to_ascii_lowercase();
@@ -277,7 +307,7 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
                 ))
             }
         }
-        Err(_) if t.contains(',') && t.replacen(',', ".", 1).parse::<f64>().is_ok() => Err(
+        Err(_) if !decimal_comma && t.contains(',') && t.replacen(',', ".", 1).parse::<f64>().is_ok() => Err(
             format!("`{t}` is not a number: tamcal reads a point as the decimal separator (1.5, not 1,5)"),
         ),
         Err(_) => Err(format!("`{t}` is not a number")),
@@ -290,7 +320,13 @@ pub(crate) fn parse_number(text: &str) -> Result<f64, String> {
 /// a space (runs of spaces, as in the input files of Magneto and many serial loggers).
 /// Lines may end in LF, CRLF or a lone CR, as the CSV reader accepts; so that only the
 /// header is ever held here, a line ends at whichever comes first.
-fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(Vec<u8>, u8)> {
+/// `data`: that line is a row (the caller names the columns), in which a comma beside
+/// semicolons or tabs is a decimal comma, so they are preferred to it.
+fn read_header_bytes(
+    reader: &mut impl std::io::BufRead,
+    path: &str,
+    data: bool,
+) -> Result<(Vec<u8>, u8)> {
     let mut head = Vec::new();
     loop {
         let line_start = head.len();
@@ -317,7 +353,12 @@ fn read_header_bytes(reader: &mut impl std::io::BufRead, path: &str) -> Result<(
         if !ended || !(blank || line.starts_with(b"#")) {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
             let inner_space = line.trim_ascii().contains(&b' ');
-            let delimiter = [b',', b';', b'\t']
+            let order = if data {
+                [b';', b'\t', b',']
+            } else {
+                [b',', b';', b'\t']
+            };
+            let delimiter = order
                 .into_iter()
                 .find(|&c| count(c) > 0)
                 .unwrap_or(if inner_space { b' ' } else { b',' });
@@ -636,11 +677,11 @@ fn example_names(count: usize) -> String {
 
 /// What to say when the header line is a row of numbers (a file without a header), or
 /// `None`.
-fn numbers_not_names(header: &[String], line: u64) -> Option<String> {
+fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Option<String> {
     let numeric = |fields: &mut dyn Iterator<Item = &str>| {
         let mut any = false;
         for f in fields {
-            if f.trim().parse::<f64>().is_err() {
+            if parse_number(f, decimal_comma).is_err() {
                 return false;
             }
             any = true;
@@ -713,7 +754,7 @@ impl<R: std::io::BufRead> DataReader<R> {
         reference: ReferenceColumn,
         names: Option<&[String]>,
     ) -> Result<Self> {
-        let (head, delimiter) = read_header_bytes(&mut reader, path)?;
+        let (head, delimiter) = read_header_bytes(&mut reader, path, names.is_some())?;
         // A UTF-8 byte-order mark (spreadsheet exports) goes, so that a comment line
         // right after it is seen as one.
         let head = match head.strip_prefix("\u{feff}".as_bytes()) {
@@ -737,6 +778,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             LineEnd::Cr
         };
         let spaces = delimiter == b' ';
+        let decimal_comma = matches!(delimiter, b';' | b'\t');
         let mut inner = csv::ReaderBuilder::new()
             .delimiter(if spaces { b',' } else { delimiter })
             .flexible(true)
@@ -808,7 +850,9 @@ impl<R: std::io::BufRead> DataReader<R> {
                             " ({}; choose with --columns X,Y,Z)",
                             differ_in_case(&same_but_case)
                         )
-                    } else if let Some(hint) = numbers_not_names(&header, header_line) {
+                    } else if let Some(hint) =
+                        numbers_not_names(&header, header_line, decimal_comma)
+                    {
                         hint
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
@@ -861,7 +905,16 @@ impl<R: std::io::BufRead> DataReader<R> {
             rows_read: 0,
             header_line,
             named_by_caller: names.is_some(),
+            numbers: NumberStyle {
+                decimal_comma,
+                vector,
+            },
         })
+    }
+
+    /// How the file writes its numbers.
+    pub fn number_style(&self) -> NumberStyle {
+        self.numbers
     }
 
     pub fn header(&self) -> &[String] {
@@ -925,12 +978,12 @@ impl<R: std::io::BufRead> DataReader<R> {
             self.check_width(rec, line, self.rows_read == 0 && k == 0)?;
             let mut v = [0.0; 3];
             for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
-                *slot = parse_number(&rec[i]).map_err(|m| {
+                *slot = parse_number(&rec[i], self.numbers.decimal_comma).map_err(|m| {
                     Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
                 })?;
             }
             if let Some(i) = self.layout.reference {
-                let r = parse_number(&rec[i]).map_err(|m| {
+                let r = parse_number(&rec[i], self.numbers.decimal_comma).map_err(|m| {
                     Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
                 })?;
                 if r <= 0.0 {
@@ -1040,7 +1093,7 @@ impl<R: std::io::BufRead> DataReader<R> {
         };
         self.check_width(&self.record, line, self.rows_read == 0)?;
         let field = |i: usize| -> Result<f64> {
-            parse_number(&self.record[i]).map_err(|m| {
+            parse_number(&self.record[i], self.numbers.decimal_comma).map_err(|m| {
                 Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
             })
         };
@@ -1332,18 +1385,18 @@ mod tests {
     fn the_separator_is_the_header_lines_not_the_comments() {
         // A comment full of commas, then a semicolon header: the header decides.
         let text = "\u{feff}# a, b, c\r\nbx;by;bz\r\n1,5;2;3\r\n";
-        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv", false).unwrap();
         assert_eq!(sep, b';');
         // Up to and including the header's line end (its CR: the LF that follows is left
         // to the CSV reader, which takes CR LF as one line end), and not a byte further.
         assert_eq!(head, "\u{feff}# a, b, c\r\nbx;by;bz\r".as_bytes());
         // Lone-CR line ends (old loggers): the header still ends at its own line end.
         let text = "# c\rbx;by;bz\r1;2;3\r4;5;6\r";
-        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv", false).unwrap();
         assert_eq!((head.as_slice(), sep), ("# c\rbx;by;bz\r".as_bytes(), b';'));
         // CRLF: the LF after a comment's CR is a blank line, not the header.
         let text = "# c\r\nbx\tby\tbz\r\n1\t2\t3\r\n";
-        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+        let (head, sep) = read_header_bytes(&mut text.as_bytes(), "t.csv", false).unwrap();
         assert_eq!(
             (head.as_slice(), sep),
             ("# c\r\nbx\tby\tbz\r".as_bytes(), b'\t')
@@ -1354,8 +1407,13 @@ mod tests {
             ("# only a comment\n", b','),
             ("", b','),
         ] {
-            let (head, got) = read_header_bytes(&mut text.as_bytes(), "t.csv").unwrap();
+            let (head, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", false).unwrap();
             assert_eq!(got, sep, "{text:?}");
+            // A first line that is a row: commas beside semicolons are decimal commas.
+            if text.contains(';') {
+                let (_, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", true).unwrap();
+                assert_eq!(got, b';', "{text:?} as a row");
+            }
             assert_eq!(
                 head,
                 text.as_bytes(),

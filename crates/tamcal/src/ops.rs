@@ -421,6 +421,11 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     }
     let mut rows = 0usize;
     let no_rows = reader.no_rows_error();
+    // The numbers apply adds are written as the file writes its own: with decimal
+    // commas if the first batch's readings have them, for the whole file, since a
+    // spreadsheet reads a file in one locale.
+    let numbers = reader.number_style();
+    let mut decimal_comma = None;
     std::thread::scope(|scope| -> Result<()> {
         scope.spawn(move || {
             while let Ok((mut recs, mut vecs)) = empty_rx.recv() {
@@ -443,17 +448,31 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         for batch in full_rx.iter() {
             let (recs, vecs) = batch?;
             let c = model.correct(&vecs)?;
+            let comma = *decimal_comma.get_or_insert_with(|| {
+                recs.iter()
+                    .take(vecs.len())
+                    .any(|r| numbers.decimal_comma_in(r))
+            });
             for (i, rec) in recs.iter().take(vecs.len()).enumerate() {
                 for f in rec.iter() {
                     w.write_field(f).map_err(werr)?;
                 }
-                w.write_field(fmt.format(c.magnitude[i])).map_err(werr)?;
+                let mut number = |v: f64| {
+                    let text = fmt.format(v);
+                    if comma {
+                        w.write_field(text.replace('.', ","))
+                    } else {
+                        w.write_field(text)
+                    }
+                    .map_err(werr)
+                };
+                number(c.magnitude[i])?;
                 if let Some(s) = &c.std {
-                    w.write_field(fmt.format(s[i])).map_err(werr)?;
+                    number(s[i])?;
                 }
                 if let Some(v) = &c.vector {
                     for x in v[i] {
-                        w.write_field(fmt.format(x)).map_err(werr)?;
+                        number(x)?;
                     }
                 }
                 w.write_record(None::<&[u8]>).map_err(werr)?;

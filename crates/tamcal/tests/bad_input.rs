@@ -261,8 +261,9 @@ fn bad_csv_files_name_the_place() {
     );
     fit_fails(
         &d,
+        // In a file separated by commas, a decimal comma can only come quoted.
         "decimal_comma.csv",
-        b"bx;by;bz\n1,5;2;3\n",
+        b"bx,by,bz\n\"1,5\",2,3\n",
         1,
         &[
             "decimal_comma.csv:2:1 (column `bx`)",
@@ -289,6 +290,13 @@ fn bad_csv_files_name_the_place() {
         ("# c\n".to_string() + GOOD).as_bytes(),
         1,
         &["header_only.csv:2: the file has a header but no data rows"],
+    );
+    fit_fails(
+        &d,
+        "grouped.csv",
+        b"bx;by;bz;b_ref\n1,5;2;3;50\n1.234,5;2;3;50\n",
+        1,
+        &["grouped.csv:3:1 (column `bx`)", "grouping separator"],
     );
     fit_fails(
         &d,
@@ -443,6 +451,33 @@ fn separators_and_line_ends_are_read_and_kept_by_apply() {
         let got = std::fs::read_to_string(d.join(&out)).unwrap();
         assert_eq!(got, expected.replace(from, to), "{name}");
     }
+    // Semicolons and decimal commas, as spreadsheets write CSV in much of the world:
+    // the same model, and apply's numbers written with decimal commas too; with the
+    // header line or without it.
+    let decimal = |t: &str| t.replace(',', ";").replace('.', ",");
+    fit_ok(&d, "decimal.csv", decimal(&comma).as_bytes(), "again.json");
+    let e = json(&d, &["evaluate", "again.json", "comma.csv", "--json"]);
+    assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
+    ok(&d, &["apply", "m.json", "decimal.csv", "-o", "decimal.out"]);
+    let got = std::fs::read_to_string(d.join("decimal.out")).unwrap();
+    assert_eq!(got, decimal(&expected));
+    let rows: String = decimal(&comma)
+        .lines()
+        .skip(2)
+        .map(|l| l.to_string() + "\n")
+        .collect();
+    std::fs::write(d.join("decimal_rows.csv"), rows).unwrap();
+    let names = ["--header", "bx,by,bz,b_ref"];
+    ok(
+        &d,
+        &[
+            &["apply", "m.json", "decimal_rows.csv", "-o", "rows.out"][..],
+            &names,
+        ]
+        .concat(),
+    );
+    let got = std::fs::read_to_string(d.join("rows.out")).unwrap();
+    assert_eq!(got, decimal(&expected));
 }
 
 #[test]
