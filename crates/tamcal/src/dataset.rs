@@ -206,12 +206,36 @@ pub struct DataReader<R: std::io::BufRead> {
     line_end: LineEnd,
     layout: Layout,
     columns: VectorColumns,
-    record: csv::StringRecord,
+    /// The buffer `next_row` reads into (out of its place while it reads).
+    record: Option<csv::StringRecord>,
     rows_read: usize,
     header_line: u64,
     /// The names came from the caller (`--header`): the file has no header line.
     named_by_caller: bool,
     numbers: NumberStyle,
+    /// Rows that cannot be read are passed over (and counted) instead of ending the read.
+    skip_bad_rows: bool,
+    skipped: SkippedRows,
+}
+
+/// The rows a reader passed over because they could not be read, with
+/// [`DataReader::skip_bad_rows`]: how many, and the errors of the first few.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SkippedRows {
+    pub count: usize,
+    /// The first [`SkippedRows::KEPT`] errors, as they would have been reported.
+    pub first: Vec<String>,
+}
+
+impl SkippedRows {
+    pub const KEPT: usize = 5;
+
+    fn note(&mut self, e: &Error) {
+        self.count += 1;
+        if self.first.len() < Self::KEPT {
+            self.first.push(e.to_string());
+        }
+    }
 }
 
 /// How a file writes its numbers: what `apply` needs to write its own the same way.
@@ -901,7 +925,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                 header,
             },
             columns: columns.clone(),
-            record: csv::StringRecord::new(),
+            record: None,
             rows_read: 0,
             header_line,
             named_by_caller: names.is_some(),
@@ -909,7 +933,22 @@ impl<R: std::io::BufRead> DataReader<R> {
                 decimal_comma,
                 vector,
             },
+            skip_bad_rows: false,
+            skipped: SkippedRows::default(),
         })
+    }
+
+    /// With `skip`, a row that cannot be read (a wrong number of fields, a value that is
+    /// not a number, text that is not UTF-8: a logger's truncated last line, a glitch)
+    /// is passed over and counted in [`DataReader::skipped`] instead of being an error.
+    pub fn skip_bad_rows(mut self, skip: bool) -> Self {
+        self.skip_bad_rows = skip;
+        self
+    }
+
+    /// The rows passed over so far.
+    pub fn skipped(&self) -> &SkippedRows {
+        &self.skipped
     }
 
     /// How the file writes its numbers.
@@ -961,45 +1000,98 @@ impl<R: std::io::BufRead> DataReader<R> {
             if records.len() <= k {
                 records.push(csv::StringRecord::new());
             }
-            let more = self.inner.read_record(&mut records[k]).map_err(|e| {
-                let lines = self.inner.get_mut();
-                csv_error(&self.path, e, &self.layout.header, &mut |l| {
-                    lines.line_in_file(l)
-                })
-            })?;
-            if !more {
+            let Some(line) = self.next_record(&mut records[k])? else {
                 break;
-            }
-            let rec = &records[k];
-            let line = self.line_in_file(rec.position());
-            if is_blank(rec) {
-                continue;
-            }
-            self.check_width(rec, line, self.rows_read == 0 && k == 0)?;
-            let mut v = [0.0; 3];
-            for (slot, &i) in v.iter_mut().zip(&self.layout.vector) {
-                *slot = parse_number(&rec[i], self.numbers.decimal_comma).map_err(|m| {
-                    Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
-                })?;
-            }
-            if let Some(i) = self.layout.reference {
-                let r = parse_number(&rec[i], self.numbers.decimal_comma).map_err(|m| {
-                    Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
-                })?;
-                if r <= 0.0 {
-                    return Err(Error::input(
-                        &self.path,
-                        line,
-                        Some((i + 1, &self.layout.header[i])),
-                        format!("reference magnitude {r} must be above zero"),
-                    ));
+            };
+            let first = self.rows_read == 0 && k == 0 && self.skipped.count == 0;
+            self.not_a_header(&records[k], line, first)?;
+            match self.check_row(&records[k], line) {
+                Ok((v, _)) => vectors.push(v),
+                Err(e) => {
+                    self.skip_or(e)?;
+                    continue;
                 }
             }
-            vectors.push(v);
             k += 1;
         }
         self.rows_read += k;
         Ok(k)
+    }
+
+    /// Reads the next record that is not blank into `record`; its file line, or `None`
+    /// at the end. A record the CSV reader cannot read is an error, or passed over.
+    fn next_record(&mut self, record: &mut csv::StringRecord) -> Result<Option<u64>> {
+        loop {
+            let more = match self.inner.read_record(record) {
+                Ok(more) => more,
+                Err(e) => {
+                    let utf8 = matches!(e.kind(), csv::ErrorKind::Utf8 { .. });
+                    let lines = self.inner.get_mut();
+                    let e = csv_error(&self.path, e, &self.layout.header, &mut |l| {
+                        lines.line_in_file(l)
+                    });
+                    // Only a record's own bytes can be passed over, not a failing read.
+                    if !utf8 {
+                        return Err(e);
+                    }
+                    self.skip_or(e)?;
+                    continue;
+                }
+            };
+            if !more {
+                return Ok(None);
+            }
+            let line = self.line_in_file(record.position());
+            if !is_blank(record) {
+                return Ok(Some(line));
+            }
+        }
+    }
+
+    /// `e`, a row's error, as the error of the read, or counted if bad rows are skipped.
+    fn skip_or(&mut self, e: Error) -> Result<()> {
+        if self.skip_bad_rows {
+            self.skipped.note(&e);
+            return Ok(());
+        }
+        Err(match e {
+            Error::Input { location, message } => Error::Input {
+                location,
+                message: format!("{message} (--skip-bad-rows passes over such rows)"),
+            },
+            other => other,
+        })
+    }
+
+    /// The reading and the reference of a record at `line`, or why it has none.
+    fn check_row(&self, record: &csv::StringRecord, line: u64) -> Result<([f64; 3], Option<f64>)> {
+        self.check_width(record, line)?;
+        let field = |i: usize| -> Result<f64> {
+            parse_number(&record[i], self.numbers.decimal_comma).map_err(|m| {
+                Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
+            })
+        };
+        let vector = [
+            field(self.layout.vector[0])?,
+            field(self.layout.vector[1])?,
+            field(self.layout.vector[2])?,
+        ];
+        let reference = match self.layout.reference {
+            Some(i) => {
+                let v = field(i)?;
+                if v <= 0.0 {
+                    return Err(Error::input(
+                        &self.path,
+                        line,
+                        Some((i + 1, &self.layout.header[i])),
+                        format!("reference magnitude {v} must be above zero"),
+                    ));
+                }
+                Some(v)
+            }
+            None => None,
+        };
+        Ok((vector, reference))
     }
 
     /// The file's line of a record just read.
@@ -1008,12 +1100,10 @@ impl<R: std::io::BufRead> DataReader<R> {
         self.inner.get_mut().line_in_file(line)
     }
 
-    /// Every row must have as many fields as the header (or the caller's names). The CSV
-    /// reader is flexible, so that a line of spaces or of empty fields reaches
-    /// [`is_blank`] instead of failing its count; the count is checked here.
-    /// `first`: this is the first row, which for a file named by the caller may be a
-    /// header line after all (`compare --test-file` of a file that has one).
-    fn check_width(&self, record: &csv::StringRecord, line: u64, first: bool) -> Result<()> {
+    /// For a file named by the caller, the first record may be a header line after all
+    /// (`compare --test-file` of a file that has one): an error about the whole file,
+    /// which no row skipping passes over. `first`: no record came before this one.
+    fn not_a_header(&self, record: &csv::StringRecord, line: u64, first: bool) -> Result<()> {
         let named = |f: &str| {
             let f = f.trim();
             f.parse::<f64>().is_err()
@@ -1030,6 +1120,13 @@ impl<R: std::io::BufRead> DataReader<R> {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// Every row must have as many fields as the header (or the caller's names). The CSV
+    /// reader is flexible, so that a line of spaces or of empty fields reaches
+    /// [`is_blank`] instead of failing its count; the count is checked here.
+    fn check_width(&self, record: &csv::StringRecord, line: u64) -> Result<()> {
         if record.len() != self.layout.header.len() {
             let (names, by) = (self.layout.header.join(","), self.layout.header.len());
             let message = if self.named_by_caller {
@@ -1051,6 +1148,12 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// The error for a file that turns out to hold no rows: at its header, or, in a file
     /// without one, at the line after those passed over.
     pub fn no_rows_error(&self) -> Error {
+        if let Some(first) = self.skipped.first.first() {
+            return Error::Unsupported(format!(
+                "{}: none of its {} rows could be read; the first: {first}",
+                self.path, self.skipped.count
+            ));
+        }
         if self.named_by_caller {
             Error::input(
                 &self.path,
@@ -1075,55 +1178,31 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// The next data row, checked, or `None` at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>> {
-        let line = loop {
-            let more = self.inner.read_record(&mut self.record).map_err(|e| {
-                let lines = self.inner.get_mut();
-                csv_error(&self.path, e, &self.layout.header, &mut |l| {
-                    lines.line_in_file(l)
-                })
-            })?;
-            if !more {
-                return Ok(None);
-            }
-            let position = self.record.position().cloned();
-            let line = self.line_in_file(position.as_ref());
-            if !is_blank(&self.record) {
-                break line;
-            }
-        };
-        self.check_width(&self.record, line, self.rows_read == 0)?;
-        let field = |i: usize| -> Result<f64> {
-            parse_number(&self.record[i], self.numbers.decimal_comma).map_err(|m| {
-                Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
-            })
-        };
-        let vector = [
-            field(self.layout.vector[0])?,
-            field(self.layout.vector[1])?,
-            field(self.layout.vector[2])?,
-        ];
-        let reference = match self.layout.reference {
-            Some(i) => {
-                let v = field(i)?;
-                if v <= 0.0 {
-                    return Err(Error::input(
-                        &self.path,
+        // Taken out for the read and put back, both without allocating.
+        let mut record = self.record.take().unwrap_or_default();
+        let row = loop {
+            let Some(line) = self.next_record(&mut record)? else {
+                break None;
+            };
+            let first = self.rows_read == 0 && self.skipped.count == 0;
+            self.not_a_header(&record, line, first)?;
+            match self.check_row(&record, line) {
+                Ok((vector, reference)) => {
+                    break Some(Row {
+                        fields: record.clone(),
                         line,
-                        Some((i + 1, &self.layout.header[i])),
-                        format!("reference magnitude {v} must be above zero"),
-                    ));
+                        vector,
+                        reference,
+                    });
                 }
-                Some(v)
+                Err(e) => self.skip_or(e)?,
             }
-            None => None,
         };
-        self.rows_read += 1;
-        Ok(Some(Row {
-            fields: self.record.clone(),
-            line,
-            vector,
-            reference,
-        }))
+        self.record = Some(record);
+        if row.is_some() {
+            self.rows_read += 1;
+        }
+        Ok(row)
     }
 }
 
@@ -1143,6 +1222,9 @@ pub struct Dataset {
     pub b_ref: Option<Vec<f64>>,
     /// That column's name in the header.
     pub reference_column: Option<String>,
+    /// The file's rows passed over because they could not be read (only with
+    /// [`DataReader::skip_bad_rows`]).
+    pub skipped: SkippedRows,
 }
 
 impl Dataset {
@@ -1182,6 +1264,7 @@ impl Dataset {
             readings: Vec::new(),
             b_ref: r.has_reference().then(Vec::new),
             reference_column: r.reference_column().map(String::from),
+            skipped: SkippedRows::default(),
         };
         while let Some(row) = r.next_row()? {
             ds.records.push(row.fields);
@@ -1194,6 +1277,7 @@ impl Dataset {
         if ds.readings.is_empty() {
             return Err(r.no_rows_error());
         }
+        ds.skipped = r.skipped().clone();
         Ok(ds)
     }
 
@@ -1216,6 +1300,7 @@ impl Dataset {
             readings: self.readings[r.clone()].to_vec(),
             b_ref: self.b_ref.as_ref().map(|b| b[r].to_vec()),
             reference_column: self.reference_column.clone(),
+            skipped: self.skipped.clone(),
         })
     }
 

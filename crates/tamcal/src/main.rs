@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use tamcal::calibrate::{Method, Model, TrainingData};
 use tamcal::dataset::{
-    DataReader, Dataset, ReferenceColumn, RowRange, VectorColumns, REFERENCE_COLUMN,
+    DataReader, Dataset, ReferenceColumn, RowRange, SkippedRows, VectorColumns, REFERENCE_COLUMN,
 };
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
@@ -148,7 +148,7 @@ struct DataArgs {
     #[arg(long, value_name = "X,Y,Z", default_value = "bx,by,bz")]
     columns: VectorColumns,
     #[command(flatten)]
-    header: HeaderArgs,
+    read: ReadArgs,
 }
 
 /// The methods a hybrid can start from: the vector models.
@@ -169,19 +169,57 @@ impl HybridBase {
     }
 }
 
-/// Names for the columns of a file that has no header line.
+/// How a data file is read: the names of its columns if it has no header line, and
+/// what to do with rows that cannot be read.
 #[derive(Args, Clone)]
-struct HeaderArgs {
+struct ReadArgs {
     /// For a file without a header line: the names of its columns, in order (e.g.
     /// bx,by,bz or t,bx,by,bz,b_ref); its first line that is not a comment is then data
     #[arg(long, value_name = "NAMES")]
     header: Option<HeaderNames>,
+    /// Pass over rows that cannot be read (a logger's truncated last line, a value that
+    /// is not a number), with a warning that counts them and names the first, instead of
+    /// stopping at the first
+    #[arg(long)]
+    skip_bad_rows: bool,
 }
 
-impl HeaderArgs {
+impl ReadArgs {
     fn names(&self) -> Option<&[String]> {
         self.header.as_ref().map(|h| h.0.as_slice())
     }
+
+    /// A reader of `input` (named `shown` in messages) with these settings.
+    fn reader<R: std::io::BufRead>(
+        &self,
+        input: R,
+        shown: &str,
+        columns: &VectorColumns,
+        reference: ReferenceColumn,
+    ) -> Result<DataReader<R>> {
+        Ok(
+            DataReader::with_options(input, shown, columns, reference, self.names())?
+                .skip_bad_rows(self.skip_bad_rows),
+        )
+    }
+}
+
+/// Warns of the rows a read passed over, if any: how many, and the first errors.
+fn warn_skipped(log: &Log, path: &str, skipped: &SkippedRows) {
+    if skipped.count == 0 {
+        return;
+    }
+    let more = if skipped.count > skipped.first.len() {
+        "\n  …"
+    } else {
+        ""
+    };
+    log.warn(&format!(
+        "--skip-bad-rows passed over {} row{} of {path} that could not be read:\n  {}{more}",
+        skipped.count,
+        if skipped.count == 1 { "" } else { "s" },
+        skipped.first.join("\n  ")
+    ));
 }
 
 /// Column names, comma-separated, each given once.
@@ -218,7 +256,7 @@ struct ModelColumnsArgs {
     #[arg(long, value_name = "X,Y,Z")]
     columns: Option<VectorColumns>,
     #[command(flatten)]
-    header: HeaderArgs,
+    read: ReadArgs,
 }
 
 impl ModelColumnsArgs {
@@ -233,8 +271,9 @@ impl ModelColumnsArgs {
         model_path: &str,
         file: &ModelFile,
         reference: ReferenceColumn,
+        log: &Log,
     ) -> Result<Dataset> {
-        load_data(path, self.for_model(file), reference, self.header.names())
+        load_data(path, self.for_model(file), reference, &self.read, log)
             .map_err(|e| Self::explain(model_path, file, e))
     }
 
@@ -593,7 +632,8 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
-        a.data_args.header.names(),
+        &a.data_args.read,
+        log,
     )?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
     spec.gp.restarts = a.restarts;
@@ -674,14 +714,16 @@ fn load_model(path: &str) -> Result<(ModelFile, Model)> {
 fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let (input, shown_data) = open_data(&a.data)?;
-    let mut reader = DataReader::with_options(
-        input,
-        shown_data,
-        a.columns.for_model(&file),
-        ReferenceColumn::default(),
-        a.columns.header.names(),
-    )
-    .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
+    let mut reader = a
+        .columns
+        .read
+        .reader(
+            input,
+            shown_data,
+            a.columns.for_model(&file),
+            ReferenceColumn::default(),
+        )
+        .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
     let to_stdout = a.output.as_os_str() == "-";
     let shown = if to_stdout {
         STDOUT.to_string()
@@ -703,6 +745,7 @@ fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
         })?;
     }
     bar.finish_and_clear();
+    warn_skipped(log, shown_data, reader.skipped());
     log.info(&format!(
         "corrected {rows} rows with the {} model; wrote {shown}",
         file.method.name(),
@@ -731,12 +774,13 @@ fn load_data(
     path: &str,
     columns: &VectorColumns,
     reference: ReferenceColumn,
-    header: Option<&[String]>,
+    read: &ReadArgs,
+    log: &Log,
 ) -> Result<Dataset> {
     let (input, shown) = open_data(path)?;
-    Dataset::from_data_reader(DataReader::with_options(
-        input, shown, columns, reference, header,
-    )?)
+    let ds = Dataset::from_data_reader(read.reader(input, shown, columns, reference)?)?;
+    warn_skipped(log, shown, &ds.skipped);
+    Ok(ds)
 }
 
 impl ReferenceArgs {
@@ -768,7 +812,7 @@ fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let ds = a
         .columns
-        .load(&a.data, &a.model, &file, a.reference.column_for(&file))?
+        .load(&a.data, &a.model, &file, a.reference.column_for(&file), log)?
         .rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         log.warn(&format!(
@@ -791,7 +835,8 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
-        a.data_args.header.names(),
+        &a.data_args.read,
+        log,
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let test = match (&a.test_file, a.test) {
@@ -799,7 +844,8 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             path,
             a.test_columns.as_ref().unwrap_or(&a.data_args.columns),
             a.data_args.reference.column(),
-            a.data_args.header.names(),
+            &a.data_args.read,
+            log,
         )?,
         (None, Some(r)) => ds.rows(r)?,
         (None, None) => train.clone(),
@@ -911,7 +957,7 @@ fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let ds = a
         .columns
-        .load(&a.data, &a.model, &file, a.reference.column_for(&file))?;
+        .load(&a.data, &a.model, &file, a.reference.column_for(&file), log)?;
     let eval = ds.rows(a.rows)?;
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;

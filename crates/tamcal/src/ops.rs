@@ -420,13 +420,14 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         let _ = empty_tx.send((Vec::new(), Vec::new()));
     }
     let mut rows = 0usize;
-    let no_rows = reader.no_rows_error();
     // The numbers apply adds are written as the file writes its own: with decimal
     // commas if the first batch's readings have them, for the whole file, since a
     // spreadsheet reads a file in one locale.
     let numbers = reader.number_style();
     let mut decimal_comma = None;
     std::thread::scope(|scope| -> Result<()> {
+        // A reborrow goes to the reader thread, so that `reader` is ours again after.
+        let reader = &mut *reader;
         scope.spawn(move || {
             while let Ok((mut recs, mut vecs)) = empty_rx.recv() {
                 match reader.read_batch(APPLY_BATCH, &mut recs, &mut vecs) {
@@ -485,7 +486,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         Ok(())
     })?;
     if rows == 0 {
-        return Err(no_rows);
+        return Err(reader.no_rows_error());
     }
     w.flush().map_err(|e| Error::io(out_path, e))?;
     Ok(rows)

@@ -526,6 +526,138 @@ fn lines_of_spaces_and_rows_of_empty_fields_are_passed_over() {
 }
 
 #[test]
+fn skip_bad_rows_passes_over_what_cannot_be_read_and_says_so() {
+    let d = scratch("skip_bad");
+    let rows: Vec<String> = good_rows(40).lines().map(String::from).collect();
+    let clean = GOOD.to_string() + &rows.join("\n") + "\n";
+    fit_ok(&d, "clean.csv", clean.as_bytes(), "m.json");
+    ok(&d, &["apply", "m.json", "clean.csv", "-o", "clean_out.csv"]);
+    // A value that is not a number (line 5), a row that is not UTF-8 (8), a short row
+    // (11), and a last line cut off by the logger's end (45, no line end).
+    let mut text = GOOD.as_bytes().to_vec();
+    for (i, r) in rows.iter().enumerate() {
+        text.extend_from_slice(format!("{r}\n").as_bytes());
+        match i {
+            2 => text.extend_from_slice(b"1,2,oops,50\n"),
+            4 => text.extend_from_slice(b"1,\xb5,3,50\n"),
+            6 => text.extend_from_slice(b"1,2\n"),
+            _ => {}
+        }
+    }
+    text.extend_from_slice(b"4.5,6");
+    std::fs::write(d.join("glitchy.csv"), &text).unwrap();
+    // Without the flag: the first bad row is the error, and the message names the flag.
+    fit_fails(
+        &d,
+        "glitchy.csv",
+        &text,
+        1,
+        &[
+            "glitchy.csv:5:3 (column `bz`)",
+            "--skip-bad-rows passes over such rows",
+        ],
+    );
+    let fit = [
+        "fit",
+        "glitchy.csv",
+        "--method",
+        "ellipsoid",
+        "--skip-bad-rows",
+        "-o",
+        "g.json",
+    ];
+    let o = run(&d, &fit);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    for needle in [
+        "passed over 4 rows of glitchy.csv",
+        "glitchy.csv:5:3 (column `bz`): `oops`",
+        "glitchy.csv:8:2 (column `by`): not valid UTF-8",
+        "glitchy.csv:11: this row has 2 fields",
+        "glitchy.csv:45: this row has 2 fields",
+    ] {
+        assert!(err.contains(needle), "`{needle}` not in {err}");
+    }
+    // The same model as the clean rows', and apply writes the rows it could read.
+    assert_eq!(
+        read_json(d.join("g.json"))["params"],
+        read_json(d.join("m.json"))["params"]
+    );
+    let apply = [
+        "apply",
+        "m.json",
+        "glitchy.csv",
+        "--skip-bad-rows",
+        "-o",
+        "g_out.csv",
+    ];
+    let o = run(&d, &apply);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("passed over 4 rows"));
+    assert_eq!(
+        std::fs::read_to_string(d.join("g_out.csv")).unwrap(),
+        std::fs::read_to_string(d.join("clean_out.csv")).unwrap()
+    );
+    let e = json(
+        &d,
+        &[
+            "evaluate",
+            "m.json",
+            "glitchy.csv",
+            "--skip-bad-rows",
+            "--json",
+        ],
+    );
+    assert_eq!(e["rows"], 40);
+    // Nothing readable: an error that says so, with the first reason.
+    std::fs::write(d.join("none.csv"), "bx,by,bz,b_ref\n1,2\nx,y,z,w\n").unwrap();
+    for cmd in [
+        vec![
+            "fit",
+            "none.csv",
+            "--method",
+            "ellipsoid",
+            "--skip-bad-rows",
+            "-o",
+            "n.json",
+        ],
+        vec![
+            "apply",
+            "m.json",
+            "none.csv",
+            "--skip-bad-rows",
+            "-o",
+            "n.csv",
+        ],
+    ] {
+        let o = run(&d, &cmd);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{cmd:?}: {err}");
+        assert!(
+            err.contains("none.csv: none of its 2 rows could be read; the first: none.csv:2"),
+            "{cmd:?}: {err}"
+        );
+    }
+    // A header where --header said there is none is no bad row to pass over.
+    let o = run(
+        &d,
+        &[
+            "fit",
+            "clean.csv",
+            "--header",
+            "bx,by,bz,b_ref",
+            "--skip-bad-rows",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "h.json",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("leave out --header"));
+}
+
+#[test]
 fn errors_name_the_right_line_whatever_the_line_ends() {
     // The CSV reader alone reports CR LF records one line early and CR-only records all
     // on line 1: every convention must name line 5 here.

@@ -149,6 +149,32 @@ proptest! {
         }
     }
 
+    /// Passing over bad rows reads what the strict reader reads when that succeeds, and
+    /// otherwise no more rows than the file has lines for.
+    #[test]
+    fn skipping_bad_rows_never_panics_and_keeps_good_files_whole(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>()) {
+        let mut b = valid_csv().into_bytes();
+        let i = pos.index(b.len());
+        b[i] = byte;
+        b.truncate(cut.index(b.len()) + 1);
+        let skipping = DataReader::new(b.as_slice(), "m.csv", &VectorColumns::default())
+            .map(|r| r.skip_bad_rows(true))
+            .and_then(Dataset::from_data_reader);
+        match (Dataset::from_reader(b.as_slice(), "m.csv", &VectorColumns::default()), skipping) {
+            (Ok(strict), got) => {
+                let got = got.expect("a file read whole is read whole with skipping");
+                prop_assert_eq!(&got.readings, &strict.readings);
+                prop_assert_eq!(got.skipped.count, 0);
+            }
+            (Err(_), Ok(got)) => {
+                prop_assert!(got.readings.iter().flatten().all(|v| v.is_finite()));
+                // 30 rows, and one changed byte makes at most one more line.
+                prop_assert!(got.readings.len() + got.skipped.count <= 31);
+            }
+            (Err(_), Err(_)) => {}
+        }
+    }
+
     #[test]
     fn model_loader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
         let text = String::from_utf8_lossy(&bytes);
