@@ -130,6 +130,19 @@ fn valid_model() -> String {
         .to_json()
 }
 
+/// `b` with the byte at `pos` set to `byte`, then cut after the byte at `cut`.
+fn mutated(
+    mut b: Vec<u8>,
+    pos: prop::sample::Index,
+    byte: u8,
+    cut: prop::sample::Index,
+) -> Vec<u8> {
+    let i = pos.index(b.len());
+    b[i] = byte;
+    b.truncate(cut.index(b.len()) + 1);
+    b
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
 
@@ -140,10 +153,7 @@ proptest! {
 
     #[test]
     fn csv_reader_never_panics_on_mutated_files(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>()) {
-        let mut b = valid_csv().into_bytes();
-        let i = pos.index(b.len());
-        b[i] = byte;
-        b.truncate(cut.index(b.len()) + 1);
+        let b = mutated(valid_csv().into_bytes(), pos, byte, cut);
         if let Ok(ds) = Dataset::from_reader(b.as_slice(), "m.csv", &VectorColumns::default()) {
             prop_assert!(ds.readings.iter().flatten().all(|v| v.is_finite()));
         }
@@ -153,10 +163,7 @@ proptest! {
     /// otherwise no more rows than the file has lines for.
     #[test]
     fn skipping_bad_rows_never_panics_and_keeps_good_files_whole(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>()) {
-        let mut b = valid_csv().into_bytes();
-        let i = pos.index(b.len());
-        b[i] = byte;
-        b.truncate(cut.index(b.len()) + 1);
+        let b = mutated(valid_csv().into_bytes(), pos, byte, cut);
         let skipping = DataReader::new(b.as_slice(), "m.csv", &VectorColumns::default())
             .map(|r| r.skip_bad_rows(true))
             .and_then(Dataset::from_data_reader);
@@ -188,10 +195,7 @@ proptest! {
     #[test]
     fn model_loader_never_panics_on_mutated_models(pos in any::<prop::sample::Index>(), byte in 32u8..127, cut in any::<prop::sample::Index>()) {
         let model = valid_model();
-        let mut b = model.into_bytes();
-        let i = pos.index(b.len());
-        b[i] = byte;
-        b.truncate(cut.index(b.len()) + 1);
+        let b = mutated(model.into_bytes(), pos, byte, cut);
         let text = String::from_utf8_lossy(&b);
         if let Ok((_, m)) = ModelFile::from_json(&text, "m.json") {
             // A model that loads must correct without panicking (errors are fine).
@@ -317,10 +321,8 @@ proptest! {
     fn files_named_by_the_caller_never_panic_when_mutated(pos in any::<prop::sample::Index>(), byte in any::<u8>(), cut in any::<prop::sample::Index>(), spaces in any::<bool>()) {
         let text = valid_csv();
         let body: String = text.lines().skip(2).map(|l| l.to_string() + "\n").collect();
-        let mut b = if spaces { body.replace(',', "  ") } else { body }.into_bytes();
-        let i = pos.index(b.len());
-        b[i] = byte;
-        b.truncate(cut.index(b.len()) + 1);
+        let b = if spaces { body.replace(',', "  ") } else { body }.into_bytes();
+        let b = mutated(b, pos, byte, cut);
         let text = String::from_utf8_lossy(&b);
         if let Ok(ds) = read_named(&text, &["bx", "by", "bz", "b_ref", "tx", "ty", "tz"]) {
             prop_assert!(ds.readings.iter().flatten().all(|v| v.is_finite()));
