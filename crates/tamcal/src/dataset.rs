@@ -702,7 +702,7 @@ fn example_names(count: usize) -> String {
 /// What to say when the header line is a row of numbers (a file without a header), or
 /// `None`.
 fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Option<String> {
-    let numeric = |fields: &mut dyn Iterator<Item = &str>| {
+    let numeric = |fields: &mut dyn Iterator<Item = &str>, decimal_comma: bool| {
         let mut any = false;
         for f in fields {
             if parse_number(f, decimal_comma).is_err() {
@@ -712,15 +712,24 @@ fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Optio
         }
         any
     };
-    if numeric(&mut header.iter().map(String::as_str)) {
-        Some(format!(
-            " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first, or the names of its {} columns given with --header, e.g. --header {})",
-            header.len(),
-            example_names(header.len())
-        ))
+    // A row of numbers with decimal commas between semicolons or tabs was split at its
+    // commas (the header line decides the separator, and commas come first): the count
+    // of its columns is that of the other separator's fields.
+    let columns = if numeric(&mut header.iter().map(String::as_str), decimal_comma) {
+        header.len()
     } else {
-        None
-    }
+        let line = header.join(",");
+        [';', '\t']
+            .into_iter()
+            .filter(|&c| line.contains(c))
+            .map(|c| line.split(c).collect::<Vec<_>>())
+            .find(|fields| numeric(&mut fields.iter().copied(), true))?
+            .len()
+    };
+    Some(format!(
+        " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first, or the names of its {columns} columns given with --header, e.g. --header {})",
+        example_names(columns)
+    ))
 }
 
 /// The position of the reference column the user named, or an error saying what the

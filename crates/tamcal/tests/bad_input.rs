@@ -126,6 +126,31 @@ fn files_without_a_header_name_the_place_too() {
         1,
         &["comments_only.txt:3: the file has no data rows"],
     );
+    // A headerless file of decimal commas between semicolons: the hint counts its four
+    // columns, and the names it suggests read it.
+    let decimal = good_rows(20).replace(',', ";").replace('.', ",");
+    fit_fails(
+        &d,
+        "decimal.txt",
+        decimal.as_bytes(),
+        1,
+        &["decimal.txt:1", "holds numbers", "--header bx,by,bz,c4"],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "decimal.txt",
+            "--header",
+            "bx,by,bz,c4",
+            "--field",
+            "50",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "d.json",
+        ],
+    );
     // --header for a file that has a header after all.
     let with_header = "# c\nBX,BY,BZ,b_ref\n".to_string() + &good_rows(20);
     fit_named_fails(
