@@ -486,6 +486,17 @@ fn separators_and_line_ends_are_read_and_kept_by_apply() {
     ok(&d, &["apply", "m.json", "decimal.csv", "-o", "decimal.out"]);
     let got = std::fs::read_to_string(d.join("decimal.out")).unwrap();
     assert_eq!(got, decimal(&expected));
+    // The same between runs of spaces (apply writes one).
+    let spaced = comma.replace(',', "   ").replace('.', ",");
+    fit_ok(&d, "decimal.txt", spaced.as_bytes(), "again.json");
+    let e = json(&d, &["evaluate", "again.json", "comma.csv", "--json"]);
+    assert!(e["after"]["rmse"].as_f64().unwrap() < 1e-6);
+    ok(
+        &d,
+        &["apply", "m.json", "decimal.txt", "-o", "decimal_txt.out"],
+    );
+    let got = std::fs::read_to_string(d.join("decimal_txt.out")).unwrap();
+    assert_eq!(got, expected.replace(',', " ").replace('.', ","));
     let rows: String = decimal(&comma)
         .lines()
         .skip(2)

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 /// Lines may end in LF, CRLF or a lone CR, as the CSV reader accepts; so that only the
 /// header is ever held here, a line ends at whichever comes first.
 /// `data`: that line is a row (the caller names the columns), in which a comma beside
-/// semicolons or tabs is a decimal comma, so they are preferred to it.
+/// semicolons, tabs or spaces may be a decimal comma, so they are preferred to it.
 pub(super) fn read_header_bytes(
     reader: &mut impl std::io::BufRead,
     path: &str,
@@ -44,15 +44,27 @@ pub(super) fn read_header_bytes(
         if !ended || !(blank || line.starts_with(b"#")) {
             let count = |c: u8| line.iter().filter(|&&b| b == c).count();
             let inner_space = line.trim_ascii().contains(&b' ');
+            // In a row, a comma between two digits where spaces part the fields
+            // (`1,5 2,5 3`) is a decimal comma; `1, 2, 3` and `1,2,3` are separated by
+            // commas.
+            let decimal_commas = line
+                .windows(3)
+                .filter(|w| w[1] == b',')
+                .all(|w| w[0].is_ascii_digit() && w[2].is_ascii_digit());
             let order = if data {
                 [b';', b'\t', b',']
             } else {
                 [b',', b';', b'\t']
             };
-            let delimiter = order
-                .into_iter()
-                .find(|&c| count(c) > 0)
-                .unwrap_or(if inner_space { b' ' } else { b',' });
+            let delimiter =
+                if data && count(b';') + count(b'\t') == 0 && inner_space && decimal_commas {
+                    b' '
+                } else {
+                    order
+                        .into_iter()
+                        .find(|&c| count(c) > 0)
+                        .unwrap_or(if inner_space { b' ' } else { b',' })
+                };
             return Ok((head, delimiter));
         }
     }
@@ -167,11 +179,12 @@ impl<R: std::io::BufRead> std::io::Read for LfLineEnds<R> {
     }
 }
 
-/// The input with every run of spaces between fields turned into one comma, and spaces
-/// at the start and end of a line dropped, when `active`: for files whose fields are
-/// separated by spaces, which the CSV reader (one separator byte) would read as empty
-/// fields between any two spaces. Line and field counts are unchanged, so messages
-/// still name the right line and column. Fields cannot be quoted in such a file.
+/// The input with every run of spaces (and tabs) between fields turned into one
+/// [`SPACE_RUN_SEPARATOR`], and those at the start and end of a line dropped, when
+/// `active`: for files whose fields are separated by spaces, which the CSV reader (one
+/// separator byte) would read as empty fields between any two spaces. Line and field
+/// counts are unchanged, so messages still name the right line and column. Fields
+/// cannot be quoted in such a file.
 pub(super) struct SpaceRuns<R> {
     active: bool,
     inner: R,
@@ -182,6 +195,10 @@ pub(super) struct SpaceRuns<R> {
     pending: bool,
     at_line_start: bool,
 }
+
+/// What [`SpaceRuns`] puts between fields, and so the CSV reader's separator for such a
+/// file: a tab, not a comma, so that a decimal comma (`1,5 2,5 3`) stays in its field.
+pub(super) const SPACE_RUN_SEPARATOR: u8 = b'\t';
 
 impl<R: std::io::Read> SpaceRuns<R> {
     pub(super) fn new(inner: R, active: bool) -> Self {
@@ -222,7 +239,7 @@ impl<R: std::io::Read> std::io::Read for SpaceRuns<R> {
             }
             let b = self.buf[self.pos];
             match b {
-                b' ' => {
+                b' ' | b'\t' => {
                     self.pending = !self.at_line_start;
                     self.pos += 1;
                 }
@@ -234,8 +251,8 @@ impl<R: std::io::Read> std::io::Read for SpaceRuns<R> {
                     self.pos += 1;
                 }
                 _ if self.pending => {
-                    // The comma for the spaces before this byte; the byte itself next.
-                    out[written] = b',';
+                    // The separator for the spaces before this byte; the byte next.
+                    out[written] = SPACE_RUN_SEPARATOR;
                     written += 1;
                     self.pending = false;
                 }
@@ -401,10 +418,11 @@ mod tests {
     #[test]
     fn runs_of_spaces_become_one_separator_across_any_chunking() {
         use std::io::Read;
-        let text = b"  bx   by bz  \n# a  comment\n1  2   3\n\n    \n-4 5 6";
-        let want = b"bx,by,bz\n#,a,comment\n1,2,3\n\n\n-4,5,6";
-        // Reads of 1 byte (each space its own read, the comma owed across reads) and
-        // output buffers of 1 byte (the comma and the field after it in separate calls).
+        let text = b"  bx   by bz  \n# a  comment\n1 \t 2   3,5\n\n    \n-4 5 6";
+        let want = b"bx\tby\tbz\n#\ta\tcomment\n1\t2\t3,5\n\n\n-4\t5\t6";
+        // Reads of 1 byte (each space its own read, the separator owed across reads) and
+        // output buffers of 1 byte (the separator and the field after it in separate
+        // calls). A tab among spaces is one of them, and a comma stays in its field.
         for step in [1, 2, 3, 64] {
             for out_len in [1, 2, 5, 4096] {
                 let mut r = SpaceRuns::new(Trickle { data: text, step }, true);
@@ -470,16 +488,27 @@ mod tests {
         ] {
             let (head, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", false).unwrap();
             assert_eq!(got, sep, "{text:?}");
-            // A first line that is a row: commas beside semicolons are decimal commas.
-            if text.contains(';') {
-                let (_, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", true).unwrap();
-                assert_eq!(got, b';', "{text:?} as a row");
-            }
             assert_eq!(
                 head,
                 text.as_bytes(),
                 "{text:?}: the whole text, having no more lines"
             );
+            // A first line that is a row: commas beside semicolons are decimal commas.
+            if text.contains(';') {
+                let (_, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", true).unwrap();
+                assert_eq!(got, b';', "{text:?} as a row");
+            }
+        }
+        // Rows: decimal commas between spaces, and commas that part fields.
+        for (text, sep) in [
+            ("1,5 -2,25  3", b' '),
+            ("1, 2, 3", b','),
+            ("1,2,3", b','),
+            ("1.5 2.5 3", b' '),
+            ("1,5\t2,5\t3", b'\t'),
+        ] {
+            let (_, got) = read_header_bytes(&mut text.as_bytes(), "t.csv", true).unwrap();
+            assert_eq!(got, sep, "{text:?} as a row");
         }
     }
 }

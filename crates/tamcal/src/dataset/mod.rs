@@ -5,7 +5,7 @@ mod rows;
 
 use crate::error::{Error, Result};
 pub use lines::LineEnd;
-use lines::{read_header_bytes, LfLineEnds, SkippedLines, SpaceRuns};
+use lines::{read_header_bytes, LfLineEnds, SkippedLines, SpaceRuns, SPACE_RUN_SEPARATOR};
 pub use rows::{RowBound, RowRange};
 
 /// Names of the three vector columns (by default `bx,by,bz`).
@@ -177,8 +177,8 @@ fn csv_error(
 }
 
 /// Parses one numeric field; the message says why a value is refused. With
-/// `decimal_comma` (a file separated by semicolons or tabs, where a comma cannot part
-/// fields) `1,5` is 1.5, as spreadsheets write numbers in much of the world.
+/// `decimal_comma` (a file separated by semicolons, tabs or spaces, where a comma cannot
+/// part fields) `1,5` is 1.5, as spreadsheets write numbers in much of the world.
 pub(crate) fn parse_number(text: &str, decimal_comma: bool) -> Result<f64, String> {
     let t = text.trim();
     if t.is_empty() {
@@ -363,9 +363,13 @@ impl<R: std::io::BufRead> DataReader<R> {
             LineEnd::Cr
         };
         let spaces = delimiter == b' ';
-        let decimal_comma = matches!(delimiter, b';' | b'\t');
+        let decimal_comma = matches!(delimiter, b';' | b'\t' | b' ');
         let mut inner = csv::ReaderBuilder::new()
-            .delimiter(if spaces { b',' } else { delimiter })
+            .delimiter(if spaces {
+                SPACE_RUN_SEPARATOR
+            } else {
+                delimiter
+            })
             .flexible(true)
             .has_headers(names.is_none())
             .from_reader(SkippedLines::new(SpaceRuns::new(
