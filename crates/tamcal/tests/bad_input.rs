@@ -136,6 +136,17 @@ fn files_without_a_header_name_the_place_too() {
         1,
         &["decimal.txt:1", "holds numbers", "--header bx,by,bz,c4"],
     );
+    fit_fails(
+        &d,
+        "decimal_spaced.txt",
+        decimal.replace(';', "  ").as_bytes(),
+        1,
+        &[
+            "decimal_spaced.txt:1",
+            "holds numbers",
+            "--header bx,by,bz,c4",
+        ],
+    );
     ok(
         &d,
         &[

@@ -264,9 +264,9 @@ fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Optio
         }
         any
     };
-    // A row of numbers with decimal commas between semicolons or tabs was split at its
-    // commas (the header line decides the separator, and commas come first): the count
-    // of its columns is that of the other separator's fields.
+    // A row of numbers with decimal commas between semicolons, tabs or spaces was split
+    // at its commas (the header line decides the separator, and commas come first): the
+    // count of its columns is that of the other separator's fields.
     let columns = if numeric(&mut header.iter().map(String::as_str), decimal_comma) {
         header.len()
     } else {
@@ -275,6 +275,7 @@ fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Optio
             .into_iter()
             .filter(|&c| line.contains(c))
             .map(|c| line.split(c).collect::<Vec<_>>())
+            .chain(std::iter::once(line.split_whitespace().collect()))
             .find(|fields| numeric(&mut fields.iter().copied(), true))?
             .len()
     };
