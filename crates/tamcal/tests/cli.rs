@@ -18,6 +18,23 @@ fn sorted(v: &[&str]) -> Vec<String> {
     k
 }
 
+/// `compare sim.csv` trained on its first 80 rows and tested on every row of `test`,
+/// without restarts, as JSON; `extra` adds options.
+fn compare_on_file(d: &std::path::Path, test: &str, extra: &[&str]) -> serde_json::Value {
+    let args = [
+        "compare",
+        "sim.csv",
+        "--train",
+        ":80",
+        "--test-file",
+        test,
+        "--restarts",
+        "0",
+        "--json",
+    ];
+    json(d, &[&args[..], extra].concat())
+}
+
 #[test]
 fn fit_evaluate_apply_round_trip() {
     let d = scratch("round_trip");
@@ -384,24 +401,7 @@ fn a_model_reads_a_file_whose_columns_are_named_and_ordered_otherwise() {
     );
     // compare reads its test file through --test-columns.
     let compare = |test: &str, extra: &[&str]| {
-        let c = json(
-            &d,
-            &[
-                &[
-                    "compare",
-                    "sim.csv",
-                    "--train",
-                    ":80",
-                    "--test-file",
-                    test,
-                    "--restarts",
-                    "0",
-                    "--json",
-                ][..],
-                extra,
-            ]
-            .concat(),
-        );
+        let c = compare_on_file(&d, test, extra);
         let after: Vec<_> = c["results"]
             .as_array()
             .unwrap()
@@ -612,20 +612,7 @@ fn compare_lists_every_method_and_kernel() {
             "f45.csv",
         ],
     );
-    let c = json(
-        &d,
-        &[
-            "compare",
-            "sim.csv",
-            "--train",
-            ":80",
-            "--test-file",
-            "f45.csv",
-            "--json",
-            "--restarts",
-            "0",
-        ],
-    );
+    let c = compare_on_file(&d, "f45.csv", &[]);
     assert_eq!(c["test_rows"], 96);
     let rmse = |m: &str| {
         c["results"]
