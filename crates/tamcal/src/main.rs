@@ -10,7 +10,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use tamcal::calibrate::{Method, Model, TrainingData};
 use tamcal::dataset::{
-    DataReader, Dataset, ReferenceColumn, RowRange, SkippedRows, VectorColumns, REFERENCE_COLUMN,
+    DataReader, Dataset, OptionNames, ReferenceColumn, RowRange, SkippedRows, VectorColumns,
+    REFERENCE_COLUMN,
 };
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
@@ -133,11 +134,27 @@ struct SimulateArgs {
 #[derive(Args, Clone)]
 struct ReferenceArgs {
     /// Reference field magnitude for every row, in the data's units (instead of a reference column).
-    #[arg(long, allow_hyphen_values = true, conflicts_with = "reference_column")]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        conflicts_with = "reference_column",
+        value_parser = positive_field
+    )]
     field: Option<f64>,
     /// The column holding each row's reference magnitude [default: b_ref, if the file has it].
     #[arg(long, value_name = "NAME")]
     reference_column: Option<String>,
+}
+
+/// A reference field strength: a positive number, in the data's units.
+fn positive_field(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(f) if f > 0.0 && f.is_finite() => Ok(f),
+        Ok(_) => Err("the reference field must be a positive number in the data's units".into()),
+        Err(e) => Err(format!(
+            "{e}: the reference field is a number in the data's units"
+        )),
+    }
 }
 
 #[derive(Args, Clone)]
@@ -182,6 +199,10 @@ struct ReadArgs {
     /// stopping at the first
     #[arg(long)]
     skip_bad_rows: bool,
+    /// The options errors point to: those of a command's data file, or of `compare`'s
+    /// test file.
+    #[arg(skip)]
+    options: OptionNames,
 }
 
 impl ReadArgs {
@@ -198,7 +219,7 @@ impl ReadArgs {
         reference: ReferenceColumn,
     ) -> Result<DataReader<R>> {
         Ok(
-            DataReader::with_options(input, shown, columns, reference, self.names())?
+            DataReader::with_options(input, shown, columns, reference, self.names(), self.options)?
                 .skip_bad_rows(self.skip_bad_rows),
         )
     }
@@ -380,15 +401,10 @@ struct CompareArgs {
     /// Test rows of DATA, e.g. 80:, 70%: or -16: (the last 16).
     #[arg(long, conflicts_with = "test_file", allow_hyphen_values = true)]
     test: Option<RowRange>,
-    /// Test on every row of another file.
-    #[arg(long)]
-    test_file: Option<String>,
+    #[command(flatten)]
+    test_file: TestFileArgs,
     #[command(flatten)]
     data_args: DataArgs,
-    /// The vector's columns in the test file, in the order of DATA's [default: those of
-    /// --columns]
-    #[arg(long, value_name = "X,Y,Z", requires = "test_file")]
-    test_columns: Option<VectorColumns>,
     /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
     #[arg(long)]
     restarts: Option<usize>,
@@ -398,6 +414,54 @@ struct CompareArgs {
     /// Print the comparison as JSON instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+/// `compare`'s test file: read as DATA is, but for what these options say.
+#[derive(Args)]
+struct TestFileArgs {
+    /// Test on every row of another file: a second recording of the same sensor, perhaps
+    /// in another field.
+    #[arg(long = "test-file", id = "test_file", value_name = "TEST_FILE")]
+    path: Option<String>,
+    /// The vector's columns in the test file, in the order of DATA's [default: those of
+    /// --columns]
+    #[arg(
+        long = "test-columns",
+        id = "test_columns",
+        value_name = "X,Y,Z",
+        requires = "test_file"
+    )]
+    columns: Option<VectorColumns>,
+    /// For a test file without a header line: the names of its columns, in order
+    /// (--header describes DATA only)
+    #[arg(
+        long = "test-header",
+        id = "test_header",
+        value_name = "NAMES",
+        requires = "test_file"
+    )]
+    header: Option<HeaderNames>,
+    /// The test file's reference field magnitude for every row, for a recording made in
+    /// another field than DATA [default: --field]
+    #[arg(
+        long = "test-field",
+        id = "test_field",
+        value_name = "FIELD",
+        allow_hyphen_values = true,
+        requires = "test_file",
+        conflicts_with = "test_reference_column",
+        value_parser = positive_field
+    )]
+    field: Option<f64>,
+    /// The test file's column holding each row's reference magnitude [default: that of
+    /// --reference-column, else b_ref if the file has it]
+    #[arg(
+        long = "test-reference-column",
+        id = "test_reference_column",
+        value_name = "NAME",
+        requires = "test_file"
+    )]
+    reference_column: Option<String>,
 }
 
 #[derive(Args)]
@@ -839,42 +903,82 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         log,
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
-    let test = match (&a.test_file, a.test) {
-        (Some(path), _) => load_data(
-            path,
-            a.test_columns.as_ref().unwrap_or(&a.data_args.columns),
-            a.data_args.reference.column(),
-            &a.data_args.read,
-            log,
-        )?,
-        (None, Some(r)) => ds.rows(r)?,
-        (None, None) => train.clone(),
+    let field = a.data_args.reference.field;
+    let test_file = &a.test_file;
+    let (test, test_field) = match (&test_file.path, a.test) {
+        (Some(path), _) => {
+            let reference = match &test_file.reference_column {
+                Some(name) => ReferenceColumn::Required(name),
+                None => a.data_args.reference.column(),
+            };
+            let read = ReadArgs {
+                header: test_file.header.clone(),
+                options: OptionNames::TEST_FILE,
+                ..a.data_args.read.clone()
+            };
+            let columns = test_file.columns.as_ref().unwrap_or(&a.data_args.columns);
+            let test = load_data(path, columns, reference, &read, log)?;
+            // A column named for the test file is its reference, whatever --field says
+            // of DATA.
+            let test_field = match test_file.reference_column {
+                Some(_) => test_file.field,
+                None => test_file.field.or(field),
+            };
+            (test, test_field)
+        }
+        (None, Some(r)) => (ds.rows(r)?, field),
+        (None, None) => (train.clone(), field),
     };
-    if a.test.is_none() && a.test_file.is_none() {
+    if a.test.is_none() && test_file.path.is_none() {
         log.warn(
             "no --test or --test-file: scoring on the training rows, which flatters every method",
         );
     }
-    let field = a.data_args.reference.field;
-    // Without a reference every method is scored against one estimated constant, as if
-    // the user had typed --field F, and told so.
-    let (train_ref, test_ref) = match (train.reference(field)?, test.reference(field)?) {
+    let (train_ref, test_ref) = match (train.reference(field)?, test.reference(test_field)?) {
         (Some(tr), Some(te)) => (tr, te),
-        (tr, te) => {
-            let lacking = if tr.is_none() { &a.data } else { &test.path };
-            let f = ops::estimated_field(&train.readings).map_err(|e| {
-                Error::Usage(format!(
-                    "{lacking}: no reference column and no --field, and the field strength cannot be estimated ({e}): give --field F"
-                ))
-            })?;
+        // Only a test file can lack the reference its training rows have. Its own field
+        // is unknown: the training rows' is the one yardstick at hand, if it is one
+        // constant, and the user is told how to give the right one.
+        (Some(tr), None) => {
+            let path = &test.path;
+            let f = tr
+                .iter()
+                .all(|&r| r == tr[0])
+                .then_some(tr[0])
+                .ok_or_else(|| {
+                    Error::Usage(format!(
+                        "{path}: no reference column and no --field or --test-field, and the training rows' reference varies, so there is no one field to score against: give --test-field F"
+                    ))
+                })?;
             log.warn(&format!(
-                "{lacking}: no reference column and no --field: every method is scored against F = {}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it",
+                "{path}: no reference column and no --field or --test-field: it is scored against the training rows' reference, F = {}; if it was recorded in another field, give that with --test-field F",
                 significant(f, 8)
             ));
-            (
-                tr.unwrap_or_else(|| vec![f; train.len()]),
-                te.unwrap_or_else(|| vec![f; test.len()]),
-            )
+            (tr, vec![f; test.len()])
+        }
+        // Without a reference every method is scored against one estimated constant, as
+        // if the user had typed --field F, and told so.
+        (None, te) => {
+            let data = &a.data;
+            let f = ops::estimated_field(&train.readings).map_err(|e| {
+                Error::Usage(format!(
+                    "{data}: no reference column and no --field, and the field strength cannot be estimated ({e}): give --field F"
+                ))
+            })?;
+            // A test file may have been recorded elsewhere: DATA's field is then the
+            // wrong yardstick, and a model that maps every reading to it looks perfect.
+            let also = match (&test_file.path, &te) {
+                (Some(path), None) => format!(
+                    "; {path} is scored against it too: if it was recorded in another field, give that with --test-field F"
+                ),
+                _ => String::new(),
+            };
+            log.warn(&format!(
+                "{data}: no reference column and no --field: every method is scored against F = {}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it{also}",
+                significant(f, 8)
+            ));
+            let test_ref = te.unwrap_or_else(|| vec![f; test.len()]);
+            (vec![f; train.len()], test_ref)
         }
     };
     let mut base = FitSpec::default();

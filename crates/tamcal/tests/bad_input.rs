@@ -786,6 +786,100 @@ fn usage_errors_exit_2() {
 }
 
 #[test]
+fn errors_in_compare_s_test_file_name_its_own_options() {
+    let d = scratch("test_file_errors");
+    std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
+    std::fs::write(d.join("bare.csv"), good_rows(40)).unwrap();
+    std::fs::write(
+        d.join("renamed.csv"),
+        "mx,my,mz,b_ref\n".to_string() + &good_rows(40),
+    )
+    .unwrap();
+    std::fs::write(d.join("short.csv"), "bx,by\n1,2\n").unwrap();
+    // The training rows' reference varies, so the test file's cannot be assumed.
+    let varying = good_rows(40).replacen(",50\n", ",51\n", 1);
+    std::fs::write(d.join("varying.csv"), GOOD.to_string() + &varying).unwrap();
+    std::fs::write(
+        d.join("no_ref.csv"),
+        "bx,by,bz\n".to_string() + &good_rows(40).replace(",50\n", "\n"),
+    )
+    .unwrap();
+    for (data, test, extra, code, needles) in [
+        (
+            "a.csv",
+            "bare.csv",
+            &[][..],
+            1,
+            &["bare.csv:1", "--test-header bx,by,bz,c4"][..],
+        ),
+        (
+            "a.csv",
+            "renamed.csv",
+            &[],
+            1,
+            &["renamed.csv:1", "choose other columns with --test-columns"],
+        ),
+        (
+            "a.csv",
+            "bare.csv",
+            &["--test-header", "bx,by,bz"],
+            1,
+            &[
+                "bare.csv:1",
+                "this row has 4 fields but --test-header names 3",
+            ],
+        ),
+        (
+            "a.csv",
+            "a.csv",
+            &["--test-header", "bx,by,bz,b_ref"],
+            1,
+            &["a.csv:1", "the file has one, so leave out --test-header"],
+        ),
+        (
+            "a.csv",
+            "short.csv",
+            &["--test-header", "bx,bx"],
+            2,
+            &["`bx` appears twice"],
+        ),
+        (
+            "a.csv",
+            "short.csv",
+            &["--test-header", "bx,by"],
+            2,
+            &["--test-header bx,by: no column `bz`"],
+        ),
+        (
+            "varying.csv",
+            "no_ref.csv",
+            &[],
+            2,
+            &["no_ref.csv: no reference column", "give --test-field F"],
+        ),
+        (
+            "a.csv",
+            "renamed.csv",
+            &["--test-columns", "mx,my,mz", "--test-reference-column", "F"],
+            1,
+            &["renamed.csv:1", "no reference column `F`"],
+        ),
+    ] {
+        let args = [
+            &["compare", data, "--test-file", test, "--restarts", "0"][..],
+            extra,
+        ]
+        .concat();
+        let o = run(&d, &args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "{args:?}: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: `{n}` not in {err}");
+        }
+    }
+}
+
+#[test]
 fn data_that_cannot_support_a_fit_says_what_to_do() {
     let d = scratch("unsupported");
     std::fs::write(d.join("few.csv"), GOOD.to_string() + &good_rows(6)).unwrap();

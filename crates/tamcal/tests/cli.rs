@@ -18,12 +18,17 @@ fn sorted(v: &[&str]) -> Vec<String> {
     k
 }
 
-/// `compare sim.csv` trained on its first 80 rows and tested on every row of `test`,
+/// `compare DATA` trained on its first 80 rows and tested on every row of `test`,
 /// without restarts, as JSON; `extra` adds options.
-fn compare_on_file(d: &std::path::Path, test: &str, extra: &[&str]) -> serde_json::Value {
+fn compare_on_file(
+    d: &std::path::Path,
+    data: &str,
+    test: &str,
+    extra: &[&str],
+) -> serde_json::Value {
     let args = [
         "compare",
-        "sim.csv",
+        data,
         "--train",
         ":80",
         "--test-file",
@@ -33,6 +38,18 @@ fn compare_on_file(d: &std::path::Path, test: &str, extra: &[&str]) -> serde_jso
         "--json",
     ];
     json(d, &[&args[..], extra].concat())
+}
+
+/// What a comparison scored, without its timings: the metrics before, and each fit's
+/// after.
+fn scores(c: &serde_json::Value) -> (serde_json::Value, Vec<serde_json::Value>) {
+    let after = c["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["after"].clone())
+        .collect();
+    (c["before"].clone(), after)
 }
 
 #[test]
@@ -400,16 +417,7 @@ fn a_model_reads_a_file_whose_columns_are_named_and_ordered_otherwise() {
         .concat(),
     );
     // compare reads its test file through --test-columns.
-    let compare = |test: &str, extra: &[&str]| {
-        let c = compare_on_file(&d, test, extra);
-        let after: Vec<_> = c["results"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|r| r["after"].clone())
-            .collect();
-        (c["before"].clone(), after)
-    };
+    let compare = |test: &str, extra: &[&str]| scores(&compare_on_file(&d, "sim.csv", test, extra));
     assert_eq!(
         compare("moved.csv", &["--test-columns", "mag_x,mag_y,mag_z"]),
         compare("sim.csv", &[])
@@ -462,6 +470,107 @@ fn a_calibration_carries_over_to_a_second_recording_once_its_columns_are_matched
     let (_, matched) = rmse(&["--columns", "bx,bz,by"]);
     assert!(as_is > before, "as it is: {before} → {as_is}");
     assert!(matched < 0.6 * before, "matched: {before} → {matched}");
+}
+
+#[test]
+fn a_test_file_is_read_with_options_of_its_own() {
+    let d = scratch("test_file_options");
+    simulate_96(&d, 1, "sim.csv");
+    // The same sensor in another field, then that recording as loggers write it: without
+    // its reference, without a header, with the reference under another name.
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "96",
+            "--seed",
+            "2",
+            "--field",
+            "45000",
+            "-o",
+            "far.csv",
+            "-q",
+        ],
+    );
+    let rows_of = |name: &str| -> Vec<String> {
+        let text = std::fs::read_to_string(d.join(name)).unwrap();
+        text.lines().skip(2).map(String::from).collect()
+    };
+    let write = |name: &str, header: Option<&str>, rows: &[String], fields: usize| {
+        let mut text: String = header.map(|h| format!("{h}\n")).unwrap_or_default();
+        for r in rows {
+            let kept: Vec<&str> = r.split(',').take(fields).collect();
+            text += &(kept.join(",") + "\n");
+        }
+        std::fs::write(d.join(name), text).unwrap();
+    };
+    let far = rows_of("far.csv");
+    write("far_no_ref.csv", Some("bx,by,bz"), &far, 3);
+    write("far_bare.csv", None, &far, 3);
+    write("far_f.csv", Some("bx,by,bz,F"), &far, 4);
+    let expected = scores(&compare_on_file(&d, "sim.csv", "far.csv", &[]));
+    let same = |data: &str, test: &str, extra: &[&str]| {
+        assert_eq!(
+            scores(&compare_on_file(&d, data, test, extra)),
+            expected,
+            "{data} {test} {extra:?}"
+        );
+    };
+    same("sim.csv", "far_no_ref.csv", &["--test-field", "45000"]);
+    same(
+        "sim.csv",
+        "far_bare.csv",
+        &["--test-header", "bx,by,bz", "--test-field", "45000"],
+    );
+    same("sim.csv", "far_f.csv", &["--test-reference-column", "F"]);
+    // A column named for the test file is its reference, whatever --field says of DATA.
+    same(
+        "sim.csv",
+        "far_f.csv",
+        &["--test-reference-column", "F", "--field", "50000"],
+    );
+    // --header describes DATA alone: the test file keeps its header line.
+    write("sim_bare.csv", None, &rows_of("sim.csv"), 4);
+    same("sim_bare.csv", "far.csv", &["--header", "bx,by,bz,b_ref"]);
+
+    // Without a reference the test file is scored against the training rows' constant
+    // reference, and the warning says how to give its own.
+    let o = run(
+        &d,
+        &[
+            "compare",
+            "sim.csv",
+            "--train",
+            ":80",
+            "--test-file",
+            "far_no_ref.csv",
+            "--restarts",
+            "0",
+            "--json",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("far_no_ref.csv: no reference column")
+            && err.contains("F = 50000")
+            && err.contains("--test-field F"),
+        "{err}"
+    );
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        scores(&c),
+        scores(&compare_on_file(
+            &d,
+            "sim.csv",
+            "far_no_ref.csv",
+            &["--test-field", "50000"]
+        ))
+    );
+    // A reading 5 000 nT from that reference is far off it: the yardstick was the wrong
+    // one, and only --test-field puts it right.
+    assert!(c["before"]["mae"].as_f64().unwrap() > 4000.0, "{c}");
 }
 
 #[test]
@@ -612,7 +721,7 @@ fn compare_lists_every_method_and_kernel() {
             "f45.csv",
         ],
     );
-    let c = compare_on_file(&d, "f45.csv", &[]);
+    let c = compare_on_file(&d, "sim.csv", "f45.csv", &[]);
     assert_eq!(c["test_rows"], 96);
     let rmse = |m: &str| {
         c["results"]

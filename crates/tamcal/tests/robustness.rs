@@ -4,7 +4,7 @@ mod common;
 
 use proptest::prelude::*;
 use tamcal::calibrate::{Correction, Method, TrainingData};
-use tamcal::dataset::{DataReader, Dataset, ReferenceColumn, VectorColumns};
+use tamcal::dataset::{DataReader, Dataset, OptionNames, ReferenceColumn, VectorColumns};
 use tamcal::metrics::Metrics;
 use tamcal::model_file::ModelFile;
 use tamcal::ops::FitSpec;
@@ -213,6 +213,7 @@ fn read_named(text: &str, names: &[&str]) -> tamcal::error::Result<Dataset> {
         &VectorColumns::default(),
         ReferenceColumn::default(),
         Some(&names),
+        OptionNames::DATA,
     )?)
 }
 

@@ -28,6 +28,40 @@ impl Default for ReferenceColumn<'_> {
     }
 }
 
+/// The command-line options that describe a file, as its error messages name them: the
+/// test file of `compare --test-file` has options of its own, and an error in it should
+/// point to those.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OptionNames {
+    /// The option naming the vector's columns.
+    pub columns: &'static str,
+    /// The option naming the columns of a file without a header line.
+    pub header: &'static str,
+    /// The option naming the reference column.
+    pub reference_column: &'static str,
+}
+
+impl OptionNames {
+    /// The options of a command's data file.
+    pub const DATA: OptionNames = OptionNames {
+        columns: "--columns",
+        header: "--header",
+        reference_column: "--reference-column",
+    };
+    /// The options of `compare`'s test file.
+    pub const TEST_FILE: OptionNames = OptionNames {
+        columns: "--test-columns",
+        header: "--test-header",
+        reference_column: "--test-reference-column",
+    };
+}
+
+impl Default for OptionNames {
+    fn default() -> Self {
+        OptionNames::DATA
+    }
+}
+
 /// Which columns hold the vector, as given on the command line (`--columns bx,by,bz`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VectorColumns(pub [String; 3]);
@@ -89,6 +123,7 @@ pub struct DataReader<R: std::io::BufRead> {
     header_line: u64,
     /// The names came from the caller (`--header`): the file has no header line.
     named_by_caller: bool,
+    options: OptionNames,
     numbers: NumberStyle,
     /// Rows that cannot be read are passed over (and counted) instead of ending the read.
     skip_bad_rows: bool,
@@ -252,8 +287,13 @@ fn example_names(count: usize) -> String {
 }
 
 /// What to say when the header line is a row of numbers (a file without a header), or
-/// `None`.
-fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Option<String> {
+/// `None`; `header_option` is the option that names a file's columns.
+fn numbers_not_names(
+    header: &[String],
+    line: u64,
+    decimal_comma: bool,
+    header_option: &str,
+) -> Option<String> {
     let numeric = |fields: &mut dyn Iterator<Item = &str>, decimal_comma: bool| {
         let mut any = false;
         for f in fields {
@@ -280,7 +320,7 @@ fn numbers_not_names(header: &[String], line: u64, decimal_comma: bool) -> Optio
             .len()
     };
     Some(format!(
-        " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first, or the names of its {columns} columns given with --header, e.g. --header {})",
+        " (line {line} holds numbers, not column names: tamcal finds columns by name, so the file needs a header line such as bx,by,bz first, or the names of its {columns} columns given with {header_option}, e.g. {header_option} {})",
         example_names(columns)
     ))
 }
@@ -327,18 +367,19 @@ impl<R: std::io::BufRead> DataReader<R> {
         columns: &VectorColumns,
         reference: ReferenceColumn,
     ) -> Result<Self> {
-        Self::with_options(reader, path, columns, reference, None)
+        Self::with_options(reader, path, columns, reference, None, OptionNames::DATA)
     }
 
     /// As [`DataReader::with_reference_column`]; with `names`, the file has no header
     /// line and these are its columns, in order (its first line that is not a comment
-    /// is data).
+    /// is data). Errors that say which option to give name those of `options`.
     pub fn with_options(
         mut reader: R,
         path: &str,
         columns: &VectorColumns,
         reference: ReferenceColumn,
         names: Option<&[String]>,
+        options: OptionNames,
     ) -> Result<Self> {
         let (head, delimiter) = read_header_bytes(&mut reader, path, names.is_some())?;
         // A UTF-8 byte-order mark (spreadsheet exports) goes, so that a comment line
@@ -408,7 +449,7 @@ impl<R: std::io::BufRead> DataReader<R> {
         // caller gave for a file without one.
         let header_error = |column: Option<(usize, &str)>, message: String| match names {
             None => Error::input(path, header_line, column, message),
-            Some(n) => Error::Usage(format!("--header {}: {message}", n.join(","))),
+            Some(n) => Error::Usage(format!("{} {}: {message}", options.header, n.join(","))),
         };
         if header.len() <= 1 && header.first().is_none_or(|h| h.is_empty()) {
             return Err(header_error(
@@ -436,11 +477,12 @@ impl<R: std::io::BufRead> DataReader<R> {
                 Err(same_but_case) => {
                     let hint = if same_but_case.len() > 1 {
                         format!(
-                            " ({}; choose with --columns X,Y,Z)",
-                            differ_in_case(&same_but_case)
+                            " ({}; choose with {} X,Y,Z)",
+                            differ_in_case(&same_but_case),
+                            options.columns
                         )
                     } else if let Some(hint) =
-                        numbers_not_names(&header, header_line, decimal_comma)
+                        numbers_not_names(&header, header_line, decimal_comma, options.header)
                     {
                         hint
                     } else if header.len() == 1
@@ -449,8 +491,9 @@ impl<R: std::io::BufRead> DataReader<R> {
                         " (the header has a single column: is the file separated by something other than commas, semicolons, tabs or spaces? tamcal reads those four)".to_string()
                     } else {
                         format!(
-                            " (the header has: {}; choose other columns with --columns X,Y,Z)",
-                            header.join(",")
+                            " (the header has: {}; choose other columns with {} X,Y,Z)",
+                            header.join(","),
+                            options.columns
                         )
                     };
                     return Err(header_error(
@@ -471,8 +514,9 @@ impl<R: std::io::BufRead> DataReader<R> {
                     return Err(header_error(
                         None,
                         format!(
-                            "{} as the reference: choose one with --reference-column NAME",
-                            differ_in_case(&same_but_case)
+                            "{} as the reference: choose one with {} NAME",
+                            differ_in_case(&same_but_case),
+                            options.reference_column
                         ),
                     ));
                 }
@@ -494,6 +538,7 @@ impl<R: std::io::BufRead> DataReader<R> {
             rows_read: 0,
             header_line,
             named_by_caller: names.is_some(),
+            options,
             numbers: NumberStyle {
                 decimal_comma,
                 vector,
@@ -680,8 +725,9 @@ impl<R: std::io::BufRead> DataReader<R> {
                 line,
                 None,
                 format!(
-                    "this line looks like a header ({}): the file has one, so leave out --header",
-                    record.iter().collect::<Vec<_>>().join(",")
+                    "this line looks like a header ({}): the file has one, so leave out {}",
+                    record.iter().collect::<Vec<_>>().join(","),
+                    self.options.header
                 ),
             ));
         }
@@ -696,8 +742,9 @@ impl<R: std::io::BufRead> DataReader<R> {
             let (names, by) = (self.layout.header.join(","), self.layout.header.len());
             let message = if self.named_by_caller {
                 format!(
-                    "this row has {} fields but --header names {by} ({names})",
-                    record.len()
+                    "this row has {} fields but {} names {by} ({names})",
+                    record.len(),
+                    self.options.header
                 )
             } else {
                 format!(
