@@ -402,7 +402,7 @@ struct CompareArgs {
     #[arg(long, conflicts_with = "test_file", allow_hyphen_values = true)]
     test: Option<RowRange>,
     #[command(flatten)]
-    test_file: TestFileArgs,
+    other: TestFileArgs,
     #[command(flatten)]
     data_args: DataArgs,
     /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
@@ -421,47 +421,25 @@ struct CompareArgs {
 struct TestFileArgs {
     /// Test on every row of another file: a second recording of the same sensor, perhaps
     /// in another field.
-    #[arg(long = "test-file", id = "test_file", value_name = "TEST_FILE")]
-    path: Option<String>,
+    #[arg(long)]
+    test_file: Option<String>,
     /// The vector's columns in the test file, in the order of DATA's [default: those of
     /// --columns]
-    #[arg(
-        long = "test-columns",
-        id = "test_columns",
-        value_name = "X,Y,Z",
-        requires = "test_file"
-    )]
-    columns: Option<VectorColumns>,
+    #[arg(long, value_name = "X,Y,Z", requires = "test_file")]
+    test_columns: Option<VectorColumns>,
     /// For a test file without a header line: the names of its columns, in order
     /// (--header describes DATA only)
-    #[arg(
-        long = "test-header",
-        id = "test_header",
-        value_name = "NAMES",
-        requires = "test_file"
-    )]
-    header: Option<HeaderNames>,
+    #[arg(long, value_name = "NAMES", requires = "test_file")]
+    test_header: Option<HeaderNames>,
     /// The test file's reference field magnitude for every row, for a recording made in
     /// another field than DATA [default: --field]
-    #[arg(
-        long = "test-field",
-        id = "test_field",
-        value_name = "FIELD",
-        allow_hyphen_values = true,
-        requires = "test_file",
-        conflicts_with = "test_reference_column",
-        value_parser = positive_field
-    )]
-    field: Option<f64>,
+    #[arg(long, value_name = "FIELD", allow_hyphen_values = true, requires = "test_file",
+        conflicts_with = "test_reference_column", value_parser = positive_field)]
+    test_field: Option<f64>,
     /// The test file's column holding each row's reference magnitude [default: that of
     /// --reference-column, else b_ref if the file has it]
-    #[arg(
-        long = "test-reference-column",
-        id = "test_reference_column",
-        value_name = "NAME",
-        requires = "test_file"
-    )]
-    reference_column: Option<String>,
+    #[arg(long, value_name = "NAME", requires = "test_file")]
+    test_reference_column: Option<String>,
 }
 
 #[derive(Args)]
@@ -904,32 +882,32 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     )?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let field = a.data_args.reference.field;
-    let test_file = &a.test_file;
-    let (test, test_field) = match (&test_file.path, a.test) {
+    let other = &a.other;
+    let (test, test_field) = match (&other.test_file, a.test) {
         (Some(path), _) => {
-            let reference = match &test_file.reference_column {
+            let reference = match &other.test_reference_column {
                 Some(name) => ReferenceColumn::Required(name),
                 None => a.data_args.reference.column(),
             };
             let read = ReadArgs {
-                header: test_file.header.clone(),
+                header: other.test_header.clone(),
                 options: OptionNames::TEST_FILE,
                 ..a.data_args.read.clone()
             };
-            let columns = test_file.columns.as_ref().unwrap_or(&a.data_args.columns);
+            let columns = other.test_columns.as_ref().unwrap_or(&a.data_args.columns);
             let test = load_data(path, columns, reference, &read, log)?;
             // A column named for the test file is its reference, whatever --field says
             // of DATA.
-            let test_field = match test_file.reference_column {
-                Some(_) => test_file.field,
-                None => test_file.field.or(field),
+            let test_field = match other.test_reference_column {
+                Some(_) => None,
+                None => other.test_field.or(field),
             };
             (test, test_field)
         }
         (None, Some(r)) => (ds.rows(r)?, field),
         (None, None) => (train.clone(), field),
     };
-    if a.test.is_none() && test_file.path.is_none() {
+    if a.test.is_none() && other.test_file.is_none() {
         log.warn(
             "no --test or --test-file: scoring on the training rows, which flatters every method",
         );
@@ -967,7 +945,7 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             })?;
             // A test file may have been recorded elsewhere: DATA's field is then the
             // wrong yardstick, and a model that maps every reading to it looks perfect.
-            let also = match (&test_file.path, &te) {
+            let also = match (&other.test_file, &te) {
                 (Some(path), None) => format!(
                     "; {path} is scored against it too: if it was recorded in another field, give that with --test-field F"
                 ),
