@@ -478,21 +478,7 @@ fn a_test_file_is_read_with_options_of_its_own() {
     simulate_96(&d, 1, "sim.csv");
     // The same sensor in another field, then that recording as loggers write it: without
     // its reference, without a header, with the reference under another name.
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "2",
-            "--field",
-            "45000",
-            "-o",
-            "far.csv",
-            "-q",
-        ],
-    );
+    simulate_96_with(&d, 2, "far.csv", &["--field", "45000"]);
     let rows_of = |name: &str| -> Vec<String> {
         let text = std::fs::read_to_string(d.join(name)).unwrap();
         text.lines().skip(2).map(String::from).collect()
@@ -707,20 +693,7 @@ fn compare_lists_every_method_and_kernel() {
     assert!(!line("ellipsoid").contains('*'), "{table}");
     assert!(table.contains("* the fit gave a warning"), "{table}");
     // Against another file: the same sensor in a 45 000 nT field.
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            "3",
-            "--field",
-            "45000",
-            "-o",
-            "f45.csv",
-        ],
-    );
+    simulate_96_with(&d, 3, "f45.csv", &["--field", "45000"]);
     let c = compare_on_file(&d, "sim.csv", "f45.csv", &[]);
     assert_eq!(c["test_rows"], 96);
     let rmse = |m: &str| {

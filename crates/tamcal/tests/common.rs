@@ -33,20 +33,23 @@ pub fn run(dir: &Path, args: &[&str]) -> Output {
 
 /// `tamcal simulate --samples 96 --seed SEED -o NAME`: the paper's experiment size.
 pub fn simulate_96(dir: &Path, seed: u64, name: &str) {
+    simulate_96_with(dir, seed, name, &[]);
+}
+
+/// [`simulate_96`] with `extra` options (`--field 45000` …).
+pub fn simulate_96_with(dir: &Path, seed: u64, name: &str, extra: &[&str]) {
     let seed = seed.to_string();
-    ok(
-        dir,
-        &[
-            "simulate",
-            "--samples",
-            "96",
-            "--seed",
-            &seed,
-            "-o",
-            name,
-            "-q",
-        ],
-    );
+    let args = [
+        "simulate",
+        "--samples",
+        "96",
+        "--seed",
+        &seed,
+        "-o",
+        name,
+        "-q",
+    ];
+    ok(dir, &[&args[..], extra].concat());
 }
 
 /// Runs with `input` on standard input.
