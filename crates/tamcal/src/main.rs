@@ -433,8 +433,14 @@ struct TestFileArgs {
     test_header: Option<HeaderNames>,
     /// The test file's reference field magnitude for every row, for a recording made in
     /// another field than DATA [default: --field]
-    #[arg(long, value_name = "FIELD", allow_hyphen_values = true, requires = "test_file",
-        conflicts_with = "test_reference_column", value_parser = positive_field)]
+    #[arg(
+        long,
+        value_name = "FIELD",
+        allow_hyphen_values = true,
+        requires = "test_file",
+        conflicts_with = "test_reference_column",
+        value_parser = positive_field
+    )]
     test_field: Option<f64>,
     /// The test file's column holding each row's reference magnitude [default: that of
     /// --reference-column, else b_ref if the file has it]
