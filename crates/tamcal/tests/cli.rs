@@ -1025,3 +1025,53 @@ fn a_reader_that_stops_early_ends_the_output_quietly() {
     assert!(o.status.success(), "{err}");
     assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
 }
+
+#[test]
+fn the_readme_s_worked_example_runs_as_written() {
+    let d = scratch("readme_example");
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    // The README's `tamcal …` lines, each with what its comment promises.
+    let commands: Vec<(Vec<&str>, &str)> = readme
+        .lines()
+        .filter_map(|l| l.strip_prefix("    tamcal "))
+        .map(|l| {
+            let (command, comment) = l.split_once('#').unwrap_or((l, ""));
+            (command.split_whitespace().collect(), comment.trim())
+        })
+        .collect();
+    let names: Vec<&str> = commands.iter().map(|(c, _)| c[0]).collect();
+    assert_eq!(
+        names,
+        ["simulate", "fit", "evaluate", "apply", "compare"],
+        "the README's example changed: update this test with it"
+    );
+    let header = |name: &str| -> String {
+        let text = std::fs::read_to_string(d.join(name)).unwrap();
+        let line = text.lines().find(|l| !l.starts_with('#')).unwrap();
+        line.to_string()
+    };
+    for (args, comment) in &commands {
+        let out = ok(&d, args);
+        match args[0] {
+            "simulate" => assert_eq!(header("data.csv"), *comment),
+            "evaluate" => {
+                assert!(comment.contains("16 rows"), "{comment}");
+                assert!(out.starts_with("16 rows"), "{out}");
+            }
+            "apply" => {
+                let added = comment.trim_start_matches("+ ").replace(", ", ",");
+                assert_eq!(
+                    header("corrected.csv"),
+                    format!("{},{added}", header("data.csv"))
+                );
+            }
+            "compare" => {
+                for method in ["gpr rbf", "ellipsoid", "linear9", "hybrid rbf"] {
+                    assert!(out.contains(method), "{method} not in {out}");
+                }
+            }
+            _ => {}
+        }
+    }
+}
