@@ -330,3 +330,50 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// Any linear sensor, noise-free, is inverted exactly by the vector models: whatever
+    /// its offset (hard iron up to ten times the field), its gains (up to 4 : 1 between
+    /// axes), its axes' misalignment and the unit, in a constant field or in one that
+    /// changes from row to row. Table 1's sensor is a mild one; a method tuned to it would
+    /// fail here.
+    #[test]
+    fn vector_models_invert_any_noise_free_linear_sensor(
+        offset in prop::array::uniform3(-10.0f64..10.0),
+        scale in prop::array::uniform3(0.5f64..2.0),
+        nonorthogonality in prop::array::uniform3(-0.5f64..0.5),
+        field in prop::sample::select(vec![0.5, 50.0, 1000.0, 50_000.0]),
+        seed in 0u64..1000,
+    ) {
+        let sensor = Sensor {
+            offset: offset.map(|o| o * field),
+            scale,
+            nonorthogonality,
+            noise: 0.0,
+            k3: 0.0,
+        };
+        // Noise-free and an exact model: what is left is rounding, measured at ~1e-16
+        // relative; 1e-12 leaves room for a solver stopping at its tolerance.
+        let tolerance = 1e-12;
+        let survey = simulate(&sensor, Field::Uniform(0.8 * field, 1.2 * field), 60, seed);
+        let x: Vec<[f64; 3]> = survey.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = survey.iter().map(|p| p.reference).collect();
+        for method in [Method::Ellipsoid, Method::Linear9] {
+            let rmse = after_rmse(&FitSpec::with_method(method), &x[..48], &r[..48], &x[48..], &r[48..]);
+            prop_assert!(rmse < tolerance * field, "{:?}: RMSE {} in a field of {}", method, rmse, field);
+        }
+        // Without a reference the field's strength is not observable, only its constancy:
+        // in a constant field, the corrected magnitude is the same on every held-out row.
+        let constant = simulate(&sensor, Field::Constant(field), 60, seed);
+        let x: Vec<[f64; 3]> = constant.iter().map(|p| p.measured).collect();
+        let fitted = FitSpec::with_method(Method::Ellipsoid)
+            .fit(&TrainingData { readings: &x[..48], reference: None }, &|_, _| {})
+            .unwrap();
+        let estimated = fitted.model.fitted_field().unwrap();
+        let m = fitted.model.correct(&x[48..]).unwrap().magnitude;
+        let off = Metrics::of(&m, &vec![estimated; m.len()]).max_abs;
+        prop_assert!(off < tolerance * estimated, "no reference: {} off {}", off, estimated);
+    }
+}
