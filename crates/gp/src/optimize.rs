@@ -187,7 +187,17 @@ where
         let s: Vec<f64> = next.x.iter().zip(&current.x).map(|(a, b)| a - b).collect();
         let y: Vec<f64> = next.g.iter().zip(&current.g).map(|(a, b)| a - b).collect();
         let sy = dot(&s, &y);
-        if sy > 1e-10 * dot(&y, &y).max(1e-300) {
+        // The curvature test over the variables the step moved. One held at a bound can
+        // have a gradient that changes by orders of magnitude more than the others' (a
+        // kernel's exponent pinned at its limit); counted in y·y it would reject every
+        // pair, and steepest descent would crawl along the free variables' ridge.
+        let yy_moved: f64 = s
+            .iter()
+            .zip(&y)
+            .filter(|(si, _)| **si != 0.0)
+            .map(|(_, yi)| yi * yi)
+            .sum();
+        if sy > 1e-10 * yy_moved.max(1e-300) {
             if s_hist.len() == settings.memory {
                 s_hist.remove(0);
                 y_hist.remove(0);
@@ -444,6 +454,57 @@ mod tests {
         assert_eq!(m.x[0], 1.0);
         assert!((m.x[1] + 2.0).abs() < 1e-6);
         assert_eq!(m.termination, Termination::GradientSmall);
+    }
+
+    #[test]
+    fn a_variable_pinned_at_a_bound_does_not_slow_the_others() {
+        // An ill-conditioned quadratic ridge in (x₀, x₁), and x₂ held at its lower bound
+        // 0 by a gradient 10⁸·e^x₀ that changes by orders of magnitude more than the
+        // ridge's (a kernel's exponent pinned at its limit, measured on real data). At
+        // x₂ = 0 the term adds nothing, so the search should cost what the ridge alone
+        // costs; a curvature test that counted x₂'s gradient rejected every pair and
+        // crawled by steepest descent.
+        let ridge = |x: &[f64]| {
+            let (u, v) = (x[0] - 2.0, x[0] - 4.0 * x[1]);
+            (u * u + 50.0 * v * v, [2.0 * u + 100.0 * v, -400.0 * v])
+        };
+        let settings = LbfgsbSettings {
+            gradient_tolerance: 1e-8,
+            relative_tolerance: 0.0,
+            ..Default::default()
+        };
+        let alone = minimize(
+            |x: &[f64]| {
+                let (f, g) = ridge(x);
+                Some((f, g.to_vec()))
+            },
+            &[-3.0, 1.0],
+            &[(-10.0, 10.0); 2],
+            &settings,
+        )
+        .unwrap();
+        let pinned = minimize(
+            |x: &[f64]| {
+                let (f, g) = ridge(x);
+                let e = 1e8 * x[0].exp();
+                Some((f + e * x[2], vec![g[0] + e * x[2], g[1], e]))
+            },
+            &[-3.0, 1.0, 0.0],
+            &[(-10.0, 10.0), (-10.0, 10.0), (0.0, 1.0)],
+            &settings,
+        )
+        .unwrap();
+        assert!(
+            (pinned.x[0] - 2.0).abs() < 1e-6 && (pinned.x[1] - 0.5).abs() < 1e-6,
+            "{pinned:?}"
+        );
+        assert_eq!(pinned.x[2], 0.0);
+        assert!(
+            pinned.evaluations <= alone.evaluations + 2,
+            "{} evaluations pinned against {} alone",
+            pinned.evaluations,
+            alone.evaluations
+        );
     }
 
     #[test]
