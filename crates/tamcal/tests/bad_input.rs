@@ -394,6 +394,54 @@ fn column_names_match_in_any_case_unless_ambiguous() {
 }
 
 #[test]
+fn names_with_units_get_the_columns_option_that_takes_them() {
+    let d = scratch("units_in_names");
+    let rows = good_rows(40);
+    for (header, suggested) in [
+        ("bx (uT),by (uT),bz (uT),b_ref", "'bx (uT),by (uT),bz (uT)'"),
+        ("Bx[uT],By[uT],Bz[uT],b_ref", "'Bx[uT],By[uT],Bz[uT]'"),
+        ("bx uT,by uT,bz uT,b_ref", "'bx uT,by uT,bz uT'"),
+    ] {
+        let text = format!("{header}\n{rows}");
+        let needle = format!("give --columns {suggested}");
+        fit_fails(
+            &d,
+            "units.csv",
+            text.as_bytes(),
+            1,
+            &["units.csv:1", &needle],
+        );
+        // What the message says to type works (the shell takes the quotes off).
+        let columns = suggested.trim_matches('\'');
+        ok(
+            &d,
+            &[
+                "fit",
+                "units.csv",
+                "--method",
+                "ellipsoid",
+                "--columns",
+                columns,
+                "-o",
+                "m.json",
+            ],
+        );
+    }
+    // Two names that could be the one wanted: no suggestion, the usual hint.
+    let text = format!(
+        "bx (uT),bx (nT),by,bz,b_ref\n{}",
+        rows.replace(",50\n", ",50,0\n")
+    );
+    fit_fails(
+        &d,
+        "two.csv",
+        text.as_bytes(),
+        1,
+        &["choose other columns with --columns X,Y,Z"],
+    );
+}
+
+#[test]
 fn a_reference_column_named_by_the_user_must_exist_and_be_unambiguous() {
     let d = scratch("reference_column");
     let rows = good_rows(40);

@@ -325,6 +325,36 @@ fn numbers_not_names(
     ))
 }
 
+/// The header's names for `wanted` when they carry a unit or a note after the name
+/// (`bx (nT)`, `Bx[uT]`, `bz raw`), each found once: the value of `--columns` that takes
+/// them, quoted for the shell where it holds more than letters, digits and `,._-+`.
+fn annotated_columns(header: &[String], wanted: &[String; 3]) -> Option<String> {
+    let base = |h: &str| {
+        h.split(['(', '[', '{', ' '])
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_lowercase()
+    };
+    let names: Vec<&str> = wanted
+        .iter()
+        .map(|w| {
+            let mut found = header.iter().filter(|h| base(h) == w.to_lowercase());
+            match (found.next(), found.next()) {
+                (Some(h), None) => Some(h.as_str()),
+                _ => None,
+            }
+        })
+        .collect::<Option<_>>()?;
+    let list = names.join(",");
+    let plain = |c: char| c.is_alphanumeric() || ",._-+".contains(c);
+    Some(if !list.chars().all(plain) {
+        format!("'{list}'")
+    } else {
+        list
+    })
+}
+
 /// The position of the reference column the user named, or an error saying what the
 /// header has.
 fn named_reference(
@@ -485,6 +515,12 @@ impl<R: std::io::BufRead> DataReader<R> {
                         numbers_not_names(&header, header_line, decimal_comma, options.header)
                     {
                         hint
+                    } else if let Some(list) = annotated_columns(&header, &columns.0) {
+                        format!(
+                            " (the header has: {}; to take those columns, give {} {list})",
+                            header.join(","),
+                            options.columns
+                        )
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {
