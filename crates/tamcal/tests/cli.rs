@@ -1075,3 +1075,75 @@ fn the_readme_s_worked_example_runs_as_written() {
         }
     }
 }
+
+#[test]
+fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
+    let d = scratch("sensor_noise");
+    simulate_96(&d, 1, "sim.csv");
+    let fit = |sigma: &str, model: &str| {
+        let o = run(
+            &d,
+            &[
+                "fit",
+                "sim.csv",
+                "--rows",
+                ":80",
+                "--sensor-noise",
+                sigma,
+                "-o",
+                model,
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+        (read_json(d.join(model))["params"].clone(), stderr)
+    };
+    let after_rmse = |model: &str| {
+        json(
+            &d,
+            &["evaluate", model, "sim.csv", "--rows", "80:", "--json"],
+        )["after"]["rmse"]
+            .as_f64()
+            .unwrap()
+    };
+    // σ = 2 nT, twice what the simulated sensor has: the fitted noise sits on the bound.
+    let (p, _) = fit("2", "two.json");
+    assert_eq!(p["sensor_noise"]["sigma"], 2.0);
+    assert_eq!(p["sensor_noise"]["source"], "user");
+    assert_eq!(p["sensor_noise"]["active"], true);
+    let noise = p["noise_std"].as_f64().unwrap();
+    assert!((noise - 2.0).abs() < 1e-6, "{noise}");
+    // The estimate from the ellipsoid's residual is kept beside it: ≈ σ = 1 of the
+    // simulation.
+    let estimate = p["sensor_noise"]["estimate"].as_f64().unwrap();
+    assert!((0.8..1.3).contains(&estimate), "{estimate}");
+    // 0 removes the bound: this fit then falls into the trap of the tool's issue, a GP
+    // noise far below the sensor's.
+    let (p, stderr) = fit("0", "none.json");
+    assert_eq!(p["sensor_noise"]["source"], "none");
+    assert!(p["sensor_noise"]["sigma"].is_null());
+    assert!(p["noise_std"].as_f64().unwrap() < 0.1, "{p}");
+    assert!(stderr.contains("far below the sensor noise"), "{stderr}");
+    // A σ beyond the spread of the error itself (as one in other units would be) is said
+    // to leave nearly everything uncorrected, and does.
+    let (_, stderr) = fit("1e9", "huge.json");
+    assert!(
+        stderr.contains("--sensor-noise 1000000000 is at least the spread"),
+        "{stderr}"
+    );
+    let before = json(
+        &d,
+        &[
+            "evaluate",
+            "huge.json",
+            "sim.csv",
+            "--rows",
+            "80:",
+            "--json",
+        ],
+    )["before"]["rmse"]
+        .as_f64()
+        .unwrap();
+    assert!(after_rmse("huge.json") > 0.8 * before);
+    assert!(after_rmse("two.json") < 2.0);
+}

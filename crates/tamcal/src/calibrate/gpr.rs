@@ -338,6 +338,20 @@ impl GprCalibrator {
             .zip(&refs)
             .map(|(b, r)| b - r)
             .collect();
+        if let (Some(sigma), SensorNoiseSource::User) = (sigma, source) {
+            let mean = e.iter().sum::<f64>() / e.len() as f64;
+            let spread =
+                (e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / e.len() as f64).sqrt();
+            // A noise that large explains every error as noise: a σ in other units than
+            // the data's (nT for data in µT) is the likely cause.
+            if sigma >= spread {
+                warnings.push(format!(
+                    "--sensor-noise {} is at least the spread of the training rows' magnitude error ({}): the GP takes all of it for noise and corrects next to nothing; give σ in the data's units",
+                    significant(sigma, 3),
+                    significant(spread, 3)
+                ));
+            }
+        }
         warnings.extend(o.inducing_note(e.len()));
         let gp = fit_gp(
             &x,
