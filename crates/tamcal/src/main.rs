@@ -918,53 +918,11 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             "no --test or --test-file: scoring on the training rows, which flatters every method",
         );
     }
-    let (train_ref, test_ref) = match (train.reference(field)?, test.reference(test_field)?) {
-        (Some(tr), Some(te)) => (tr, te),
-        // Only a test file can lack the reference its training rows have. Its own field
-        // is unknown: the training rows' is the one yardstick at hand, if it is one
-        // constant, and the user is told how to give the right one.
-        (Some(tr), None) => {
-            let path = &test.path;
-            let f = tr
-                .iter()
-                .all(|&r| r == tr[0])
-                .then_some(tr[0])
-                .ok_or_else(|| {
-                    Error::Usage(format!(
-                        "{path}: no reference column and no --field or --test-field, and the training rows' reference varies, so there is no one field to score against: give --test-field F"
-                    ))
-                })?;
-            log.warn(&format!(
-                "{path}: no reference column and no --field or --test-field: it is scored against the training rows' reference, F = {}; if it was recorded in another field, give that with --test-field F",
-                significant(f, 8)
-            ));
-            (tr, vec![f; test.len()])
-        }
-        // Without a reference every method is scored against one estimated constant, as
-        // if the user had typed --field F, and told so.
-        (None, te) => {
-            let data = &a.data;
-            let f = ops::estimated_field(&train.readings).map_err(|e| {
-                Error::Usage(format!(
-                    "{data}: no reference column and no --field, and the field strength cannot be estimated ({e}): give --field F"
-                ))
-            })?;
-            // A test file may have been recorded elsewhere: DATA's field is then the
-            // wrong yardstick, and a model that maps every reading to it looks perfect.
-            let also = match (&other.test_file, &te) {
-                (Some(path), None) => format!(
-                    "; {path} is scored against it too: if it was recorded in another field, give that with --test-field F"
-                ),
-                _ => String::new(),
-            };
-            log.warn(&format!(
-                "{data}: no reference column and no --field: every method is scored against F = {}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it{also}",
-                significant(f, 8)
-            ));
-            let test_ref = te.unwrap_or_else(|| vec![f; test.len()]);
-            (vec![f; train.len()], test_ref)
-        }
-    };
+    let references =
+        ops::comparison_references(&train, field, &test, test_field, other.test_file.is_some())?;
+    if let Some(assumed) = &references.assumed {
+        log.warn(&assumed.warning(&a.data, &test.path));
+    }
     let mut base = FitSpec::default();
     base.gp.restarts = a.restarts;
     base.gp.seed = a.seed;
@@ -974,10 +932,10 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         &specs,
         TrainingData {
             readings: &train.readings,
-            reference: Some(&train_ref),
+            reference: Some(&references.train),
         },
         &test.readings,
-        &test_ref,
+        &references.test,
         &|done, _| bar.set_position(done as u64),
     )?;
     bar.finish_and_clear();

@@ -12,7 +12,7 @@ use crate::calibrate::{
 use crate::dataset::{Dataset, RowRange};
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
-use crate::metrics::{BeforeAfter, Metrics};
+use crate::metrics::{significant, BeforeAfter, Metrics};
 use crate::model_file::{ModelFile, TrainingSummary, FORMAT, VERSION};
 
 /// Everything that selects and configures a calibrator.
@@ -224,6 +224,113 @@ pub fn estimated_field(readings: &[Vec3]) -> Result<f64> {
     fitted.model.fitted_field().ok_or_else(|| {
         Error::Unsupported("the ellipsoid fit gave no field strength to compare against".into())
     })
+}
+
+/// What a comparison scores against: the training rows' reference and the test rows',
+/// with what had to be assumed where the data gave none.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ComparisonReferences {
+    pub train: Vec<f64>,
+    pub test: Vec<f64>,
+    pub assumed: Option<AssumedReference>,
+}
+
+/// The reference a comparison assumed for rows that had none; the user must be told.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AssumedReference {
+    /// DATA had no reference: its rows are scored against the field strength an
+    /// ellipsoid fit of the training rows finds, and so is a test file that has none
+    /// (`test_file_too`).
+    Estimated { field: f64, test_file_too: bool },
+    /// A test file had no reference: it is scored against the training rows' one
+    /// constant.
+    TrainingReference { field: f64 },
+}
+
+impl AssumedReference {
+    /// The warning that says so, naming DATA and the test file.
+    pub fn warning(&self, data: &str, test: &str) -> String {
+        match *self {
+            AssumedReference::Estimated {
+                field,
+                test_file_too,
+            } => {
+                // A test file may have been recorded elsewhere: DATA's field is then the
+                // wrong yardstick, and a model that maps every reading to it looks
+                // perfect.
+                let also = if test_file_too {
+                    format!("; {test} is scored against it too: if it was recorded in another field, give that with --test-field F")
+                } else {
+                    String::new()
+                };
+                format!(
+                    "{data}: no reference column and no --field: every method is scored against F = {}, the field strength an ellipsoid fit of the training rows finds; give --field F to choose it{also}",
+                    significant(field, 8)
+                )
+            }
+            AssumedReference::TrainingReference { field } => format!(
+                "{test}: no reference column and no --field or --test-field: it is scored against the training rows' reference, F = {}; if it was recorded in another field, give that with --test-field F",
+                significant(field, 8)
+            ),
+        }
+    }
+}
+
+/// The references of a comparison's training and test rows: `train_field` and
+/// `test_field` if given, else the files' reference columns. DATA without one is scored
+/// against one estimated constant, as if the user had typed --field F. A test file
+/// without one (`test_is_file`) is scored against the training rows' reference if that
+/// is one constant: its own field is unknown, and the training rows' is the one
+/// yardstick at hand.
+pub fn comparison_references(
+    train: &Dataset,
+    train_field: Option<f64>,
+    test: &Dataset,
+    test_field: Option<f64>,
+    test_is_file: bool,
+) -> Result<ComparisonReferences> {
+    Ok(
+        match (train.reference(train_field)?, test.reference(test_field)?) {
+            (Some(train), Some(test)) => ComparisonReferences {
+                train,
+                test,
+                assumed: None,
+            },
+            (Some(train_ref), None) => {
+                let field = train_ref
+                    .iter()
+                    .all(|&r| r == train_ref[0])
+                    .then_some(train_ref[0])
+                    .ok_or_else(|| {
+                        Error::Usage(format!(
+                            "{}: no reference column and no --field or --test-field, and the training rows' reference varies, so there is no one field to score against: give --test-field F",
+                            test.path
+                        ))
+                    })?;
+                ComparisonReferences {
+                    train: train_ref,
+                    test: vec![field; test.len()],
+                    assumed: Some(AssumedReference::TrainingReference { field }),
+                }
+            }
+            (None, test_ref) => {
+                let field = estimated_field(&train.readings).map_err(|e| {
+                    Error::Usage(format!(
+                        "{}: no reference column and no --field, and the field strength cannot be estimated ({e}): give --field F",
+                        train.path
+                    ))
+                })?;
+                ComparisonReferences {
+                    train: vec![field; train.len()],
+                    assumed: Some(AssumedReference::Estimated {
+                        field,
+                        test_file_too: test_is_file && test_ref.is_none(),
+                    }),
+                    test: test_ref.unwrap_or_else(|| vec![field; test.len()]),
+                }
+            }
+        },
+    )
 }
 
 pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {
@@ -490,4 +597,74 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     }
     w.flush().map_err(|e| Error::io(out_path, e))?;
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::VectorColumns;
+
+    /// Readings on a sphere of radius `radius` (an exact, centred sensor), with `b_ref`
+    /// column values `refs` if given.
+    fn sphere(radius: f64, refs: Option<&[f64]>, path: &str) -> Dataset {
+        let n = 40;
+        let mut text = String::from(if refs.is_some() {
+            "bx,by,bz,b_ref\n"
+        } else {
+            "bx,by,bz\n"
+        });
+        for i in 0..n {
+            let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+            let (r, phi) = ((1.0 - z * z).sqrt(), 2.399_963 * i as f64);
+            let v = [r * phi.cos(), r * phi.sin(), z].map(|c| radius * c);
+            text += &format!("{},{},{}", v[0], v[1], v[2]);
+            if let Some(refs) = refs {
+                text += &format!(",{}", refs[i % refs.len()]);
+            }
+            text += "\n";
+        }
+        Dataset::from_reader(text.as_bytes(), path, &VectorColumns::default()).unwrap()
+    }
+
+    #[test]
+    fn a_comparison_says_what_it_assumed_where_the_data_give_no_reference() {
+        let with = sphere(50.0, Some(&[50.0]), "data.csv");
+        let without = sphere(45.0, None, "other.csv");
+        // Both given: nothing assumed.
+        let both = comparison_references(&with, None, &with, None, false).unwrap();
+        assert_eq!(
+            (both.train[0], both.test[0], both.assumed),
+            (50.0, 50.0, None)
+        );
+        // A test file without one: the training rows' constant, said so.
+        let r = comparison_references(&with, None, &without, None, true).unwrap();
+        assert_eq!(r.test, vec![50.0; 40]);
+        assert_eq!(
+            r.assumed,
+            Some(AssumedReference::TrainingReference { field: 50.0 })
+        );
+        assert!(r
+            .assumed
+            .unwrap()
+            .warning("data.csv", "other.csv")
+            .starts_with("other.csv: no reference column"));
+        // ... and its own field where given.
+        let r = comparison_references(&with, None, &without, Some(45.0), true).unwrap();
+        assert_eq!((r.test[0], r.assumed), (45.0, None));
+        // No reference anywhere: the ellipsoid's field, the radius of these readings.
+        let r = comparison_references(&without, None, &without, None, true).unwrap();
+        let Some(AssumedReference::Estimated {
+            field,
+            test_file_too: true,
+        }) = r.assumed
+        else {
+            panic!("{:?}", r.assumed)
+        };
+        assert!((field - 45.0).abs() < 1e-9, "{field}");
+        assert_eq!(r.train, r.test);
+        // A varying training reference gives no one field for a test file without one.
+        let varying = sphere(50.0, Some(&[49.0, 51.0]), "survey.csv");
+        let e = comparison_references(&varying, None, &without, None, true).unwrap_err();
+        assert!(e.to_string().contains("give --test-field F"), "{e}");
+    }
 }
