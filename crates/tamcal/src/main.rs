@@ -10,8 +10,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use tamcal::calibrate::{Method, Model, TrainingData};
 use tamcal::dataset::{
-    DataReader, Dataset, OptionNames, ReferenceColumn, RowRange, SkippedRows, VectorColumns,
-    REFERENCE_COLUMN,
+    reference_lookalike, DataReader, Dataset, OptionNames, ReferenceColumn, RowRange, SkippedRows,
+    VectorColumns, REFERENCE_COLUMN,
 };
 use tamcal::error::{Error, Result};
 use tamcal::io::{write_atomically, write_text};
@@ -285,16 +285,20 @@ impl ModelColumnsArgs {
         self.columns.as_ref().unwrap_or(&file.input_columns)
     }
 
-    /// The whole data file `path`, read through these columns for the model `model_path`.
+    /// The whole data file `path`, read through these columns for the model `model_path`,
+    /// its reference as `reference` says (by default the column the model was fitted
+    /// against).
     fn load(
         &self,
         path: &str,
         model_path: &str,
         file: &ModelFile,
-        reference: ReferenceColumn,
+        reference: &ReferenceArgs,
         log: &Log,
     ) -> Result<Dataset> {
-        load_data(path, self.for_model(file), reference, &self.read, log)
+        let (columns, field_given) = (self.for_model(file), reference.field.is_some());
+        let reference = reference.column_for(file);
+        load_data(path, columns, reference, field_given, &self.read, log)
             .map_err(|e| Self::explain(model_path, file, e))
     }
 
@@ -680,6 +684,7 @@ fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
+        a.data_args.reference.field.is_some(),
         &a.data_args.read,
         log,
     )?;
@@ -816,18 +821,28 @@ fn open_data(path: &str) -> Result<(std::io::BufReader<Box<dyn std::io::Read + S
     Ok((std::io::BufReader::with_capacity(1 << 20, input), shown))
 }
 
-/// A whole data file, or standard input for `-`; `header` names the columns of a file
-/// without a header line.
+/// A whole data file, or standard input for `-`, read as `read` says. Warns of rows it
+/// passed over, and, unless a field was given instead (`field_given`), of a reference
+/// column not taken because its name carries a unit.
 fn load_data(
     path: &str,
     columns: &VectorColumns,
     reference: ReferenceColumn,
+    field_given: bool,
     read: &ReadArgs,
     log: &Log,
 ) -> Result<Dataset> {
     let (input, shown) = open_data(path)?;
     let ds = Dataset::from_data_reader(read.reader(input, shown, columns, reference)?)?;
     warn_skipped(log, shown, &ds.skipped);
+    if let (None, false, ReferenceColumn::IfPresent(name)) = (&ds.b_ref, field_given, reference) {
+        if let Some(lookalike) = reference_lookalike(&ds.header, name) {
+            log.warn(&format!(
+                "{shown}: no column `{name}`, so no reference; to take {lookalike} as the reference, give {} {lookalike}",
+                read.options.reference_column
+            ));
+        }
+    }
     Ok(ds)
 }
 
@@ -860,7 +875,7 @@ fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let ds = a
         .columns
-        .load(&a.data, &a.model, &file, a.reference.column_for(&file), log)?
+        .load(&a.data, &a.model, &file, &a.reference, log)?
         .rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         log.warn(&format!(
@@ -883,6 +898,7 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         &a.data,
         &a.data_args.columns,
         a.data_args.reference.column(),
+        a.data_args.reference.field.is_some(),
         &a.data_args.read,
         log,
     )?;
@@ -901,13 +917,13 @@ fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
                 ..a.data_args.read.clone()
             };
             let columns = other.test_columns.as_ref().unwrap_or(&a.data_args.columns);
-            let test = load_data(path, columns, reference, &read, log)?;
             // A column named for the test file is its reference, whatever --field says
             // of DATA.
             let test_field = match other.test_reference_column {
                 Some(_) => None,
                 None => other.test_field.or(field),
             };
+            let test = load_data(path, columns, reference, test_field.is_some(), &read, log)?;
             (test, test_field)
         }
         (None, Some(r)) => (ds.rows(r)?, field),
@@ -1003,7 +1019,7 @@ fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let ds = a
         .columns
-        .load(&a.data, &a.model, &file, a.reference.column_for(&file), log)?;
+        .load(&a.data, &a.model, &file, &a.reference, log)?;
     let eval = ds.rows(a.rows)?;
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;

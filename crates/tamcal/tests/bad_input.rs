@@ -427,6 +427,31 @@ fn names_with_units_get_the_columns_option_that_takes_them() {
             ],
         );
     }
+    // A reference with a unit is not taken for b_ref, and the warning says how to take it.
+    std::fs::write(d.join("ref.csv"), format!("bx,by,bz,b_ref (uT)\n{rows}")).unwrap();
+    let fit = |extra: &[&str]| {
+        let args = [
+            &["fit", "ref.csv", "--method", "ellipsoid", "-o", "r.json"][..],
+            extra,
+        ]
+        .concat();
+        let o = run(&d, &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let err = fit(&[]);
+    assert!(
+        err.contains("ref.csv: no column `b_ref`, so no reference; to take 'b_ref (uT)' as the reference, give --reference-column 'b_ref (uT)'"),
+        "{err}"
+    );
+    assert!(read_json(d.join("r.json"))["training"]["reference_column"].is_null());
+    // Not with --field, which stands in for any column.
+    assert!(!fit(&["--field", "50"]).contains("no column `b_ref`"));
+    assert!(!fit(&["--reference-column", "b_ref (uT)"]).contains("no column"));
+    assert_eq!(
+        read_json(d.join("r.json"))["training"]["reference_column"],
+        "b_ref (uT)"
+    );
     // Two names that could be the one wanted: no suggestion, the usual hint.
     let text = format!(
         "bx (uT),bx (nT),by,bz,b_ref\n{}",

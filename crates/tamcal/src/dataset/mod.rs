@@ -325,10 +325,9 @@ fn numbers_not_names(
     ))
 }
 
-/// The header's names for `wanted` when they carry a unit or a note after the name
-/// (`bx (nT)`, `Bx[uT]`, `bz raw`), each found once: the value of `--columns` that takes
-/// them, quoted for the shell where it holds more than letters, digits and `,._-+`.
-fn annotated_columns(header: &[String], wanted: &[String; 3]) -> Option<String> {
+/// The one name of `header` that is `wanted` with a unit or a note after it (`bx (nT)`,
+/// `Bx[uT]`, `bz raw`), if there is exactly one.
+fn annotated<'h>(header: &'h [String], wanted: &str) -> Option<&'h str> {
     let base = |h: &str| {
         h.split(['(', '[', '{', ' '])
             .next()
@@ -336,23 +335,41 @@ fn annotated_columns(header: &[String], wanted: &[String; 3]) -> Option<String> 
             .trim()
             .to_lowercase()
     };
+    let mut found = header.iter().filter(|h| base(h) == wanted.to_lowercase());
+    match (found.next(), found.next()) {
+        (Some(h), None) => Some(h.as_str()),
+        _ => None,
+    }
+}
+
+/// `text` as an option's value to type: quoted for the shell where it holds more than
+/// letters, digits and `,._-+`.
+fn for_the_shell(text: &str) -> String {
+    let plain = |c: char| c.is_alphanumeric() || ",._-+".contains(c);
+    if text.chars().all(plain) {
+        text.to_string()
+    } else {
+        format!("'{text}'")
+    }
+}
+
+/// The header's names for `wanted` when each carries a unit or a note (see
+/// [`annotated`]): the value of `--columns` that takes them.
+fn annotated_columns(header: &[String], wanted: &[String; 3]) -> Option<String> {
     let names: Vec<&str> = wanted
         .iter()
-        .map(|w| {
-            let mut found = header.iter().filter(|h| base(h) == w.to_lowercase());
-            match (found.next(), found.next()) {
-                (Some(h), None) => Some(h.as_str()),
-                _ => None,
-            }
-        })
+        .map(|w| annotated(header, w))
         .collect::<Option<_>>()?;
-    let list = names.join(",");
-    let plain = |c: char| c.is_alphanumeric() || ",._-+".contains(c);
-    Some(if !list.chars().all(plain) {
-        format!("'{list}'")
-    } else {
-        list
-    })
+    Some(for_the_shell(&names.join(",")))
+}
+
+/// For a file read without a reference: the one header name that is `reference` with
+/// a unit or a note after it (`b_ref (nT)`), as the value of `--reference-column` that
+/// would take it.
+pub fn reference_lookalike(header: &[String], reference: &str) -> Option<String> {
+    annotated(header, reference)
+        .filter(|h| !h.eq_ignore_ascii_case(reference))
+        .map(for_the_shell)
 }
 
 /// The position of the reference column the user named, or an error saying what the
