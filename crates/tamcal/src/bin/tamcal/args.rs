@@ -253,6 +253,18 @@ pub struct ModelColumnsArgs {
     pub read: ReadArgs,
 }
 
+/// How a GP's hyperparameters are searched for.
+#[derive(Args)]
+pub struct SearchArgs {
+    /// Random restarts of each GP's hyperparameter search [default: 2 for an exact fit,
+    /// 0 for a sparse one]
+    #[arg(long)]
+    pub restarts: Option<usize>,
+    /// Seed of the random restarts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
 #[derive(Args)]
 pub struct FitArgs {
     /// Data file (CSV with a header, or see --header; `-`: standard input).
@@ -269,13 +281,8 @@ pub struct FitArgs {
     pub rows: RowRange,
     #[command(flatten)]
     pub data_args: DataArgs,
-    /// Random restarts of the hyperparameter search [default: 2 for an exact fit, 0 for
-    /// a sparse one]
-    #[arg(long)]
-    pub restarts: Option<usize>,
-    /// Seed of the random restarts.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub search: SearchArgs,
     /// Lower bound of the GP noise σ in the data's units (default: from an ellipsoid fit's residual; 0: no bound).
     #[arg(long)]
     pub sensor_noise: Option<f64>,
@@ -342,12 +349,8 @@ pub struct CompareArgs {
     pub other: TestFileArgs,
     #[command(flatten)]
     pub data_args: DataArgs,
-    /// Random restarts of each GP fit [default: 2 for an exact fit, 0 for a sparse one]
-    #[arg(long)]
-    pub restarts: Option<usize>,
-    /// Seed of the random restarts.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub search: SearchArgs,
     /// Print the comparison as JSON instead of a table.
     #[arg(long)]
     pub json: bool,

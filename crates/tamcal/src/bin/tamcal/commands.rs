@@ -14,6 +14,15 @@ use tamcal::simulate::{self, Field, Sensor};
 use crate::args::*;
 use crate::log::{warn_skipped, Log};
 
+impl DataArgs {
+    /// The whole data file `path`, read as these options say.
+    fn load(&self, path: &str, log: &Log) -> Result<Dataset> {
+        let reference = self.reference.column();
+        let field_given = self.reference.field.is_some();
+        load_data(path, &self.columns, reference, field_given, &self.read, log)
+    }
+}
+
 impl ModelColumnsArgs {
     pub fn for_model<'a>(&'a self, file: &'a ModelFile) -> &'a VectorColumns {
         self.columns.as_ref().unwrap_or(&file.input_columns)
@@ -163,17 +172,10 @@ pub fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
 }
 
 pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
-    let ds = load_data(
-        &a.data,
-        &a.data_args.columns,
-        a.data_args.reference.column(),
-        a.data_args.reference.field.is_some(),
-        &a.data_args.read,
-        log,
-    )?;
+    let ds = a.data_args.load(&a.data, log)?;
     let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
-    spec.gp.restarts = a.restarts;
-    spec.gp.seed = a.seed;
+    spec.gp.restarts = a.search.restarts;
+    spec.gp.seed = a.search.seed;
     spec.gp.sensor_noise = a.sensor_noise;
     if a.sensor_noise.is_some_and(|s| !(s >= 0.0 && s.is_finite())) {
         return Err(Error::Usage(
@@ -188,7 +190,10 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     spec.robust = a.robust;
     spec.allow_low_coverage = a.allow_low_coverage;
     let bar = log.progress(
-        (a.restarts.unwrap_or(tamcal::calibrate::DEFAULT_RESTARTS) + 1) as u64,
+        (a.search
+            .restarts
+            .unwrap_or(tamcal::calibrate::DEFAULT_RESTARTS)
+            + 1) as u64,
         "fitting",
     );
     let (file, _model, fitted) = ops::fit_dataset(
@@ -353,14 +358,7 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
 }
 
 pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
-    let ds = load_data(
-        &a.data,
-        &a.data_args.columns,
-        a.data_args.reference.column(),
-        a.data_args.reference.field.is_some(),
-        &a.data_args.read,
-        log,
-    )?;
+    let ds = a.data_args.load(&a.data, log)?;
     let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
     let field = a.data_args.reference.field;
     let other = &a.other;
@@ -399,8 +397,8 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         log.warn(&assumed.warning(&a.data, &test.path));
     }
     let mut base = FitSpec::default();
-    base.gp.restarts = a.restarts;
-    base.gp.seed = a.seed;
+    base.gp.restarts = a.search.restarts;
+    base.gp.seed = a.search.seed;
     let specs = ops::comparison_specs(&base);
     let bar = log.progress(specs.len() as u64, "fitting");
     let (cmp, failures) = ops::compare(
