@@ -813,6 +813,43 @@ fn unnamed_columns_may_repeat_and_pass_through() {
 }
 
 #[test]
+fn a_note_spanning_lines_is_passed_through_whole() {
+    let d = scratch("quoted_note");
+    // The note holds a line that starts with `#` and an empty line: inside quotes they
+    // are part of it, not a comment and a blank line to pass over.
+    let note = "\"first\n# not a comment\n\nsaid \"\"ok\"\"\"";
+    let rows: Vec<String> = good_rows(40).lines().map(String::from).collect();
+    let with_notes = |rows: &[String]| {
+        let mut text = "bx,by,bz,b_ref,note\n".to_string();
+        for (i, r) in rows.iter().enumerate() {
+            text += &format!("{r},{}\n", if i == 3 { note } else { "-" });
+        }
+        text
+    };
+    fit_ok(&d, "noted.csv", with_notes(&rows).as_bytes(), "m.json");
+    ok(&d, &["apply", "m.json", "noted.csv", "-o", "out.csv"]);
+    let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    assert_eq!(
+        out.lines()
+            .filter(|l| l.ends_with(",-") || l.contains(",-,"))
+            .count(),
+        39,
+        "{out}"
+    );
+    assert!(out.contains(&format!(",{note},")), "{out}");
+    // The note's four lines count: the bad value in the row after it is on line 9.
+    let mut bad = rows.clone();
+    bad[4] = "1,2,x,50".into();
+    fit_fails(
+        &d,
+        "bad_after_note.csv",
+        with_notes(&bad).as_bytes(),
+        1,
+        &["bad_after_note.csv:9:3 (column `bz`)"],
+    );
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();

@@ -273,8 +273,17 @@ impl<R: std::io::Read> std::io::Read for SpaceRuns<R> {
 /// to the file's line. The CSV reader could skip them itself, but then reports the
 /// first record after them at the line where they began (rust-csv issue #208): an
 /// error in a log with a comment between its rows would name the wrong line.
+/// A line that starts inside a quoted field (a note spanning lines) is part of that
+/// field, whatever it holds, and is passed on: quotes are followed as the CSV reader
+/// follows them.
 pub(super) struct SkippedLines<R> {
     inner: R,
+    /// The CSV reader's field separator: a quote opens a quoted field only after it
+    /// or at a record's start.
+    delimiter: u8,
+    quoting: Quoting,
+    /// The last byte passed on (an LF before the first).
+    last: u8,
     /// Lines passed on and lines of the input, both complete ones, so far.
     passed: u64,
     seen: u64,
@@ -286,10 +295,24 @@ pub(super) struct SkippedLines<R> {
     offsets: std::collections::VecDeque<(u64, u64)>,
 }
 
+/// Where the bytes passed on stand in the CSV reader's quoting (RFC 4180, as the
+/// `csv` crate reads it by default).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Quoting {
+    Outside,
+    Inside,
+    /// A quote inside a quoted field: the next byte tells whether it closed the field
+    /// or, a second quote, stands for one.
+    QuoteInside,
+}
+
 impl<R: std::io::Read> SkippedLines<R> {
-    pub(super) fn new(inner: R) -> Self {
+    pub(super) fn new(inner: R, delimiter: u8) -> Self {
         SkippedLines {
             inner,
+            delimiter,
+            quoting: Quoting::Outside,
+            last: b'\n',
             passed: 0,
             seen: 0,
             at_line_start: true,
@@ -305,6 +328,44 @@ impl<R: std::io::Read> SkippedLines<R> {
             self.offsets.pop_front();
         }
         line + self.offsets.front().map_or(0, |o| o.1)
+    }
+
+    /// Follows the quoting through `bytes`, which are passed on and follow the last
+    /// bytes passed on.
+    fn follow_quotes(&mut self, bytes: &[u8]) {
+        let mut i = 0;
+        while i < bytes.len() {
+            match self.quoting {
+                Quoting::QuoteInside if bytes[i] == b'"' => {
+                    self.quoting = Quoting::Inside;
+                    i += 1;
+                }
+                // The field closed; this byte is read outside it.
+                Quoting::QuoteInside => self.quoting = Quoting::Outside,
+                Quoting::Inside => match memchr::memchr(b'"', &bytes[i..]) {
+                    Some(k) => {
+                        self.quoting = Quoting::QuoteInside;
+                        i += k + 1;
+                    }
+                    None => i = bytes.len(),
+                },
+                Quoting::Outside => match memchr::memchr(b'"', &bytes[i..]) {
+                    Some(k) => {
+                        let at = i + k;
+                        let before = if at == 0 { self.last } else { bytes[at - 1] };
+                        // Elsewhere in a field a quote is a character of it.
+                        if before == self.delimiter || before == b'\n' {
+                            self.quoting = Quoting::Inside;
+                        }
+                        i = at + 1;
+                    }
+                    None => i = bytes.len(),
+                },
+            }
+        }
+        if let Some(&b) = bytes.last() {
+            self.last = b;
+        }
     }
 
     fn start_line(&mut self, first: u8) {
@@ -331,11 +392,17 @@ impl<R: std::io::Read> std::io::Read for SkippedLines<R> {
             let (mut read, mut written) = (0, 0);
             while read < n {
                 if self.at_line_start {
-                    self.start_line(out[read]);
+                    if self.quoting == Quoting::Outside {
+                        self.start_line(out[read]);
+                    } else {
+                        // Inside a quoted field: not a record's start, and never dropped.
+                        self.at_line_start = false;
+                    }
                 }
                 let end = memchr::memchr(b'\n', &out[read..n]).map(|i| read + i + 1);
                 let stop = end.unwrap_or(n);
                 if !self.dropping {
+                    self.follow_quotes(&out[read..stop]);
                     if written != read {
                         out.copy_within(read..stop, written);
                     }
@@ -447,7 +514,7 @@ mod tests {
         let want_lines = [2, 5, 6, 10, 11];
         for step in [1, 2, 3, 5, 64] {
             for out_len in [1, 2, 7, 4096] {
-                let mut r = SkippedLines::new(Trickle { data: text, step });
+                let mut r = SkippedLines::new(Trickle { data: text, step }, b',');
                 let out = read_in_reads_of(&mut r, out_len);
                 assert_eq!(
                     String::from_utf8_lossy(&out),
@@ -458,6 +525,46 @@ mod tests {
                 assert_eq!(lines, want_lines, "step {step}, out {out_len}");
             }
         }
+    }
+
+    #[test]
+    fn lines_inside_a_quoted_field_are_kept_whatever_they_hold() {
+        // A note spanning lines holds a `#` line and an empty one; `""` stands for a
+        // quote inside quotes; a quote within an unquoted field is a character, so the
+        // `#d` after it is a comment again.
+        let text = "h,n\na,\"x\n# y\n\nz\"\n# c\nb,\"q\"\"\n#r\"\nc,1\"2\n#d\ne,\"\"\n#f\n";
+        let want = "h,n\na,\"x\n# y\n\nz\"\nb,\"q\"\"\n#r\"\nc,1\"2\ne,\"\"\n";
+        // The lines passed on are lines 1-5, 7-9 and 11 of the file.
+        let want_lines = [1, 2, 3, 4, 5, 7, 8, 9, 11];
+        for step in [1, 2, 3, 5, 64] {
+            for out_len in [1, 2, 7, 4096] {
+                let mut r = SkippedLines::new(
+                    Trickle {
+                        data: text.as_bytes(),
+                        step,
+                    },
+                    b',',
+                );
+                let out = read_in_reads_of(&mut r, out_len);
+                assert_eq!(
+                    String::from_utf8_lossy(&out),
+                    want,
+                    "step {step}, out {out_len}"
+                );
+                let lines: Vec<u64> = (1..=9).map(|l| r.line_in_file(l)).collect();
+                assert_eq!(lines, want_lines, "step {step}, out {out_len}");
+            }
+        }
+        // Another separator: after a comma that is not one, a quote is a character.
+        let text = "h;n\na,\"x\n#y\n";
+        let mut r = SkippedLines::new(
+            Trickle {
+                data: text.as_bytes(),
+                step: 64,
+            },
+            b';',
+        );
+        assert_eq!(read_in_reads_of(&mut r, 64), b"h;n\na,\"x\n");
     }
 
     #[test]

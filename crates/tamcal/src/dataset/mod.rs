@@ -453,21 +453,25 @@ impl<R: std::io::BufRead> DataReader<R> {
         };
         let spaces = delimiter == b' ';
         let decimal_comma = matches!(delimiter, b';' | b'\t' | b' ');
+        let separator = if spaces {
+            SPACE_RUN_SEPARATOR
+        } else {
+            delimiter
+        };
         let mut inner = csv::ReaderBuilder::new()
-            .delimiter(if spaces {
-                SPACE_RUN_SEPARATOR
-            } else {
-                delimiter
-            })
+            .delimiter(separator)
             .flexible(true)
             .has_headers(names.is_none())
-            .from_reader(SkippedLines::new(SpaceRuns::new(
-                LfLineEnds::new(
-                    std::io::Read::chain(std::io::Cursor::new(head), reader),
-                    line_end != LineEnd::Lf,
+            .from_reader(SkippedLines::new(
+                SpaceRuns::new(
+                    LfLineEnds::new(
+                        std::io::Read::chain(std::io::Cursor::new(head), reader),
+                        line_end != LineEnd::Lf,
+                    ),
+                    spaces,
                 ),
-                spaces,
-            )));
+                separator,
+            ));
         let (headers, header_line) = match names {
             Some(names) => (csv::StringRecord::from(names.to_vec()), lines_before),
             None => {
