@@ -6,8 +6,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
-    magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions, GprCalibrator,
-    HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions, TrainingData,
+    constant_value, magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions,
+    GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions,
+    TrainingData,
 };
 use crate::dataset::{Dataset, RowRange};
 use crate::error::{Error, Result};
@@ -297,16 +298,12 @@ pub fn comparison_references(
                 assumed: None,
             },
             (Some(train_ref), None) => {
-                let field = train_ref
-                    .iter()
-                    .all(|&r| r == train_ref[0])
-                    .then_some(train_ref[0])
-                    .ok_or_else(|| {
-                        Error::Usage(format!(
-                            "{}: no reference column and no --field or --test-field, and the training rows' reference varies, so there is no one field to score against: give --test-field F",
-                            test.path
-                        ))
-                    })?;
+                let field = constant_value(&train_ref).ok_or_else(|| {
+                    Error::Usage(format!(
+                        "{}: no reference column and no --field or --test-field, and the training rows' reference varies, so there is no one field to score against: give --test-field F",
+                        test.path
+                    ))
+                })?;
                 ComparisonReferences {
                     train: train_ref,
                     test: vec![field; test.len()],

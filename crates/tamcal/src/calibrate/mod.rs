@@ -62,12 +62,18 @@ pub struct TrainingData<'a> {
 impl TrainingData<'_> {
     /// Whether the reference is one constant value over every row.
     pub fn reference_is_constant(&self) -> bool {
-        self.reference.is_some_and(|r| {
-            let hi = r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let lo = r.iter().copied().fold(f64::INFINITY, f64::min);
-            hi - lo <= 1e-12 * hi.abs()
-        })
+        self.reference.and_then(constant_value).is_some()
     }
+}
+
+/// The one value of `values` (the first), if they are all the same to rounding (1e-12
+/// relative: a reference computed row by row, say as the magnitude of a fixed vector,
+/// differs in its last bits); `None` if they vary or there are none.
+pub fn constant_value(values: &[f64]) -> Option<f64> {
+    let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let first = *values.first()?;
+    (hi - lo <= 1e-12 * hi.abs()).then_some(first)
 }
 
 /// What a model makes of readings.
@@ -285,4 +291,29 @@ pub(crate) fn check_training(
 /// |v| of each reading.
 pub fn magnitudes(readings: &[Vec3]) -> Vec<f64> {
     readings.iter().map(norm).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_constant_is_one_value_to_rounding() {
+        // |(30 000, 40 000, 0)| rotated row by row varies in its last bits only.
+        let rounded: Vec<f64> = (0..50)
+            .map(|i| {
+                let a = 0.1 * i as f64;
+                let (x, y) = (
+                    30_000.0 * a.cos() - 40_000.0 * a.sin(),
+                    30_000.0 * a.sin() + 40_000.0 * a.cos(),
+                );
+                (x * x + y * y).sqrt()
+            })
+            .collect();
+        assert!(rounded.iter().any(|&r| r != rounded[0]), "no rounding to test");
+        assert_eq!(constant_value(&rounded), Some(rounded[0]));
+        assert_eq!(constant_value(&[7.0]), Some(7.0));
+        assert_eq!(constant_value(&[50_000.0, 50_000.001]), None);
+        assert_eq!(constant_value(&[]), None);
+    }
 }
