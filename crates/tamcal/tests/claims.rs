@@ -342,3 +342,47 @@ fn hybrid_says_when_its_gp_has_fitted_the_training_noise() {
         );
     }
 }
+
+#[test]
+fn repeated_readings_count_once_in_a_gp_fit() {
+    // A quantised sensor held still repeats its reading exactly. Ten rows repeated at the
+    // end (and one twice) leave the GP's fit as it is without them: the same rows, in the
+    // same order, the same likelihood. Counted as observations, each repeat would say
+    // the noise is zero, and the likelihood would reward the noise's lower bound.
+    let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 60, 3);
+    let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+    let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+    let mut xr = x.clone();
+    let mut rr = r.clone();
+    for i in (0..10).chain([4]) {
+        xr.push(x[i]);
+        rr.push(r[i]);
+    }
+    let fit = |x: &[[f64; 3]], r: &[f64], method: Method| {
+        let mut spec = FitSpec::with_method(method);
+        // The noise bound gpr estimates comes from an ellipsoid fit of every row,
+        // repeats included; a given one keeps the two fits comparable.
+        spec.gp.sensor_noise = Some(1.0);
+        let data = TrainingData {
+            readings: x,
+            reference: Some(r),
+        };
+        match spec.fit(&data, &|_, _| {}).unwrap().model {
+            Model::Gpr(m) => (
+                m.log_marginal_likelihood,
+                m.hyperparameters,
+                m.repeated_rows,
+            ),
+            other => panic!("{:?}", other.method()),
+        }
+    };
+    let (lml, theta, repeated) = fit(&x, &r, Method::Gpr);
+    assert_eq!(repeated, 0);
+    let (lml_r, theta_r, repeated_r) = fit(&xr, &rr, Method::Gpr);
+    assert_eq!(repeated_r, 11);
+    assert_eq!(lml_r, lml);
+    assert_eq!(theta_r, theta);
+    // The same reading with another reference is another observation.
+    rr[60] += 1.0;
+    assert_eq!(fit(&xr, &rr, Method::Gpr).2, 10);
+}

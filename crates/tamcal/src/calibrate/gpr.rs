@@ -199,6 +199,10 @@ pub struct GprModel {
     pub sensor_noise: SensorNoise,
     pub at_bounds: Vec<(String, String)>,
     pub jitter: f64,
+    /// Training rows that repeat an earlier one exactly (reading and reference), which
+    /// the GP counts once (see [`super::distinct_rows`]).
+    #[serde(default)]
+    pub repeated_rows: usize,
     pub gp: FittedGp,
 }
 
@@ -316,6 +320,9 @@ impl GprCalibrator {
                 keep.retain(|i| !rejected_rows.contains(i));
             }
         }
+        let distinct = super::distinct_rows(data.readings, Some(reference), &keep);
+        let repeated_rows = keep.len() - distinct.len();
+        let keep = distinct;
         let (sigma, source) = match o.sensor_noise {
             Some(s) if s > 0.0 => (Some(s), SensorNoiseSource::User),
             Some(_) => (None, SensorNoiseSource::None),
@@ -380,6 +387,7 @@ impl GprCalibrator {
             },
             at_bounds,
             jitter: gp.jitter(),
+            repeated_rows,
             gp,
         };
         let corrected = model.correct(&readings)?.magnitude;

@@ -12,7 +12,8 @@ use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions};
 use super::linear9::fit_linear9;
 use super::{
-    check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, TrainingData,
+    check_training, distinct_rows, Calibrator, Corrected, Correction, Fitted, Method, Model,
+    TrainingData,
 };
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
@@ -31,6 +32,10 @@ pub struct HybridModel {
     /// (exact GPs only): near 0 when it has fitted the training noise.
     #[serde(default)]
     pub in_sample_over_leave_one_out: Option<f64>,
+    /// Training rows that repeat an earlier one exactly (reading and reference), which
+    /// the GP counts once (see [`super::distinct_rows`]).
+    #[serde(default)]
+    pub repeated_rows: usize,
     pub gp: FittedGp,
     #[serde(skip)]
     base_model: Option<Box<Model>>,
@@ -152,6 +157,9 @@ impl HybridCalibrator {
         let keep: Vec<usize> = (0..vectors.len())
             .filter(|i| !rejected_rows.contains(i))
             .collect();
+        let distinct = distinct_rows(data.readings, data.reference, &keep);
+        let repeated_rows = keep.len() - distinct.len();
+        let keep = distinct;
         let mut dirs = Vec::with_capacity(3 * keep.len());
         let mut target = Vec::with_capacity(keep.len());
         for &i in &keep {
@@ -185,6 +193,7 @@ impl HybridCalibrator {
             noise_std: gp.noise_variance_in_target_units().sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),
             in_sample_over_leave_one_out: overfit,
+            repeated_rows,
             gp,
             base_model: Some(Box::new(base)),
         };

@@ -76,6 +76,31 @@ pub fn constant_value(values: &[f64]) -> Option<f64> {
     (hi - lo <= 1e-12 * hi.abs()).then_some(first)
 }
 
+/// Of the training rows `rows`, those that repeat no earlier one exactly: the same
+/// reading with the same reference. A quantised sensor held still repeats its reading to
+/// the last bit. Under a GP's model of continuous noise two equal observations say the
+/// noise is zero: the likelihood then grows without bound as the fitted noise shrinks,
+/// and one repeat can decide the fit (one repeated row of 347 in
+/// `ellipsoid-fit-python-counts.csv` made the hybrid's GP fit every row's noise).
+/// Counted once, a repeat loses nothing a reading made once would tell.
+pub(crate) fn distinct_rows(
+    readings: &[Vec3],
+    reference: Option<&[f64]>,
+    rows: &[usize],
+) -> Vec<usize> {
+    // `+ 0.0` makes −0 and 0 one reading.
+    let bits = |v: f64| (v + 0.0).to_bits();
+    let mut seen = std::collections::HashSet::with_capacity(rows.len());
+    rows.iter()
+        .copied()
+        .filter(|&i| {
+            let [x, y, z] = readings[i];
+            let r = reference.map_or(0.0, |r| r[i]);
+            seen.insert([bits(x), bits(y), bits(z), bits(r)])
+        })
+        .collect()
+}
+
 /// What a model makes of readings.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Corrected {
@@ -298,6 +323,26 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_repeated_observation_is_counted_once() {
+        let readings = [
+            [1.0, 2.0, 3.0],
+            [1.0, 2.0, 3.0],
+            [-0.0, 1.0, 1.0],
+            [0.0, 1.0, 1.0],
+            [1.0, 2.0, 3.0],
+        ];
+        // Rows 1 and 4 repeat row 0, row 3 row 2 (−0 is 0); row 1 has another reference.
+        assert_eq!(distinct_rows(&readings, None, &[0, 1, 2, 3, 4]), [0, 2]);
+        let reference = [50.0, 51.0, 50.0, 50.0, 50.0];
+        assert_eq!(
+            distinct_rows(&readings, Some(&reference), &[0, 1, 2, 3, 4]),
+            [0, 1, 2]
+        );
+        // Only the rows asked about, in their order.
+        assert_eq!(distinct_rows(&readings, None, &[4, 3, 1]), [4, 3]);
+    }
+
+    #[test]
     fn a_constant_is_one_value_to_rounding() {
         // |(30 000, 40 000, 0)| rotated row by row varies in its last bits only.
         let rounded: Vec<f64> = (0..50)
@@ -310,7 +355,10 @@ mod tests {
                 (x * x + y * y).sqrt()
             })
             .collect();
-        assert!(rounded.iter().any(|&r| r != rounded[0]), "no rounding to test");
+        assert!(
+            rounded.iter().any(|&r| r != rounded[0]),
+            "no rounding to test"
+        );
         assert_eq!(constant_value(&rounded), Some(rounded[0]));
         assert_eq!(constant_value(&[7.0]), Some(7.0));
         assert_eq!(constant_value(&[50_000.0, 50_000.001]), None);
