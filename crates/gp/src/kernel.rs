@@ -469,6 +469,20 @@ impl Kernel {
         }
     }
 
+    /// Raises the lower bound of every length scale to at least `lo` (values below it
+    /// with it), for inputs on which correlations shorter than `lo` cannot be told from
+    /// noise.
+    pub fn bound_lengths_below(&mut self, lo: f64) {
+        let names = self.param_names();
+        for (p, name) in self.params_mut().into_iter().zip(names) {
+            if Kernel::is_length(&name) {
+                p.bounds.0 = p.bounds.0.max(lo);
+                p.bounds.1 = p.bounds.1.max(p.bounds.0);
+                p.value = p.value.clamp(p.bounds.0, p.bounds.1);
+            }
+        }
+    }
+
     /// Whether a kernel term scales with a signal variance (a `const` factor), used to
     /// start amplitudes at the target variance.
     pub(crate) fn is_amplitude(name: &str) -> bool {
@@ -655,7 +669,32 @@ impl Kernel {
 
 #[cfg(test)]
 mod tests {
-    use super::exp_neg;
+    use super::{exp_neg, Kernel};
+
+    #[test]
+    fn bounding_lengths_below_leaves_other_hyperparameters_alone() {
+        let mut k = Kernel::from_spec("const*rbf+const*matern52+rq").unwrap();
+        k.set_theta(&vec![1e-3f64.ln(); k.n_params()]).unwrap();
+        k.bound_lengths_below(0.1);
+        for ((name, (lo, hi)), v) in k
+            .param_names()
+            .into_iter()
+            .zip(k.theta_bounds())
+            .zip(k.param_values())
+        {
+            if name.contains(".length") {
+                assert!((lo.exp() - 0.1).abs() < 1e-15, "{name}: {lo}");
+                assert!(
+                    (v - 0.1).abs() < 1e-15,
+                    "{name}: {v}, raised with its bound"
+                );
+            } else {
+                assert!(lo < 0.1f64.ln(), "{name}: {lo}");
+                assert!((v - 1e-3).abs() < 1e-15, "{name}: {v}, untouched");
+            }
+            assert!(hi > lo, "{name}");
+        }
+    }
 
     #[test]
     fn exp_neg_is_within_two_ulp_of_std() {

@@ -300,12 +300,14 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
 }
 
 #[test]
-fn hybrid_says_when_its_gp_has_fitted_the_training_noise() {
-    // On a linear sensor the ellipsoid leaves only noise, and on many seeds the
-    // likelihood prefers a GP that threads every training row (a length scale far below
-    // the rows' spacing). With a cubic error of K3 = 1e-3 there is a smooth function to
-    // learn, and the GP smooths. The in-sample / leave-one-out check tells them apart.
-    let warns = |k3: f64, seed: u64| {
+fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
+    // On a linear sensor the ellipsoid leaves only noise. Free to take length scales far
+    // below the rows' spacing, the GP made each row independent and threaded every one
+    // on most seeds (59 of 100); bounded at hybrid::MIN_LENGTH it takes the noise for
+    // noise. With a cubic error of K3 = 1e-3 there is a smooth function to learn, and it
+    // learns it without a warning. The in-sample / leave-one-out check still catches a
+    // fit that threads its rows, as on seed 49 at K3 = 2e-4 (the one of 100 there).
+    let fit = |k3: f64, seed: u64| {
         let sensor = Sensor {
             k3,
             ..Sensor::default()
@@ -321,26 +323,30 @@ fn hybrid_says_when_its_gp_has_fitted_the_training_noise() {
             .fit(&data, &|_, _| {})
             .unwrap();
         let warned = fitted.warnings.iter().any(|w| w.contains("leave-one-out"));
-        // A warned fit reproduces its training rows below the noise, which no real
-        // correction can: the warning is not a false alarm.
         let c = fitted.model.correct(&x).unwrap().magnitude;
         let in_sample = tamcal::metrics::Metrics::of(&c, &r).rmse;
-        if warned {
-            assert!(in_sample < 0.5 * sensor.noise, "seed {seed}: {in_sample}");
-        }
-        warned
+        (warned, in_sample / sensor.noise)
     };
-    let linear: Vec<bool> = (1..=6).map(|seed| warns(0.0, seed)).collect();
-    assert!(
-        linear.iter().any(|&w| w),
-        "no linear-sensor seed warned: {linear:?}"
-    );
     for seed in 1..=6 {
+        let (warned, in_sample) = fit(0.0, seed);
+        assert!(!warned, "linear sensor, seed {seed}: warned");
+        // 80 rows and 9 parameters leave about √(1 − 9/80) ≈ 0.94 σ in sample, give or
+        // take 1/√(2 · 71) ≈ 0.08 (measured 0.81–0.96 on these seeds); a GP that threads
+        // the rows leaves next to nothing.
+        assert!(in_sample > 0.7, "linear sensor, seed {seed}: {in_sample} σ");
+        let (warned, _) = fit(1e-3, seed);
         assert!(
-            !warns(1e-3, seed),
-            "seed {seed}: a smooth fit was called noise"
+            !warned,
+            "K3 = 1e-3, seed {seed}: a smooth fit was called noise"
         );
     }
+    let (warned, in_sample) = fit(2e-4, 49);
+    assert!(
+        warned,
+        "K3 = 2e-4, seed 49: {in_sample} σ in sample, not warned"
+    );
+    // Not a false alarm: no real correction reproduces its rows below the noise.
+    assert!(in_sample < 0.5, "K3 = 2e-4, seed 49: {in_sample} σ");
 }
 
 #[test]

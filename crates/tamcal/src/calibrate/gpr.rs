@@ -226,17 +226,22 @@ pub struct GprCalibrator {
     pub allow_low_coverage: bool,
 }
 
-/// Fits a GP with the noise variance bounded below by `min_noise_var` (target units²).
+/// Fits a GP with the noise variance bounded below by `min_noise_var` (target units²)
+/// and the kernel's length scales by `min_length` (in the units of the scaled inputs).
 pub(crate) fn fit_gp(
     inputs: &Inputs,
     targets: &[f64],
     options: &GpOptions,
     scaling: InputScaling,
     min_noise_var: Option<f64>,
+    min_length: Option<f64>,
     on_start: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<FittedGp> {
-    let kernel = Kernel::from_spec(&options.kernel)
+    let mut kernel = Kernel::from_spec(&options.kernel)
         .map_err(|e| Error::Usage(format!("--kernel {}: {e}", options.kernel)))?;
+    if let Some(lo) = min_length {
+        kernel.bound_lengths_below(lo);
+    }
     let n = targets.len() as f64;
     let mean = targets.iter().sum::<f64>() / n;
     let var = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / n).max(f64::MIN_POSITIVE);
@@ -366,6 +371,7 @@ impl GprCalibrator {
             o,
             InputScaling::MinMax,
             sigma.map(|s| s * s),
+            None,
             on_start,
         )?;
         let noise_var = gp.noise_variance_in_target_units();

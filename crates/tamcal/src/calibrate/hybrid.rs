@@ -99,10 +99,22 @@ impl Correction for HybridModel {
 /// Below this in-sample / leave-one-out residual ratio the hybrid's GP is said to have
 /// fitted the training noise. Measured on 80 simulated rows, seeds 1–100 (`cargo run
 /// --release --example hybrid_noise`): with a real non-linearity (K3 = 1e-3) every fit
-/// scores 0.22–0.50; at K3 = 2e-4, 96 score 0.27–0.67 and 4 interpolate (below 0.07);
-/// on the linear sensor 59 interpolate (below 0.1) and the rest spread over 0.11–1,
-/// there being nothing to learn.
+/// scores 0.22–0.50; at K3 = 2e-4, 99 score 0.27–0.67 and one 0.066; on the linear
+/// sensor 0.41–1, there being nothing to learn. Before [`MIN_LENGTH`], 59 of the linear
+/// sensor's fits and 4 at K3 = 2e-4 interpolated (below 0.1).
 const OVERFIT_RATIO: f64 = 0.1;
+
+/// The shortest length scale of the hybrid's kernel, in radians of direction (its
+/// inputs are unit vectors). What a linear model leaves of a magnetometer's error varies
+/// slowly with direction: a cubic non-linearity is a spherical harmonic of degree 3,
+/// whose features span about a radian. A GP free to go shorter can make every training
+/// row independent of the others and take their noise for signal. The likelihood then
+/// cannot tell signal from noise, and its best point may be either; with 80 rows, it was
+/// the signal on 59 of 100 seeds of a linear sensor (`cargo run --release --example
+/// hybrid_noise`). With this bound it was on none, and the held-out RMSE was as good
+/// or better with every non-linearity there; on the real recordings the hybrid stays
+/// within 1 % of the ellipsoid (`real_holdout`).
+pub const MIN_LENGTH: f64 = 0.1;
 
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
@@ -175,7 +187,15 @@ impl HybridCalibrator {
             .filter(|s| *s > 0.0)
             .map(|s| (s / field).powi(2));
         warnings.extend(self.gp.inducing_note(target.len()));
-        let gp = fit_gp(&x, &target, &self.gp, InputScaling::None, min_var, on_start)?;
+        let gp = fit_gp(
+            &x,
+            &target,
+            &self.gp,
+            InputScaling::None,
+            min_var,
+            Some(MIN_LENGTH),
+            on_start,
+        )?;
         let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {

@@ -83,11 +83,7 @@ pub fn constant_value(values: &[f64]) -> Option<f64> {
 /// and one repeat can decide the fit (one repeated row of 347 in
 /// `ellipsoid-fit-python-counts.csv` made the hybrid's GP fit every row's noise).
 /// Counted once, a repeat loses nothing a reading made once would tell.
-pub(crate) fn distinct_rows(
-    readings: &[Vec3],
-    reference: Option<&[f64]>,
-    rows: &[usize],
-) -> Vec<usize> {
+pub fn distinct_rows(readings: &[Vec3], reference: Option<&[f64]>, rows: &[usize]) -> Vec<usize> {
     // `+ 0.0` makes −0 and 0 one reading.
     let bits = |v: f64| (v + 0.0).to_bits();
     let mut seen = std::collections::HashSet::with_capacity(rows.len());
