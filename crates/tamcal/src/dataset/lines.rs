@@ -567,6 +567,54 @@ mod tests {
         assert_eq!(read_in_reads_of(&mut r, 64), b"h;n\na,\"x\n");
     }
 
+    proptest::proptest! {
+        /// Any records, written as the csv crate writes them (quoting fields that hold
+        /// quotes, separators or line ends, and so lines that start with `#` or are
+        /// empty inside them), with comment and empty lines between them: exactly the
+        /// lines between go, and each record is still found at its own line.
+        #[test]
+        fn only_the_lines_between_records_are_left_out(
+            records in proptest::collection::vec(
+                proptest::collection::vec("[a1#\", \n]{0,5}", 1..4),
+                1..8,
+            ),
+            between in proptest::collection::vec(
+                proptest::sample::select(vec!["", "\n", "#\n", "# a \"b\n", "#,\"\n\n"]),
+                8,
+            ),
+            step in 1usize..9,
+        ) {
+            let (mut text, mut want) = (String::new(), String::new());
+            let (mut file_line, mut passed_line) = (1u64, 1u64);
+            let mut starts = Vec::new();
+            for (record, skipped) in records.iter().zip(&between) {
+                text += skipped;
+                file_line += skipped.matches('\n').count() as u64;
+                // A first field written as `#…` would be a comment line: such a row
+                // cannot be told from one.
+                let mut fields = record.clone();
+                fields[0].insert(0, 'v');
+                let mut w = csv::WriterBuilder::new()
+                    .terminator(csv::Terminator::Any(b'\n'))
+                    .from_writer(Vec::new());
+                w.write_record(&fields).unwrap();
+                let line = String::from_utf8(w.into_inner().unwrap()).unwrap();
+                starts.push((passed_line, file_line));
+                let lines = line.matches('\n').count() as u64;
+                file_line += lines;
+                passed_line += lines;
+                text += &line;
+                want += &line;
+            }
+            let mut r = SkippedLines::new(Trickle { data: text.as_bytes(), step }, b',');
+            let out = read_in_reads_of(&mut r, 7);
+            proptest::prop_assert_eq!(String::from_utf8_lossy(&out), want);
+            for (passed, file) in starts {
+                proptest::prop_assert_eq!(r.line_in_file(passed), file);
+            }
+        }
+    }
+
     #[test]
     fn the_separator_is_the_header_lines_not_the_comments() {
         // A comment full of commas, then a semicolon header: the header decides.
