@@ -1147,3 +1147,28 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
     assert!(after_rmse("huge.json") > 0.8 * before);
     assert!(after_rmse("two.json") < 2.0);
 }
+
+#[test]
+fn fit_says_how_many_repeated_readings_its_gp_counted_once() {
+    let d = scratch("repeats");
+    simulate_96(&d, 2, "s.csv");
+    let text = std::fs::read_to_string(d.join("s.csv")).unwrap();
+    // The comment, the header, then rows: the first five rows again at the end.
+    let rows: Vec<&str> = text.lines().skip(2).take(5).collect();
+    std::fs::write(d.join("r.csv"), text.clone() + &rows.join("\n") + "\n").unwrap();
+    for method in ["gpr", "hybrid"] {
+        let o = run(&d, &["fit", "r.csv", "--method", method, "-o", "m.json"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{method}: {err}");
+        assert!(
+            err.contains(&format!(
+                "fitted {method} on 101 rows, 5 of them repeats that its GP counted once"
+            )),
+            "{method}: {err}"
+        );
+        assert_eq!(read_json(d.join("m.json"))["params"]["repeated_rows"], 5);
+    }
+    let o = run(&d, &["fit", "s.csv", "--method", "hybrid", "-o", "m.json"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("fitted hybrid on 96 rows ("));
+    assert_eq!(read_json(d.join("m.json"))["params"]["repeated_rows"], 0);
+}

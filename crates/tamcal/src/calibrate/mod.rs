@@ -162,6 +162,16 @@ impl Model {
         }
     }
 
+    /// Training rows that repeated an earlier one exactly, which the GP counted once
+    /// (0 for methods without one).
+    pub fn repeated_rows(&self) -> usize {
+        match self {
+            Model::Gpr(m) => m.repeated_rows,
+            Model::Hybrid(m) => m.repeated_rows,
+            _ => 0,
+        }
+    }
+
     /// Log marginal likelihood of the GP, for methods with one.
     pub fn lml(&self) -> Option<f64> {
         match self {

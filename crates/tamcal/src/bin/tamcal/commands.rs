@@ -196,7 +196,7 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             + 1) as u64,
         "fitting",
     );
-    let (file, _model, fitted) = ops::fit_dataset(
+    let (file, model, fitted) = ops::fit_dataset(
         &ds,
         a.rows,
         a.data_args.reference.field,
@@ -216,15 +216,21 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     }
     let shown = write_output(&a.output, &file.to_json())?;
     let cov = 100.0 * file.coverage.fraction;
+    let rows = match model.repeated_rows() {
+        0 => format!("{} rows", file.training.rows),
+        k => format!(
+            "{} rows, {k} of them repeats that its GP counted once",
+            file.training.rows
+        ),
+    };
     match &file.training_metrics {
         Some(m) => log.info(&format!(
-            "fitted {} on {} rows (coverage {cov:.0} % of the sphere): training RMSE {} → {}; wrote {shown}",
+            "fitted {} on {rows} (coverage {cov:.0} % of the sphere): training RMSE {} → {}; wrote {shown}",
             file.method.name(),
-            file.training.rows,
             significant(m.before.rmse, 5),
             significant(m.after.rmse, 5),
         )),
-        None => log.info(&format!("fitted {} on {} rows; wrote {shown}", file.method.name(), file.training.rows)),
+        None => log.info(&format!("fitted {} on {rows}; wrote {shown}", file.method.name())),
     }
     log.detail(
         &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),
