@@ -113,7 +113,7 @@ const OVERFIT_RATIO: f64 = 0.1;
 /// the signal on 59 of 100 seeds of a linear sensor (`cargo run --release --example
 /// hybrid_noise`). With this bound it was on none, and the held-out RMSE was as good
 /// or better with every non-linearity there; on the real recordings the hybrid stays
-/// within 1 % of the ellipsoid (`real_holdout`).
+/// within 2 % of the ellipsoid (`real_holdout`).
 pub const MIN_LENGTH: f64 = 0.1;
 
 #[derive(Clone, Debug)]
