@@ -311,9 +311,15 @@ fn apply_timings(
             )?
             .model;
         let in_path = input.display().to_string();
-        let out_file = dir.join(format!("out_{}.csv", method.name()));
         let mut rows = 0;
+        let mut run = 0;
         let (times, ()) = timed(APPLY_REPEATS, || {
+            // Each run writes a file of its own, as an apply to a new name does, and
+            // all are removed after the timings: writing over the last run's output
+            // would add the file system's freeing of its ~190 MB to the time (0.14 s
+            // on ext4 with `discard`, BENCHMARKS.md).
+            run += 1;
+            let out_file = dir.join(format!("out_{}_{run}.csv", method.name()));
             let file = std::fs::File::open(input).map_err(|e| Error::io(&in_path, e))?;
             let mut reader = DataReader::new(
                 std::io::BufReader::with_capacity(1 << 20, file),

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 /// A symbolic link is followed, so that the link stays and its target gets the file.
 pub fn write_atomically(
     path: &Path,
-    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<()>,
+    write: impl FnOnce(&mut std::io::BufWriter<OutputFile>) -> Result<()>,
 ) -> Result<()> {
     let shown = path.display().to_string();
     if let Ok(meta) = std::fs::metadata(path) {
@@ -23,7 +23,8 @@ pub fn write_atomically(
                 .write(true)
                 .open(path)
                 .map_err(|e| Error::io(&shown, e))?;
-            let mut w = std::io::BufWriter::new(file);
+            // A device or pipe cannot be synced.
+            let mut w = std::io::BufWriter::new(OutputFile::new(file, false));
             write(&mut w)?;
             return w.flush().map_err(|e| Error::io(&shown, e));
         }
@@ -57,11 +58,13 @@ pub fn write_atomically(
     ));
     let result = (|| {
         let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&shown, e))?;
-        let mut w = std::io::BufWriter::new(file);
+        let mut w = std::io::BufWriter::new(OutputFile::new(file, true));
         write(&mut w)?;
         let file = w
             .into_inner()
-            .map_err(|e| Error::io(&shown, e.into_error()))?;
+            .map_err(|e| Error::io(&shown, e.into_error()))?
+            .finish()
+            .map_err(|e| Error::io(&shown, e))?;
         file.sync_all().map_err(|e| Error::io(&shown, e))?;
         std::fs::rename(&tmp, path).map_err(|e| Error::io(&shown, e))
     })();
@@ -78,4 +81,116 @@ pub fn write_text(path: &Path, text: &str) -> Result<()> {
         w.write_all(text.as_bytes())
             .map_err(|e| Error::io(&shown, e))
     })
+}
+
+/// A file being written by [`write_atomically`]. A regular file's data go to disk while
+/// it is written, not all in the sync before the rename: whenever another
+/// [`OutputFile::EVERY`] bytes have been written, a helper thread syncs the file, and
+/// the writer goes on. `apply` writes ~190 MB for a million
+/// rows; synced only at the end, that sync kept it waiting a quarter of its run.
+pub struct OutputFile {
+    file: std::fs::File,
+    /// Whether to sync as it is written (false for a device or a pipe).
+    sync: bool,
+    unsynced: usize,
+    helper: Option<SyncHelper>,
+}
+
+struct SyncHelper {
+    /// Holds at most one request: while the helper syncs, later ones are dropped, for
+    /// its sync covers them or the next does.
+    ask: std::sync::mpsc::SyncSender<()>,
+    done: std::thread::JoinHandle<std::io::Result<()>>,
+}
+
+impl OutputFile {
+    pub const EVERY: usize = 16 << 20;
+
+    fn new(file: std::fs::File, sync: bool) -> Self {
+        OutputFile {
+            file,
+            sync,
+            unsynced: 0,
+            helper: None,
+        }
+    }
+
+    /// The file, once the helper has ended; the helper's error if a sync failed.
+    fn finish(self) -> std::io::Result<std::fs::File> {
+        if let Some(SyncHelper { ask, done }) = self.helper {
+            drop(ask);
+            done.join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("the sync thread panicked")))?;
+        }
+        Ok(self.file)
+    }
+
+    fn ask_for_sync(&mut self) -> std::io::Result<()> {
+        if self.helper.is_none() {
+            let file = self.file.try_clone()?;
+            let (ask, asked) = std::sync::mpsc::sync_channel::<()>(1);
+            let done = std::thread::spawn(move || {
+                while asked.recv().is_ok() {
+                    file.sync_data()?;
+                }
+                Ok(())
+            });
+            self.helper = Some(SyncHelper { ask, done });
+        }
+        if let Some(helper) = &self.helper {
+            // Full: a sync is waiting to start, and will cover these bytes. Gone: the
+            // helper ended on an error, which `finish` reports.
+            let _ = helper.ask.try_send(());
+        }
+        Ok(())
+    }
+}
+
+impl Write for OutputFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.unsynced += n;
+        if self.sync && self.unsynced >= Self::EVERY {
+            self.unsynced = 0;
+            self.ask_for_sync()?;
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_synced_as_it_is_written_holds_every_byte_and_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("tamcal-io-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("big.bin");
+        // Two and a half sync intervals, in writes that do not fall on their bounds.
+        let piece: Vec<u8> = (0..=250u8).collect();
+        let pieces = OutputFile::EVERY * 5 / 2 / piece.len();
+        write_atomically(&path, |w| {
+            assert!(w.get_ref().sync);
+            for _ in 0..pieces {
+                w.write_all(&piece).map_err(|e| Error::io("big.bin", e))?;
+            }
+            assert!(w.get_ref().helper.is_some(), "no sync while writing");
+            Ok(())
+        })
+        .unwrap();
+        let written = std::fs::read(&path).unwrap();
+        assert_eq!(written.len(), pieces * piece.len());
+        assert!(written.chunks(piece.len()).all(|c| c == piece));
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["big.bin"]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

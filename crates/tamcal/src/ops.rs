@@ -10,7 +10,7 @@ use crate::calibrate::{
     GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions,
     TrainingData,
 };
-use crate::dataset::{Dataset, RowRange};
+use crate::dataset::{Dataset, RowRange, SkippedRows};
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
 use crate::metrics::{significant, BeforeAfter, Metrics};
@@ -484,7 +484,7 @@ pub const APPLY_BATCH: usize = 32_768;
 pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     model: &Model,
     reader: &mut crate::dataset::DataReader<R>,
-    out: W,
+    mut out: W,
     data_path: &str,
     out_path: &str,
     on_rows: &dyn Fn(usize),
@@ -500,44 +500,42 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         }
     }
     header.extend(added.iter().map(|s| s.to_string()));
-    // The writer's own I/O errors keep their kind, so that a closed pipe is seen as one.
-    let werr = |e: csv::Error| {
-        if !matches!(e.kind(), csv::ErrorKind::Io(_)) {
-            return Error::io(out_path, std::io::Error::other(e));
-        }
-        match e.into_kind() {
-            csv::ErrorKind::Io(io) => Error::io(out_path, io),
-            _ => unreachable!("checked to be an I/O error"),
-        }
-    };
+    let mut write = |bytes: &[u8]| out.write_all(bytes).map_err(|e| Error::io(out_path, e));
     // The output keeps the input's separator and line ends, so that it opens where the
     // input did.
-    let mut w = csv::WriterBuilder::new()
-        .delimiter(reader.delimiter())
-        .terminator(reader.line_end().terminator())
-        .from_writer(out);
-    w.write_record(&header).map_err(werr)?;
-    type Batch = (Vec<csv::StringRecord>, Vec<Vec3>);
-    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<Batch>>(1);
-    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Batch>();
-    for _ in 0..2 {
-        let _ = empty_tx.send((Vec::new(), Vec::new()));
+    let mut w = crate::dataset::RowWriter::new(reader.delimiter(), reader.line_end());
+    for name in &header {
+        w.field(name.as_bytes());
     }
+    w.end_row();
+    write(w.buffer())?;
+    w.clear();
+    use crate::dataset::UncheckedBatch;
+    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<UncheckedBatch>>(1);
+    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<UncheckedBatch>();
+    for _ in 0..2 {
+        let _ = empty_tx.send(UncheckedBatch::default());
+    }
+    // The reader thread only reads; this one checks the rows (parsing their numbers),
+    // corrects and writes them, which balances the two threads' work.
+    let check = reader.row_check();
+    let mut skipped = SkippedRows::default();
+    let (mut vecs, mut kept) = (Vec::new(), Vec::new());
     let mut rows = 0usize;
     // The numbers apply adds are written as the file writes its own: with decimal
-    // commas if the first batch's readings have them, for the whole file, since a
+    // commas if the first rows' readings have them, for the whole file, since a
     // spreadsheet reads a file in one locale.
     let numbers = reader.number_style();
     let mut decimal_comma = None;
-    std::thread::scope(|scope| -> Result<()> {
+    let result = std::thread::scope(|scope| -> Result<()> {
         // A reborrow goes to the reader thread, so that `reader` is ours again after.
         let reader = &mut *reader;
         scope.spawn(move || {
-            while let Ok((mut recs, mut vecs)) = empty_rx.recv() {
-                match reader.read_batch(APPLY_BATCH, &mut recs, &mut vecs) {
-                    Ok(0) => break,
-                    Ok(_) => {
-                        if full_tx.send(Ok((recs, vecs))).is_err() {
+            while let Ok(mut batch) = empty_rx.recv() {
+                match reader.read_unchecked(APPLY_BATCH, &mut batch) {
+                    Ok(()) if batch.is_empty() => break,
+                    Ok(()) => {
+                        if full_tx.send(Ok(batch)).is_err() {
                             break;
                         }
                     }
@@ -548,51 +546,52 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                 }
             }
         });
-        let mut fmt = ryu::Buffer::new();
+        let mut format = ryu::Buffer::new();
         // Dropping the receiver on an early error stops the reader thread.
         for batch in full_rx.iter() {
-            let (recs, vecs) = batch?;
+            let mut batch = batch?;
+            check.check_batch(&mut batch, rows, &mut skipped, &mut vecs, &mut kept)?;
+            if kept.is_empty() {
+                let _ = empty_tx.send(batch);
+                continue;
+            }
             let c = model.correct(&vecs)?;
-            let comma = *decimal_comma.get_or_insert_with(|| {
-                recs.iter()
-                    .take(vecs.len())
-                    .any(|r| numbers.decimal_comma_in(r))
-            });
-            for (i, rec) in recs.iter().take(vecs.len()).enumerate() {
-                for f in rec.iter() {
-                    w.write_field(f).map_err(werr)?;
-                }
-                let mut number = |v: f64| {
-                    let text = fmt.format(v);
-                    if comma {
-                        w.write_field(text.replace('.', ","))
-                    } else {
-                        w.write_field(text)
-                    }
-                    .map_err(werr)
-                };
-                number(c.magnitude[i])?;
+            let recs = batch.records();
+            let comma = *decimal_comma
+                .get_or_insert_with(|| kept.iter().any(|&k| numbers.decimal_comma_in(&recs[k])));
+            for (i, &k) in kept.iter().enumerate() {
+                w.fields(&recs[k]);
+                w.number(c.magnitude[i], comma, &mut format);
                 if let Some(s) = &c.std {
-                    number(s[i])?;
+                    w.number(s[i], comma, &mut format);
                 }
                 if let Some(v) = &c.vector {
                     for x in v[i] {
-                        number(x)?;
+                        w.number(x, comma, &mut format);
                     }
                 }
-                w.write_record(None::<&[u8]>).map_err(werr)?;
+                w.end_row();
+                // Written in pieces that stay in cache, and as they come on a pipe.
+                if w.buffer().len() >= 1 << 16 {
+                    write(w.buffer())?;
+                    w.clear();
+                }
             }
-            rows += vecs.len();
+            write(w.buffer())?;
+            w.clear();
+            rows += kept.len();
             on_rows(rows);
-            let _ = empty_tx.send((recs, vecs));
+            let _ = empty_tx.send(batch);
         }
         drop(empty_tx);
         Ok(())
-    })?;
+    });
+    reader.add_checked(rows, skipped);
+    result?;
     if rows == 0 {
         return Err(reader.no_rows_error());
     }
-    w.flush().map_err(|e| Error::io(out_path, e))?;
+    out.flush().map_err(|e| Error::io(out_path, e))?;
     Ok(rows)
 }
 

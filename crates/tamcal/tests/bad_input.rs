@@ -850,6 +850,23 @@ fn a_note_spanning_lines_is_passed_through_whole() {
 }
 
 #[test]
+fn apply_s_output_reads_back_whole_when_a_first_field_starts_with_a_hash() {
+    let d = scratch("hash_first");
+    // Quoted in the input, `#7` is a value; written unquoted it would start a comment
+    // line, and the output would lose that row when read again.
+    let mut text = "id,bx,by,bz,b_ref\n".to_string();
+    for (i, r) in good_rows(40).lines().enumerate() {
+        text += &format!("\"#{i}\",{r}\n");
+    }
+    fit_ok(&d, "tagged.csv", text.as_bytes(), "m.json");
+    ok(&d, &["apply", "m.json", "tagged.csv", "-o", "out.csv"]);
+    let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    assert!(out.lines().nth(8).unwrap().starts_with("\"#7\","), "{out}");
+    let e = json(&d, &["evaluate", "m.json", "out.csv", "--json"]);
+    assert_eq!(e["rows"], 40);
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();

@@ -2,11 +2,13 @@
 
 mod lines;
 mod rows;
+mod write;
 
 use crate::error::{Error, Result};
 pub use lines::LineEnd;
 use lines::{read_header_bytes, LfLineEnds, SkippedLines, SpaceRuns, SPACE_RUN_SEPARATOR};
 pub use rows::{RowBound, RowRange};
+pub use write::RowWriter;
 
 /// Names of the three vector columns (by default `bx,by,bz`).
 pub const DEFAULT_COLUMNS: [&str; 3] = ["bx", "by", "bz"];
@@ -108,26 +110,59 @@ type Normalised<R> =
 /// Builds the error for a wrong header: the column (position and name) and message.
 type HeaderError<'a> = dyn Fn(Option<(usize, &str)>, String) -> Error + 'a;
 
-/// A CSV reader that checks every row as it goes; used whole by [`Dataset::load`] and in
-/// batches by streaming `apply`.
+/// A CSV reader that checks every row: as it goes ([`DataReader::next_row`], used by
+/// [`Dataset::load`]), or, in streaming `apply`, a batch at a time on another thread
+/// ([`DataReader::read_unchecked`] and [`RowCheck::check_batch`]).
 pub struct DataReader<R: std::io::BufRead> {
-    path: String,
     inner: csv::Reader<Normalised<R>>,
     delimiter: u8,
     line_end: LineEnd,
-    layout: Layout,
     columns: VectorColumns,
+    /// What every row must be.
+    check: RowCheck,
     /// The buffer `next_row` reads into (out of its place while it reads).
     record: Option<csv::StringRecord>,
     rows_read: usize,
     header_line: u64,
+    skipped: SkippedRows,
+}
+
+/// What a data row must be, from the header, and what to do with one that is not: all
+/// that checking a record needs, and nothing of the reading. Streaming `apply` checks
+/// one batch's rows with it on one thread while the next batch is read on the other.
+#[derive(Clone, Debug)]
+pub struct RowCheck {
+    path: String,
+    layout: Layout,
     /// The names came from the caller (`--header`): the file has no header line.
     named_by_caller: bool,
     options: OptionNames,
     numbers: NumberStyle,
     /// Rows that cannot be read are passed over (and counted) instead of ending the read.
     skip_bad_rows: bool,
-    skipped: SkippedRows,
+}
+
+/// Records read but not yet checked ([`DataReader::read_unchecked`]), in file order.
+/// The storage is kept from batch to batch.
+#[derive(Default)]
+pub struct UncheckedBatch {
+    records: Vec<csv::StringRecord>,
+    lines: Vec<u64>,
+    len: usize,
+    /// Records that could not be read at all (not UTF-8), each with the number of
+    /// records of the batch before it, to be skipped or reported in their place.
+    unreadable: Vec<(usize, Error)>,
+}
+
+impl UncheckedBatch {
+    /// The records read (checked or not).
+    pub fn records(&self) -> &[csv::StringRecord] {
+        &self.records[..self.len]
+    }
+    /// Whether nothing at all was read: the end of the file.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0 && self.unreadable.is_empty()
+    }
 }
 
 /// The rows a reader passed over because they could not be read, with
@@ -581,26 +616,28 @@ impl<R: std::io::BufRead> DataReader<R> {
             },
         };
         Ok(DataReader {
-            path: path.to_string(),
             inner,
             delimiter,
             line_end,
-            layout: Layout {
-                vector,
-                reference,
-                header,
-            },
             columns: columns.clone(),
+            check: RowCheck {
+                path: path.to_string(),
+                layout: Layout {
+                    vector,
+                    reference,
+                    header,
+                },
+                named_by_caller: names.is_some(),
+                options,
+                numbers: NumberStyle {
+                    decimal_comma,
+                    vector,
+                },
+                skip_bad_rows: false,
+            },
             record: None,
             rows_read: 0,
             header_line,
-            named_by_caller: names.is_some(),
-            options,
-            numbers: NumberStyle {
-                decimal_comma,
-                vector,
-            },
-            skip_bad_rows: false,
             skipped: SkippedRows::default(),
         })
     }
@@ -609,7 +646,7 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// not a number, text that is not UTF-8: a logger's truncated last line, a glitch)
     /// is passed over and counted in [`DataReader::skipped`] instead of being an error.
     pub fn skip_bad_rows(mut self, skip: bool) -> Self {
-        self.skip_bad_rows = skip;
+        self.check.skip_bad_rows = skip;
         self
     }
 
@@ -620,11 +657,11 @@ impl<R: std::io::BufRead> DataReader<R> {
 
     /// How the file writes its numbers.
     pub fn number_style(&self) -> NumberStyle {
-        self.numbers
+        self.check.numbers
     }
 
     pub fn header(&self) -> &[String] {
-        &self.layout.header
+        &self.check.layout.header
     }
     /// The field separator found in the header: `,`, `;`, tab, or a space where fields
     /// are separated by runs of spaces.
@@ -636,13 +673,12 @@ impl<R: std::io::BufRead> DataReader<R> {
         self.line_end
     }
     pub fn has_reference(&self) -> bool {
-        self.layout.reference.is_some()
+        self.check.layout.reference.is_some()
     }
     /// The header's name of the reference column, if there is one.
     pub fn reference_column(&self) -> Option<&str> {
-        self.layout
-            .reference
-            .map(|i| self.layout.header[i].as_str())
+        let layout = &self.check.layout;
+        layout.reference.map(|i| layout.header[i].as_str())
     }
 
     pub fn rows_read(&self) -> usize {
@@ -653,72 +689,214 @@ impl<R: std::io::BufRead> DataReader<R> {
         self.header_line
     }
 
-    /// Reads up to `max` rows into `records` and `vectors` (cleared first), reusing
-    /// their storage; returns how many were read (0 at the end of the file).
-    pub fn read_batch(
-        &mut self,
-        max: usize,
-        records: &mut Vec<csv::StringRecord>,
-        vectors: &mut Vec<[f64; 3]>,
-    ) -> Result<usize> {
-        vectors.clear();
-        let mut k = 0;
-        while k < max {
-            if records.len() <= k {
-                records.push(csv::StringRecord::new());
-            }
-            let Some(line) = self.next_record(&mut records[k])? else {
-                break;
-            };
-            let first = self.rows_read == 0 && k == 0 && self.skipped.count == 0;
-            self.not_a_header(&records[k], line, first)?;
-            match self.check_row(&records[k], line) {
-                Ok((v, _)) => vectors.push(v),
-                Err(e) => {
-                    self.skip_or(e)?;
-                    continue;
-                }
-            }
-            k += 1;
-        }
-        self.rows_read += k;
-        Ok(k)
+    /// What every row must be, for checking rows that [`DataReader::read_unchecked`] read.
+    pub fn row_check(&self) -> RowCheck {
+        self.check.clone()
     }
 
-    /// Reads the next record that is not blank into `record`; its file line, or `None`
-    /// at the end. A record the CSV reader cannot read is an error, or passed over.
-    fn next_record(&mut self, record: &mut csv::StringRecord) -> Result<Option<u64>> {
+    /// Reads up to `max` records into `batch`, reusing its storage, without checking
+    /// them: [`RowCheck::check_batch`] does that. Empty at the end of the file.
+    pub fn read_unchecked(&mut self, max: usize, batch: &mut UncheckedBatch) -> Result<()> {
+        batch.len = 0;
+        batch.lines.clear();
+        batch.unreadable.clear();
+        while batch.len < max {
+            if batch.records.len() <= batch.len {
+                batch.records.push(csv::StringRecord::new());
+            }
+            match self.next_record(&mut batch.records[batch.len])? {
+                Record::Read(line) => {
+                    batch.lines.push(line);
+                    batch.len += 1;
+                }
+                Record::Unreadable(e) => batch.unreadable.push((batch.len, e)),
+                Record::End => break,
+            }
+        }
+        Ok(())
+    }
+
+    /// Counts rows that were read with [`DataReader::read_unchecked`] and checked
+    /// elsewhere: `rows` passed, and `skipped` were passed over.
+    pub fn add_checked(&mut self, rows: usize, skipped: SkippedRows) {
+        self.rows_read += rows;
+        self.skipped.count += skipped.count;
+        let room = SkippedRows::KEPT.saturating_sub(self.skipped.first.len());
+        self.skipped
+            .first
+            .extend(skipped.first.into_iter().take(room));
+    }
+
+    /// Reads the next record that is not blank into `record`. A record the CSV reader
+    /// cannot read is an error, except one that is not UTF-8, which may be passed over.
+    fn next_record(&mut self, record: &mut csv::StringRecord) -> Result<Record> {
         loop {
             let more = match self.inner.read_record(record) {
                 Ok(more) => more,
                 Err(e) => {
                     let utf8 = matches!(e.kind(), csv::ErrorKind::Utf8 { .. });
                     let lines = self.inner.get_mut();
-                    let e = csv_error(&self.path, e, &self.layout.header, &mut |l| {
+                    let e = csv_error(&self.check.path, e, &self.check.layout.header, &mut |l| {
                         lines.line_in_file(l)
                     });
                     // Only a record's own bytes can be passed over, not a failing read.
-                    if !utf8 {
-                        return Err(e);
-                    }
-                    self.skip_or(e)?;
-                    continue;
+                    return if utf8 {
+                        Ok(Record::Unreadable(e))
+                    } else {
+                        Err(e)
+                    };
                 }
             };
             if !more {
-                return Ok(None);
+                return Ok(Record::End);
             }
             let line = self.line_in_file(record.position());
             if !is_blank(record) {
-                return Ok(Some(line));
+                return Ok(Record::Read(line));
+            }
+        }
+    }
+
+    /// The file's line of a record just read.
+    fn line_in_file(&mut self, record_position: Option<&csv::Position>) -> u64 {
+        let line = record_position.map_or(0, |p| p.line());
+        self.inner.get_mut().line_in_file(line)
+    }
+
+    /// The error for a file that turns out to hold no rows: at its header, or, in a file
+    /// without one, at the line after those passed over.
+    pub fn no_rows_error(&self) -> Error {
+        let path = &self.check.path;
+        if let Some(first) = self.skipped.first.first() {
+            return Error::Unsupported(format!(
+                "{path}: none of its {} rows could be read; the first: {first}",
+                self.skipped.count
+            ));
+        }
+        if self.check.named_by_caller {
+            Error::input(
+                path,
+                self.header_line + 1,
+                None,
+                "the file has no data rows",
+            )
+        } else {
+            Error::input(
+                path,
+                self.header_line,
+                None,
+                "the file has a header but no data rows",
+            )
+        }
+    }
+
+    /// Whether the column names came from the caller (the file has no header line).
+    pub fn named_by_caller(&self) -> bool {
+        self.check.named_by_caller
+    }
+
+    /// The next data row, checked, or `None` at the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<Row>> {
+        // Taken out for the read and put back, both without allocating.
+        let mut record = self.record.take().unwrap_or_default();
+        let row = loop {
+            let line = match self.next_record(&mut record)? {
+                Record::Read(line) => line,
+                Record::Unreadable(e) => {
+                    self.check.skip_or(e, &mut self.skipped)?;
+                    continue;
+                }
+                Record::End => break None,
+            };
+            let first = self.rows_read == 0 && self.skipped.count == 0;
+            match self.check.check(&record, line, first, &mut self.skipped)? {
+                Some((vector, reference)) => {
+                    break Some(Row {
+                        fields: record.clone(),
+                        line,
+                        vector,
+                        reference,
+                    });
+                }
+                None => continue,
+            }
+        };
+        self.record = Some(record);
+        if row.is_some() {
+            self.rows_read += 1;
+        }
+        Ok(row)
+    }
+}
+
+/// What [`DataReader::next_record`] found.
+enum Record {
+    /// A record that is not blank, at this line of the file.
+    Read(u64),
+    /// A record that is not UTF-8.
+    Unreadable(Error),
+    End,
+}
+
+impl RowCheck {
+    /// Checks the records of `batch` in file order, as [`DataReader::next_row`] does
+    /// one. The readings of those that pass go to `vectors` and their places in the
+    /// batch to `kept`; those passed over are counted in `skipped`. `rows_before`: the
+    /// rows of the file that passed before this batch.
+    pub fn check_batch(
+        &self,
+        batch: &mut UncheckedBatch,
+        rows_before: usize,
+        skipped: &mut SkippedRows,
+        vectors: &mut Vec<[f64; 3]>,
+        kept: &mut Vec<usize>,
+    ) -> Result<()> {
+        vectors.clear();
+        kept.clear();
+        let mut unreadable = batch.unreadable.drain(..).peekable();
+        for (i, (record, &line)) in batch.records[..batch.len]
+            .iter()
+            .zip(&batch.lines)
+            .enumerate()
+        {
+            while let Some((_, e)) = unreadable.next_if(|(before, _)| *before == i) {
+                self.skip_or(e, skipped)?;
+            }
+            let first = rows_before + kept.len() == 0 && skipped.count == 0;
+            if let Some((v, _)) = self.check(record, line, first, skipped)? {
+                vectors.push(v);
+                kept.push(i);
+            }
+        }
+        for (_, e) in unreadable {
+            self.skip_or(e, skipped)?;
+        }
+        Ok(())
+    }
+
+    /// The reading and the reference of a record at `line`, or `None` if it is passed
+    /// over (and counted in `skipped`). `first`: no record came before this one.
+    fn check(
+        &self,
+        record: &csv::StringRecord,
+        line: u64,
+        first: bool,
+        skipped: &mut SkippedRows,
+    ) -> Result<Option<([f64; 3], Option<f64>)>> {
+        self.not_a_header(record, line, first)?;
+        match self.check_row(record, line) {
+            Ok(row) => Ok(Some(row)),
+            Err(e) => {
+                self.skip_or(e, skipped)?;
+                Ok(None)
             }
         }
     }
 
     /// `e`, a row's error, as the error of the read, or counted if bad rows are skipped.
-    fn skip_or(&mut self, e: Error) -> Result<()> {
+    fn skip_or(&self, e: Error, skipped: &mut SkippedRows) -> Result<()> {
         if self.skip_bad_rows {
-            self.skipped.note(&e);
+            skipped.note(&e);
             return Ok(());
         }
         Err(match e {
@@ -759,12 +937,6 @@ impl<R: std::io::BufRead> DataReader<R> {
             None => None,
         };
         Ok((vector, reference))
-    }
-
-    /// The file's line of a record just read.
-    fn line_in_file(&mut self, record_position: Option<&csv::Position>) -> u64 {
-        let line = record_position.map_or(0, |p| p.line());
-        self.inner.get_mut().line_in_file(line)
     }
 
     /// For a file named by the caller, the first record may be a header line after all
@@ -812,66 +984,6 @@ impl<R: std::io::BufRead> DataReader<R> {
             return Err(Error::input(&self.path, line, None, message));
         }
         Ok(())
-    }
-
-    /// The error for a file that turns out to hold no rows: at its header, or, in a file
-    /// without one, at the line after those passed over.
-    pub fn no_rows_error(&self) -> Error {
-        if let Some(first) = self.skipped.first.first() {
-            return Error::Unsupported(format!(
-                "{}: none of its {} rows could be read; the first: {first}",
-                self.path, self.skipped.count
-            ));
-        }
-        if self.named_by_caller {
-            Error::input(
-                &self.path,
-                self.header_line + 1,
-                None,
-                "the file has no data rows",
-            )
-        } else {
-            Error::input(
-                &self.path,
-                self.header_line,
-                None,
-                "the file has a header but no data rows",
-            )
-        }
-    }
-
-    /// Whether the column names came from the caller (the file has no header line).
-    pub fn named_by_caller(&self) -> bool {
-        self.named_by_caller
-    }
-
-    /// The next data row, checked, or `None` at the end of the file.
-    pub fn next_row(&mut self) -> Result<Option<Row>> {
-        // Taken out for the read and put back, both without allocating.
-        let mut record = self.record.take().unwrap_or_default();
-        let row = loop {
-            let Some(line) = self.next_record(&mut record)? else {
-                break None;
-            };
-            let first = self.rows_read == 0 && self.skipped.count == 0;
-            self.not_a_header(&record, line, first)?;
-            match self.check_row(&record, line) {
-                Ok((vector, reference)) => {
-                    break Some(Row {
-                        fields: record.clone(),
-                        line,
-                        vector,
-                        reference,
-                    });
-                }
-                Err(e) => self.skip_or(e)?,
-            }
-        };
-        self.record = Some(record);
-        if row.is_some() {
-            self.rows_read += 1;
-        }
-        Ok(row)
     }
 }
 
@@ -925,7 +1037,7 @@ impl Dataset {
     /// Reads every remaining row of `r`, e.g. one given another reference column.
     pub fn from_data_reader<R: std::io::BufRead>(mut r: DataReader<R>) -> Result<Self> {
         let mut ds = Dataset {
-            path: r.path.clone(),
+            path: r.check.path.clone(),
             header: r.header().to_vec(),
             columns: r.columns.clone(),
             records: Vec::new(),
@@ -982,6 +1094,79 @@ impl Dataset {
             ))),
             Some(f) => Ok(Some(vec![f; self.len()])),
             None => Ok(self.b_ref.clone()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every row in the order of the file, or the first error, as `next_row` gives them.
+    fn one_by_one(mut r: DataReader<&[u8]>) -> Result<(Vec<[f64; 3]>, Vec<u64>, SkippedRows)> {
+        let (mut vectors, mut lines) = (Vec::new(), Vec::new());
+        while let Some(row) = r.next_row()? {
+            vectors.push(row.vector);
+            lines.push(row.line);
+        }
+        assert_eq!(r.rows_read(), vectors.len());
+        Ok((vectors, lines, r.skipped().clone()))
+    }
+
+    /// The same, read in batches of `max` records and checked apart, as `apply` does.
+    fn in_batches(
+        mut r: DataReader<&[u8]>,
+        max: usize,
+    ) -> Result<(Vec<[f64; 3]>, Vec<u64>, SkippedRows)> {
+        let check = r.row_check();
+        let mut batch = UncheckedBatch::default();
+        let (mut vectors, mut lines, mut skipped) =
+            (Vec::new(), Vec::new(), SkippedRows::default());
+        let (mut v, mut kept) = (Vec::new(), Vec::new());
+        loop {
+            r.read_unchecked(max, &mut batch)?;
+            if batch.is_empty() {
+                break;
+            }
+            check.check_batch(&mut batch, vectors.len(), &mut skipped, &mut v, &mut kept)?;
+            vectors.extend_from_slice(&v);
+            lines.extend(kept.iter().map(|&k| batch.lines[k]));
+        }
+        r.add_checked(vectors.len(), skipped);
+        assert_eq!(r.rows_read(), vectors.len());
+        Ok((vectors, lines, r.skipped().clone()))
+    }
+
+    #[test]
+    fn rows_checked_in_batches_are_those_read_one_by_one_wherever_the_batches_end() {
+        // Rows that cannot be read of both kinds: not UTF-8 (the reader finds it) and a
+        // bad value or width (the check finds it), some next to each other, and two
+        // unreadable rows last, after the last good one.
+        let mut text = b"bx,by,bz,b_ref\n".to_vec();
+        for i in 0..30 {
+            match i % 7 {
+                1 | 2 => text.extend_from_slice(b"1,\xb5,3,50\n"),
+                3 => text.extend_from_slice(b"1,2,oops,50\n"),
+                5 => text.extend_from_slice(b"1,2\n"),
+                _ => text.extend_from_slice(format!("{i},2,3,50\n").as_bytes()),
+            }
+        }
+        text.extend_from_slice(b"\xb5,1,2,3\n1,2,3,-4\n");
+        for skip in [true, false] {
+            let open = || {
+                DataReader::new(&text[..], "f.csv", &VectorColumns::default())
+                    .unwrap()
+                    .skip_bad_rows(skip)
+            };
+            let expected = one_by_one(open()).map_err(|e| e.to_string());
+            if skip {
+                let (vectors, _, skipped) = expected.as_ref().unwrap();
+                assert_eq!((vectors.len(), skipped.count), (13, 19));
+            }
+            for max in [1, 2, 3, 5, 64] {
+                let got = in_batches(open(), max).map_err(|e| e.to_string());
+                assert_eq!(got, expected, "batches of {max}, skip {skip}");
+            }
         }
     }
 }
