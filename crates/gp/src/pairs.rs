@@ -78,12 +78,44 @@ impl PairBlock {
     /// Pairs (aᵢ, bⱼ) for every i and j in `cols`, i varying fastest: the columns
     /// `cols` of the cross-covariance K(A, B), column-major. No pair counts as a point
     /// with itself.
+    ///
+    /// The same numbers as [`PairBlock::push`] for each pair, summed in the same order,
+    /// but with the points of `a` dimension by dimension, so that the loops over them
+    /// vectorise: the sparse GP's Kmn has n·m pairs (25.6 million at n = 100 000,
+    /// m = 256), and pushing them one by one was 15 % of its fit.
     pub fn cross(kernel: &Kernel, a: &Inputs, b: &Inputs, cols: Range<usize>) -> PairBlock {
-        debug_assert_eq!(a.dim(), b.dim());
-        let mut block = PairBlock::empty(kernel, a.dim(), a.len() * cols.len());
-        for j in cols {
-            for i in 0..a.len() {
-                block.push(a.row(i), b.row(j));
+        let (m, dim) = (a.len(), a.dim());
+        debug_assert_eq!(dim, b.dim());
+        let len = m * cols.len();
+        let mut block = PairBlock::empty(kernel, dim, len);
+        let by_dim: Vec<f64> = (0..dim)
+            .flat_map(|d| (0..m).map(move |i| a.row(i)[d]))
+            .collect();
+        block.sq_dist.resize(len, 0.0);
+        if block.need.dot {
+            block.dot.resize(len, 0.0);
+        }
+        for (c, j) in cols.enumerate() {
+            let q = b.row(j);
+            let at = c * m..(c + 1) * m;
+            for (d, (&qd, ad)) in q.iter().zip(by_dim.chunks_exact(m)).enumerate() {
+                let sq = &mut block.sq_dist[at.clone()];
+                if block.need.diff_sq {
+                    let diff = &mut block.diff_sq[d * len..][at.clone()];
+                    for ((s, t), &x) in sq.iter_mut().zip(diff).zip(ad) {
+                        *t = (x - qd) * (x - qd);
+                        *s += *t;
+                    }
+                } else {
+                    for (s, &x) in sq.iter_mut().zip(ad) {
+                        *s += (x - qd) * (x - qd);
+                    }
+                }
+                if block.need.dot {
+                    for (t, &x) in block.dot[at.clone()].iter_mut().zip(ad) {
+                        *t += x * qd;
+                    }
+                }
             }
         }
         block

@@ -9,6 +9,7 @@
 //! inputs and then held fixed.
 
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::BlockStructure;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
 use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
 use rand::rngs::StdRng;
@@ -158,15 +159,25 @@ fn evaluate(
         par,
     );
     let amat = MatRef::from_column_major_slice(&abuf, m, n);
+    // Symmetric: only the lower half is computed (half the flops of the largest product
+    // here), then mirrored.
     let mut lsl = Mat::<f64>::zeros(m, m);
-    matmul(
+    faer::linalg::matmul::triangular::matmul(
         lsl.as_mut(),
+        BlockStructure::TriangularLower,
         Accum::Replace,
         amat,
+        BlockStructure::Rectangular,
         amat.transpose(),
+        BlockStructure::Rectangular,
         1.0,
         par,
     );
+    for c in 1..m {
+        for a in 0..c {
+            lsl[(a, c)] = lsl[(c, a)];
+        }
+    }
     let yv = MatRef::from_column_major_slice(y, n, 1);
     let mut b = vec![0.0; m];
     matmul(
