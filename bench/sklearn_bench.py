@@ -8,7 +8,9 @@ usage: python sklearn_bench.py DATA_DIR TAMCAL_JSON [--restarts N]
 Each fit is repeated as often as tamcal repeated it (its JSON says), and the medians
 are compared. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
 count its likelihood evaluations.
-Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios.
+Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios; and
+scikit-learn's LML at tamcal's optimum, so that both optima are also compared on one
+objective.
 """
 import json
 import sys
@@ -67,6 +69,13 @@ def main():
             times.append(time.perf_counter() - t)
         secs = float(np.median(times))
         lml = float(gpr.log_marginal_likelihood_value_)
+        # tamcal's optimum scored by scikit-learn's own LML: where the two optima are
+        # within the LML's rounding error (K is near singular at these optima), the two
+        # libraries' values at one and the same theta differ by more than the optima do.
+        # tamcal's noise includes scikit-learn's alpha (1e-10, bench.rs SKLEARN_ALPHA).
+        h = fit["hyperparameters"]
+        theta = np.log([h["const.value"], h["rbf.length"], h["noise_variance"] - 1e-10])
+        lml_at_tamcal = float(gpr.log_marginal_likelihood(theta))
         out["fits"].append({
             "n": n,
             "repeats": len(times),
@@ -81,6 +90,11 @@ def main():
             # Ratio of the fastest runs: the least disturbed by this shared machine.
             "speedup_min": min(times) / fit.get("seconds_min", fit["seconds"]),
             "lml_difference": fit["lml"] - lml,
+            "sklearn_lml_at_tamcal_optimum": lml_at_tamcal,
+            # Both optima scored by scikit-learn's objective.
+            "lml_difference_sklearn_objective": lml_at_tamcal - lml,
+            # The two objectives' disagreement at tamcal's optimum.
+            "lml_disagreement_at_tamcal_optimum": fit["lml"] - lml_at_tamcal,
             "sklearn_kernel": str(gpr.kernel_),
         })
     print(json.dumps(out, indent=2))

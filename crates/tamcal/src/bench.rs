@@ -149,9 +149,17 @@ pub fn fit_data(n: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
     (x, e)
 }
 
+/// What scikit-learn's GaussianProcessRegressor adds to the kernel matrix's diagonal
+/// (its `alpha`, on the normalised scale), beside the WhiteKernel's noise.
+pub const SKLEARN_ALPHA: f64 = 1e-10;
+
 /// GP settings that match scikit-learn's `ConstantKernel() * RBF() + WhiteKernel()` with
 /// `normalize_y=True`: amplitude, length and noise bounds 1e-5 … 1e5 on the normalised
-/// scale.
+/// scale. scikit-learn's noise on the diagonal is the WhiteKernel's plus
+/// [`SKLEARN_ALPHA`], so the noise bounds here are shifted by it: both then maximise the
+/// same function over the same set. Without the shift, tamcal could go 1e-10 lower, and
+/// at n = 1000, where both end with the noise on its lower bound, that alone made
+/// tamcal's LML 0.005 higher.
 pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
     let mut kernel = Kernel::from_spec("rbf").expect("valid");
     kernel.set_bounds("const", (1e-5, 1e5));
@@ -160,7 +168,10 @@ pub fn sklearn_like(restarts: usize, target_var: f64) -> GpSettings {
         kernel,
         noise: NoiseVariance::Fit {
             initial: None,
-            bounds: Some((1e-5 * target_var, 1e5 * target_var)),
+            bounds: Some((
+                (1e-5 + SKLEARN_ALPHA) * target_var,
+                (1e5 + SKLEARN_ALPHA) * target_var,
+            )),
         },
         input_scaling: InputScaling::MinMax,
         normalize_targets: true,
