@@ -86,8 +86,8 @@ pub fn write_text(path: &Path, text: &str) -> Result<()> {
 /// A file being written by [`write_atomically`]. A regular file's data go to disk while
 /// it is written, not all in the sync before the rename: whenever another
 /// [`OutputFile::EVERY`] bytes have been written, a helper thread syncs the file, and
-/// the writer goes on. `apply` writes ~190 MB for a million
-/// rows; synced only at the end, that sync kept it waiting a quarter of its run.
+/// the writer goes on. `apply` writes ~190 MB for a million rows; synced only at the
+/// end, that sync kept it waiting a fifth of its run (0.29 s of 1.45 s, BENCHMARKS.md).
 pub struct OutputFile {
     file: std::fs::File,
     /// Whether to sync as it is written (false for a device or a pipe).

@@ -10,7 +10,7 @@ use crate::calibrate::{
     GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions,
     TrainingData,
 };
-use crate::dataset::{Dataset, RowRange, SkippedRows};
+use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
 use crate::metrics::{significant, BeforeAfter, Metrics};
@@ -478,9 +478,9 @@ pub fn added_columns(method: Method) -> Vec<&'static str> {
 pub const APPLY_BATCH: usize = 32_768;
 
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
-/// unchanged, then the added columns. A second thread parses the next batch while this
-/// one corrects and writes the last, so memory is constant and both cores work. Returns
-/// the number of rows.
+/// unchanged, then the added columns. A second thread reads the next batch while this
+/// one checks, corrects and writes the last, so memory is constant and both cores work.
+/// Returns the number of rows.
 pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     model: &Model,
     reader: &mut crate::dataset::DataReader<R>,
@@ -510,7 +510,6 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     w.end_row();
     write(w.buffer())?;
     w.clear();
-    use crate::dataset::UncheckedBatch;
     let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<UncheckedBatch>>(1);
     let (empty_tx, empty_rx) = std::sync::mpsc::channel::<UncheckedBatch>();
     for _ in 0..2 {

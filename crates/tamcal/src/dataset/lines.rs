@@ -109,17 +109,6 @@ pub enum LineEnd {
     Cr,
 }
 
-impl LineEnd {
-    /// The same line end for a CSV writer.
-    pub fn terminator(self) -> csv::Terminator {
-        match self {
-            LineEnd::Lf => csv::Terminator::Any(b'\n'),
-            LineEnd::CrLf => csv::Terminator::CRLF,
-            LineEnd::Cr => csv::Terminator::Any(b'\r'),
-        }
-    }
-}
-
 /// The input with CR LF and lone CR line ends turned into LF when `active`. The CSV
 /// reader accepts all three, but counts lines by LF only, and with CR LF it reports each
 /// record one line early (rust-csv issue #395): error messages would name the wrong

@@ -129,7 +129,11 @@ mod tests {
     fn by_csv_crate(rows: &[Vec<&str>], delimiter: u8, line_end: LineEnd) -> Vec<u8> {
         let mut w = csv::WriterBuilder::new()
             .delimiter(delimiter)
-            .terminator(line_end.terminator())
+            .terminator(match line_end {
+                LineEnd::Lf => csv::Terminator::Any(b'\n'),
+                LineEnd::CrLf => csv::Terminator::CRLF,
+                LineEnd::Cr => csv::Terminator::Any(b'\r'),
+            })
             .from_writer(Vec::new());
         for row in rows {
             w.write_record(row).unwrap();
