@@ -545,7 +545,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                 }
             }
         });
-        let mut format = ryu::Buffer::new();
+        let mut format = zmij::Buffer::new();
         // Dropping the receiver on an early error stops the reader thread.
         for batch in full_rx.iter() {
             let mut batch = batch?;
