@@ -474,8 +474,29 @@ pub fn added_columns(method: Method) -> Vec<&'static str> {
     v
 }
 
-/// Rows per batch in streaming apply: memory stays at a few batches whatever the file.
+/// Rows per batch in streaming apply, at most: memory stays at a few batches whatever
+/// the file.
 pub const APPLY_BATCH: usize = 32_768;
+
+/// Rows at which a batch is ready to be corrected and written: reading from a file, the
+/// batches are about this size (the reader thread goes on while the other works).
+const BATCH_READY: usize = 4096;
+
+/// How long fewer rows than [`BATCH_READY`] wait for more before they go on. From a
+/// logger that writes a row at a time into a pipe (`logger | tamcal apply m.json - -o
+/// -`), each row comes out this long after it came in, whatever the logger's rate; a
+/// program that writes a row and waits for its correction gets it.
+const BATCH_WAIT: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// What the reader thread of [`apply_stream`] shares with the one that writes.
+struct Gathered {
+    /// The rows read since the writer last took them.
+    batch: UncheckedBatch,
+    /// The end of the input, or the error that ended the reading.
+    end: Option<Result<()>>,
+    /// The writer has stopped (on an error): the reader stops too.
+    stop: bool,
+}
 
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
 /// unchanged, then the added columns. A second thread reads the next batch while this
@@ -500,7 +521,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         }
     }
     header.extend(added.iter().map(|s| s.to_string()));
-    let mut write = |bytes: &[u8]| out.write_all(bytes).map_err(|e| Error::io(out_path, e));
+    let put = |out: &mut W, bytes: &[u8]| out.write_all(bytes).map_err(|e| Error::io(out_path, e));
     // The output keeps the input's separator and line ends, so that it opens where the
     // input did.
     let mut w = crate::dataset::RowWriter::new(reader.delimiter(), reader.line_end());
@@ -508,13 +529,23 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         w.field(name.as_bytes());
     }
     w.end_row();
-    write(w.buffer())?;
+    put(&mut out, w.buffer())?;
     w.clear();
-    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<UncheckedBatch>>(1);
-    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<UncheckedBatch>();
-    for _ in 0..2 {
-        let _ = empty_tx.send(UncheckedBatch::default());
-    }
+    // The header and then each batch go out as soon as they are written, for a reader
+    // down a pipe.
+    let flush = |out: &mut W| out.flush().map_err(|e| Error::io(out_path, e));
+    flush(&mut out)?;
+    let gathered = std::sync::Mutex::new(Gathered {
+        batch: UncheckedBatch::default(),
+        end: None,
+        stop: false,
+    });
+    let lock = || {
+        gathered
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    };
+    let (more, room) = (std::sync::Condvar::new(), std::sync::Condvar::new());
     // The reader thread only reads; this one checks the rows (parsing their numbers),
     // corrects and writes them, which balances the two threads' work.
     let check = reader.row_check();
@@ -522,75 +553,121 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     let (mut vecs, mut kept) = (Vec::new(), Vec::new());
     let mut rows = 0usize;
     // The numbers apply adds are written as the file writes its own: with decimal
-    // commas if the first rows' readings have them, for the whole file, since a
-    // spreadsheet reads a file in one locale.
+    // commas if the first readings that show a decimal separator have commas, and from
+    // the batch that holds them on, since a spreadsheet reads a file in one locale.
     let numbers = reader.number_style();
-    let mut decimal_comma = None;
+    let mut decimal_comma: Option<bool> = None;
     let result = std::thread::scope(|scope| -> Result<()> {
         // A reborrow goes to the reader thread, so that `reader` is ours again after.
         let reader = &mut *reader;
+        let (lock, more, room) = (&lock, &more, &room);
         scope.spawn(move || {
-            while let Ok(mut batch) = empty_rx.recv() {
-                match reader.read_unchecked(APPLY_BATCH, &mut batch) {
-                    Ok(()) if batch.is_empty() => break,
-                    Ok(()) => {
-                        if full_tx.send(Ok(batch)).is_err() {
-                            break;
+            let mut next = crate::dataset::UncheckedRecord::default();
+            loop {
+                let read = reader.read_unchecked(&mut next);
+                let mut g = lock();
+                // At most APPLY_BATCH rows wait: memory stays constant.
+                while g.batch.len() >= APPLY_BATCH && !g.stop {
+                    g = room
+                        .wait(g)
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
+                }
+                if g.stop {
+                    return;
+                }
+                match read {
+                    Ok(true) => {
+                        g.batch.push(&mut next);
+                        // The writer waits for the first row, and then for a batch.
+                        if matches!(g.batch.len(), 1 | BATCH_READY) {
+                            more.notify_one();
                         }
                     }
-                    Err(e) => {
-                        let _ = full_tx.send(Err(e));
-                        break;
-                    }
+                    Ok(false) => g.end = Some(Ok(())),
+                    Err(e) => g.end = Some(Err(e)),
+                }
+                if g.end.is_some() {
+                    more.notify_one();
+                    return;
                 }
             }
         });
+        let mut batch = UncheckedBatch::default();
         let mut format = zmij::Buffer::new();
-        // Dropping the receiver on an early error stops the reader thread.
-        for batch in full_rx.iter() {
-            let mut batch = batch?;
-            check.check_batch(&mut batch, rows, &mut skipped, &mut vecs, &mut kept)?;
-            if kept.is_empty() {
-                let _ = empty_tx.send(batch);
-                continue;
-            }
-            let c = model.correct(&vecs)?;
-            let recs = batch.records();
-            let comma = *decimal_comma
-                .get_or_insert_with(|| kept.iter().any(|&k| numbers.decimal_comma_in(&recs[k])));
-            for (i, &k) in kept.iter().enumerate() {
-                w.fields(&recs[k]);
-                w.number(c.magnitude[i], comma, &mut format);
-                if let Some(s) = &c.std {
-                    w.number(s[i], comma, &mut format);
-                }
-                if let Some(v) = &c.vector {
-                    for x in v[i] {
-                        w.number(x, comma, &mut format);
+        let outcome = (|| -> Result<()> {
+            loop {
+                {
+                    let mut g = lock();
+                    while g.batch.is_empty() && g.end.is_none() {
+                        g = more
+                            .wait(g)
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
                     }
+                    let deadline = Instant::now() + BATCH_WAIT;
+                    while g.batch.len() < BATCH_READY && g.end.is_none() {
+                        let now = Instant::now();
+                        if now >= deadline {
+                            break;
+                        }
+                        g = more
+                            .wait_timeout(g, deadline - now)
+                            .unwrap_or_else(std::sync::PoisonError::into_inner)
+                            .0;
+                    }
+                    if g.batch.is_empty() {
+                        return g.end.take().unwrap_or(Ok(()));
+                    }
+                    std::mem::swap(&mut g.batch, &mut batch);
                 }
-                w.end_row();
-                // Written in pieces that stay in cache, and as they come on a pipe.
-                if w.buffer().len() >= 1 << 16 {
-                    write(w.buffer())?;
+                room.notify_one();
+                check.check_batch(&mut batch, rows, &mut skipped, &mut vecs, &mut kept)?;
+                if !kept.is_empty() {
+                    let c = model.correct(&vecs)?;
+                    let recs = batch.records();
+                    if decimal_comma.is_none() {
+                        decimal_comma = kept
+                            .iter()
+                            .find_map(|&k| numbers.decimal_comma_in(&recs[k]));
+                    }
+                    let comma = decimal_comma.unwrap_or(false);
+                    for (i, &k) in kept.iter().enumerate() {
+                        w.fields(&recs[k]);
+                        w.number(c.magnitude[i], comma, &mut format);
+                        if let Some(s) = &c.std {
+                            w.number(s[i], comma, &mut format);
+                        }
+                        if let Some(v) = &c.vector {
+                            for x in v[i] {
+                                w.number(x, comma, &mut format);
+                            }
+                        }
+                        w.end_row();
+                        // Written in pieces that stay in cache.
+                        if w.buffer().len() >= 1 << 16 {
+                            put(&mut out, w.buffer())?;
+                            w.clear();
+                        }
+                    }
+                    put(&mut out, w.buffer())?;
                     w.clear();
+                    flush(&mut out)?;
+                    rows += kept.len();
+                    on_rows(rows);
                 }
+                batch.clear();
             }
-            write(w.buffer())?;
-            w.clear();
-            rows += kept.len();
-            on_rows(rows);
-            let _ = empty_tx.send(batch);
-        }
-        drop(empty_tx);
-        Ok(())
+        })();
+        // On an error here, the reader thread stops at its next row.
+        lock().stop = true;
+        room.notify_one();
+        outcome
     });
     reader.add_checked(rows, skipped);
     result?;
     if rows == 0 {
         return Err(reader.no_rows_error());
     }
-    out.flush().map_err(|e| Error::io(out_path, e))?;
+    flush(&mut out)?;
     Ok(rows)
 }
 

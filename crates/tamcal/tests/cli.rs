@@ -1027,6 +1027,85 @@ fn a_reader_that_stops_early_ends_the_output_quietly() {
 }
 
 #[test]
+fn apply_in_a_pipe_writes_each_row_while_its_input_is_still_open() {
+    use std::io::{BufRead, BufReader, Write};
+    use std::process::{Command, Stdio};
+    let d = scratch("live_pipe");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "200",
+            "--seed",
+            "2",
+            "-o",
+            "sim.csv",
+            "-q",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    // A logger that writes a row, then waits: each corrected row must come out before
+    // the next goes in, not when the input ends.
+    let mut child = Command::new(bin())
+        .args(["apply", "m.json", "-", "-o", "-", "-q"])
+        .current_dir(&d)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut input = child.stdin.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line.unwrap()).is_err() {
+                break;
+            }
+        }
+    });
+    let wait = std::time::Duration::from_secs(10);
+    writeln!(input, "{}", lines[0]).unwrap();
+    for (i, row) in lines[1..8].iter().enumerate() {
+        writeln!(input, "{row}").unwrap();
+        input.flush().unwrap();
+        if i == 0 {
+            let header = rx
+                .recv_timeout(wait)
+                .expect("no header while the input is open");
+            assert!(header.ends_with(",b_corr,cx,cy,cz"), "{header}");
+        }
+        let out = rx
+            .recv_timeout(wait)
+            .unwrap_or_else(|_| panic!("row {i} not written while the input is open"));
+        assert!(out.starts_with(row), "{out} is not row {i}, {row}");
+    }
+    // Then the rest at once, as fast as a file.
+    for row in &lines[8..] {
+        writeln!(input, "{row}").unwrap();
+    }
+    drop(input);
+    let rest: Vec<String> = rx.iter().collect();
+    assert_eq!(rest.len(), lines.len() - 8);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
 fn the_readme_s_worked_example_runs_as_written() {
     let d = scratch("readme_example");
     let readme =

@@ -112,7 +112,7 @@ type HeaderError<'a> = dyn Fn(Option<(usize, &str)>, String) -> Error + 'a;
 
 /// A CSV reader that checks every row: as it goes ([`DataReader::next_row`], used by
 /// [`Dataset::load`]), or, in streaming `apply`, a batch at a time on another thread
-/// ([`DataReader::read_unchecked`] and [`RowCheck::check_batch`]).
+/// ([`DataReader::read_unchecked`], [`UncheckedBatch`] and [`RowCheck::check_batch`]).
 pub struct DataReader<R: std::io::BufRead> {
     inner: csv::Reader<Normalised<R>>,
     delimiter: u8,
@@ -143,7 +143,7 @@ pub struct RowCheck {
 }
 
 /// Records read but not yet checked ([`DataReader::read_unchecked`]), in file order.
-/// The storage is kept from batch to batch.
+/// The records' storage is kept from batch to batch.
 #[derive(Default)]
 pub struct UncheckedBatch {
     records: Vec<csv::StringRecord>,
@@ -159,10 +159,53 @@ impl UncheckedBatch {
     pub fn records(&self) -> &[csv::StringRecord] {
         &self.records[..self.len]
     }
-    /// Whether nothing at all was read: the end of the file.
+    /// How many records it holds, not counting those that could not be read.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    /// Whether it holds nothing, not even a record that could not be read.
     pub fn is_empty(&self) -> bool {
         self.len == 0 && self.unreadable.is_empty()
     }
+    /// Moves what `next` holds to the end of the batch, leaving in `next` a record whose
+    /// storage the next read reuses.
+    pub fn push(&mut self, next: &mut UncheckedRecord) {
+        match std::mem::replace(&mut next.found, Found::Nothing) {
+            Found::Line(line) => {
+                match self.records.get_mut(self.len) {
+                    Some(spare) => std::mem::swap(spare, &mut next.record),
+                    None => self.records.push(std::mem::take(&mut next.record)),
+                }
+                self.lines.push(line);
+                self.len += 1;
+            }
+            Found::Unreadable(e) => self.unreadable.push((self.len, e)),
+            Found::Nothing => {}
+        }
+    }
+    /// Empties the batch, keeping its records' storage.
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.lines.clear();
+        self.unreadable.clear();
+    }
+}
+
+/// One record read by [`DataReader::read_unchecked`], for [`UncheckedBatch::push`].
+#[derive(Default)]
+pub struct UncheckedRecord {
+    record: csv::StringRecord,
+    found: Found,
+}
+
+#[derive(Default)]
+enum Found {
+    /// A record at this line of the file.
+    Line(u64),
+    /// A record that is not UTF-8.
+    Unreadable(Error),
+    #[default]
+    Nothing,
 }
 
 /// The rows a reader passed over because they could not be read, with
@@ -194,9 +237,20 @@ pub struct NumberStyle {
 }
 
 impl NumberStyle {
-    /// Whether `record`'s readings have a decimal comma.
-    pub fn decimal_comma_in(&self, record: &csv::StringRecord) -> bool {
-        self.decimal_comma && self.vector.iter().any(|&i| record[i].contains(','))
+    /// Whether `record`'s readings are written with a decimal comma (`Some(true)`) or a
+    /// decimal point (`Some(false)`); `None` when they are integers, which do not tell.
+    pub fn decimal_comma_in(&self, record: &csv::StringRecord) -> Option<bool> {
+        if !self.decimal_comma {
+            return Some(false);
+        }
+        let has = |c: char| self.vector.iter().any(|&i| record[i].contains(c));
+        if has(',') {
+            Some(true)
+        } else if has('.') {
+            Some(false)
+        } else {
+            None
+        }
     }
 }
 
@@ -694,26 +748,16 @@ impl<R: std::io::BufRead> DataReader<R> {
         self.check.clone()
     }
 
-    /// Reads up to `max` records into `batch`, reusing its storage, without checking
-    /// them: [`RowCheck::check_batch`] does that. Empty at the end of the file.
-    pub fn read_unchecked(&mut self, max: usize, batch: &mut UncheckedBatch) -> Result<()> {
-        batch.len = 0;
-        batch.lines.clear();
-        batch.unreadable.clear();
-        while batch.len < max {
-            if batch.records.len() <= batch.len {
-                batch.records.push(csv::StringRecord::new());
-            }
-            match self.next_record(&mut batch.records[batch.len])? {
-                Record::Read(line) => {
-                    batch.lines.push(line);
-                    batch.len += 1;
-                }
-                Record::Unreadable(e) => batch.unreadable.push((batch.len, e)),
-                Record::End => break,
-            }
-        }
-        Ok(())
+    /// Reads the next record that is not blank into `next`, without checking it:
+    /// [`RowCheck::check_batch`] does that, once records are gathered in a batch with
+    /// [`UncheckedBatch::push`]. False at the end of the file.
+    pub fn read_unchecked(&mut self, next: &mut UncheckedRecord) -> Result<bool> {
+        next.found = match self.next_record(&mut next.record)? {
+            Record::Read(line) => Found::Line(line),
+            Record::Unreadable(e) => Found::Unreadable(e),
+            Record::End => return Ok(false),
+        };
+        Ok(true)
     }
 
     /// Counts rows that were read with [`DataReader::read_unchecked`] and checked
@@ -1120,13 +1164,19 @@ mod tests {
     ) -> Result<(Vec<[f64; 3]>, Vec<u64>, SkippedRows)> {
         let check = r.row_check();
         let mut batch = UncheckedBatch::default();
+        let mut next = UncheckedRecord::default();
         let (mut vectors, mut lines, mut skipped) =
             (Vec::new(), Vec::new(), SkippedRows::default());
         let (mut v, mut kept) = (Vec::new(), Vec::new());
-        loop {
-            r.read_unchecked(max, &mut batch)?;
-            if batch.is_empty() {
-                break;
+        let mut more = true;
+        while more {
+            batch.clear();
+            while batch.len() < max {
+                more = r.read_unchecked(&mut next)?;
+                if !more {
+                    break;
+                }
+                batch.push(&mut next);
             }
             check.check_batch(&mut batch, vectors.len(), &mut skipped, &mut v, &mut kept)?;
             vectors.extend_from_slice(&v);
