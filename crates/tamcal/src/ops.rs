@@ -498,6 +498,21 @@ struct Gathered {
     stop: bool,
 }
 
+/// Ends the input for the writer when the reader thread leaves, however it leaves: a
+/// panic there must not leave the writer waiting for rows.
+struct EndOnExit<'a>(&'a std::sync::Mutex<Gathered>, &'a std::sync::Condvar);
+
+impl Drop for EndOnExit<'_> {
+    fn drop(&mut self) {
+        let mut g = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        g.end.get_or_insert(Ok(()));
+        self.1.notify_one();
+    }
+}
+
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
 /// unchanged, then the added columns. A second thread reads the next batch while this
 /// one checks, corrects and writes the last, so memory is constant and both cores work.
@@ -561,7 +576,9 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         // A reborrow goes to the reader thread, so that `reader` is ours again after.
         let reader = &mut *reader;
         let (lock, more, room) = (&lock, &more, &room);
+        let gathered = &gathered;
         scope.spawn(move || {
+            let _end = EndOnExit(gathered, more);
             let mut next = crate::dataset::UncheckedRecord::default();
             loop {
                 let read = reader.read_unchecked(&mut next);
@@ -583,12 +600,12 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                             more.notify_one();
                         }
                     }
-                    Ok(false) => g.end = Some(Ok(())),
-                    Err(e) => g.end = Some(Err(e)),
-                }
-                if g.end.is_some() {
-                    more.notify_one();
-                    return;
+                    // `_end` tells the writer.
+                    Ok(false) => return,
+                    Err(e) => {
+                        g.end = Some(Err(e));
+                        return;
+                    }
                 }
             }
         });
