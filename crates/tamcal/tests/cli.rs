@@ -857,18 +857,7 @@ fn paper_is_deterministic_and_shows_the_trap() {
 fn standard_input_and_output_stand_in_for_files() {
     let d = scratch("stdio");
     simulate_96(&d, 4, "sim.csv");
-    ok(
-        &d,
-        &[
-            "fit",
-            "sim.csv",
-            "--method",
-            "ellipsoid",
-            "-o",
-            "m.json",
-            "-q",
-        ],
-    );
+    fit_ellipsoid(&d, "sim.csv", "m.json");
     ok(&d, &["apply", "m.json", "sim.csv", "-o", "file.csv", "-q"]);
     let data = std::fs::read(d.join("sim.csv")).unwrap();
     let piped = run(
@@ -995,18 +984,7 @@ fn a_reader_that_stops_early_ends_the_output_quietly() {
             "-q",
         ],
     );
-    ok(
-        &d,
-        &[
-            "fit",
-            "big.csv",
-            "--method",
-            "ellipsoid",
-            "-o",
-            "m.json",
-            "-q",
-        ],
-    );
+    fit_ellipsoid(&d, "big.csv", "m.json");
     let mut child = Command::new(bin())
         .args(["apply", "m.json", "big.csv", "-o", "-"])
         .current_dir(&d)
@@ -1031,31 +1009,8 @@ fn apply_in_a_pipe_writes_each_row_while_its_input_is_still_open() {
     use std::io::{BufRead, BufReader, Write};
     use std::process::{Command, Stdio};
     let d = scratch("live_pipe");
-    ok(
-        &d,
-        &[
-            "simulate",
-            "--samples",
-            "200",
-            "--seed",
-            "2",
-            "-o",
-            "sim.csv",
-            "-q",
-        ],
-    );
-    ok(
-        &d,
-        &[
-            "fit",
-            "sim.csv",
-            "--method",
-            "ellipsoid",
-            "-o",
-            "m.json",
-            "-q",
-        ],
-    );
+    simulate_96(&d, 2, "sim.csv");
+    fit_ellipsoid(&d, "sim.csv", "m.json");
     let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
     let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
     // A logger that writes a row, then waits: each corrected row must come out before

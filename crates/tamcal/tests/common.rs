@@ -52,6 +52,14 @@ pub fn simulate_96_with(dir: &Path, seed: u64, name: &str, extra: &[&str]) {
     ok(dir, &[&args[..], extra].concat());
 }
 
+/// Fits an ellipsoid model of `data` into `model`, quietly.
+pub fn fit_ellipsoid(dir: &Path, data: &str, model: &str) {
+    ok(
+        dir,
+        &["fit", data, "--method", "ellipsoid", "-o", model, "-q"],
+    );
+}
+
 /// Runs with `input` on standard input.
 pub fn run_with_stdin(dir: &Path, args: &[&str], input: &[u8]) -> Output {
     use std::io::Write;
