@@ -488,7 +488,17 @@ const BATCH_READY: usize = 4096;
 /// program that writes a row and waits for its correction gets it.
 const BATCH_WAIT: std::time::Duration = std::time::Duration::from_millis(20);
 
-/// What the reader thread of [`apply_stream`] shares with the one that writes.
+/// Rows handed from [`apply_stream`]'s reader thread to the thread that writes: the
+/// reader adds them one at a time, and the writer takes all that have come, once
+/// [`BATCH_READY`] have or [`BATCH_WAIT`] after the first.
+struct Handoff {
+    gathered: std::sync::Mutex<Gathered>,
+    /// Told of a batch's first row, of its [`BATCH_READY`]th, and of the end.
+    more: std::sync::Condvar,
+    /// Told when the writer has taken the rows, or stopped.
+    room: std::sync::Condvar,
+}
+
 struct Gathered {
     /// The rows read since the writer last took them.
     batch: UncheckedBatch,
@@ -498,18 +508,100 @@ struct Gathered {
     stop: bool,
 }
 
+impl Handoff {
+    fn new() -> Self {
+        Handoff {
+            gathered: std::sync::Mutex::new(Gathered {
+                batch: UncheckedBatch::default(),
+                end: None,
+                stop: false,
+            }),
+            more: std::sync::Condvar::new(),
+            room: std::sync::Condvar::new(),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Gathered> {
+        self.gathered
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// The reader's side: adds what `read` found in `next`, or its end or error. False
+    /// when the reader is to stop.
+    fn add(&self, read: Result<bool>, next: &mut crate::dataset::UncheckedRecord) -> bool {
+        let mut g = self.lock();
+        // At most APPLY_BATCH rows wait: memory stays constant.
+        while g.batch.len() >= APPLY_BATCH && !g.stop {
+            g = self
+                .room
+                .wait(g)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        match read {
+            _ if g.stop => false,
+            Ok(true) => {
+                g.batch.push(next);
+                if matches!(g.batch.len(), 1 | BATCH_READY) {
+                    self.more.notify_one();
+                }
+                true
+            }
+            // `ReaderDone` tells the writer.
+            Ok(false) => false,
+            Err(e) => {
+                g.end = Some(Err(e));
+                false
+            }
+        }
+    }
+
+    /// The writer's side: waits for rows and swaps them into `batch`, which is empty.
+    /// `Some` when none are left and the reading has ended: how it ended.
+    fn take(&self, batch: &mut UncheckedBatch) -> Option<Result<()>> {
+        let mut g = self.lock();
+        while g.batch.is_empty() && g.end.is_none() {
+            g = self
+                .more
+                .wait(g)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        let deadline = Instant::now() + BATCH_WAIT;
+        while g.batch.len() < BATCH_READY && g.end.is_none() {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            g = self
+                .more
+                .wait_timeout(g, deadline - now)
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .0;
+        }
+        if g.batch.is_empty() {
+            return Some(g.end.take().unwrap_or(Ok(())));
+        }
+        std::mem::swap(&mut g.batch, batch);
+        drop(g);
+        self.room.notify_one();
+        None
+    }
+
+    /// The writer's side, when it stops early: the reader stops at its next row.
+    fn stop(&self) {
+        self.lock().stop = true;
+        self.room.notify_one();
+    }
+}
+
 /// Ends the input for the writer when the reader thread leaves, however it leaves: a
 /// panic there must not leave the writer waiting for rows.
-struct EndOnExit<'a>(&'a std::sync::Mutex<Gathered>, &'a std::sync::Condvar);
+struct ReaderDone<'a>(&'a Handoff);
 
-impl Drop for EndOnExit<'_> {
+impl Drop for ReaderDone<'_> {
     fn drop(&mut self) {
-        let mut g = self
-            .0
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        g.end.get_or_insert(Ok(()));
-        self.1.notify_one();
+        self.0.lock().end.get_or_insert(Ok(()));
+        self.0.more.notify_one();
     }
 }
 
@@ -550,17 +642,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     // down a pipe.
     let flush = |out: &mut W| out.flush().map_err(|e| Error::io(out_path, e));
     flush(&mut out)?;
-    let gathered = std::sync::Mutex::new(Gathered {
-        batch: UncheckedBatch::default(),
-        end: None,
-        stop: false,
-    });
-    let lock = || {
-        gathered
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-    };
-    let (more, room) = (std::sync::Condvar::new(), std::sync::Condvar::new());
+    let handoff = Handoff::new();
     // The reader thread only reads; this one checks the rows (parsing their numbers),
     // corrects and writes them, which balances the two threads' work.
     let check = reader.row_check();
@@ -575,68 +657,19 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     let result = std::thread::scope(|scope| -> Result<()> {
         // A reborrow goes to the reader thread, so that `reader` is ours again after.
         let reader = &mut *reader;
-        let (lock, more, room) = (&lock, &more, &room);
-        let gathered = &gathered;
+        let handoff = &handoff;
         scope.spawn(move || {
-            let _end = EndOnExit(gathered, more);
+            let _done = ReaderDone(handoff);
             let mut next = crate::dataset::UncheckedRecord::default();
-            loop {
-                let read = reader.read_unchecked(&mut next);
-                let mut g = lock();
-                // At most APPLY_BATCH rows wait: memory stays constant.
-                while g.batch.len() >= APPLY_BATCH && !g.stop {
-                    g = room
-                        .wait(g)
-                        .unwrap_or_else(std::sync::PoisonError::into_inner);
-                }
-                if g.stop {
-                    return;
-                }
-                match read {
-                    Ok(true) => {
-                        g.batch.push(&mut next);
-                        // The writer waits for the first row, and then for a batch.
-                        if matches!(g.batch.len(), 1 | BATCH_READY) {
-                            more.notify_one();
-                        }
-                    }
-                    // `_end` tells the writer.
-                    Ok(false) => return,
-                    Err(e) => {
-                        g.end = Some(Err(e));
-                        return;
-                    }
-                }
-            }
+            while handoff.add(reader.read_unchecked(&mut next), &mut next) {}
         });
         let mut batch = UncheckedBatch::default();
         let mut format = zmij::Buffer::new();
         let outcome = (|| -> Result<()> {
             loop {
-                {
-                    let mut g = lock();
-                    while g.batch.is_empty() && g.end.is_none() {
-                        g = more
-                            .wait(g)
-                            .unwrap_or_else(std::sync::PoisonError::into_inner);
-                    }
-                    let deadline = Instant::now() + BATCH_WAIT;
-                    while g.batch.len() < BATCH_READY && g.end.is_none() {
-                        let now = Instant::now();
-                        if now >= deadline {
-                            break;
-                        }
-                        g = more
-                            .wait_timeout(g, deadline - now)
-                            .unwrap_or_else(std::sync::PoisonError::into_inner)
-                            .0;
-                    }
-                    if g.batch.is_empty() {
-                        return g.end.take().unwrap_or(Ok(()));
-                    }
-                    std::mem::swap(&mut g.batch, &mut batch);
+                if let Some(end) = handoff.take(&mut batch) {
+                    return end;
                 }
-                room.notify_one();
                 check.check_batch(&mut batch, rows, &mut skipped, &mut vecs, &mut kept)?;
                 if !kept.is_empty() {
                     let c = model.correct(&vecs)?;
@@ -674,9 +707,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                 batch.clear();
             }
         })();
-        // On an error here, the reader thread stops at its next row.
-        lock().stop = true;
-        room.notify_one();
+        handoff.stop();
         outcome
     });
     reader.add_checked(rows, skipped);
