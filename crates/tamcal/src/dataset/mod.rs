@@ -170,8 +170,8 @@ impl UncheckedBatch {
     /// Moves what `next` holds to the end of the batch, leaving in `next` a record whose
     /// storage the next read reuses.
     pub fn push(&mut self, next: &mut UncheckedRecord) {
-        match std::mem::replace(&mut next.found, Found::Nothing) {
-            Found::Line(line) => {
+        match std::mem::take(&mut next.found) {
+            Record::Read(line) => {
                 match self.records.get_mut(self.len) {
                     Some(spare) => std::mem::swap(spare, &mut next.record),
                     None => self.records.push(std::mem::take(&mut next.record)),
@@ -179,8 +179,8 @@ impl UncheckedBatch {
                 self.lines.push(line);
                 self.len += 1;
             }
-            Found::Unreadable(e) => self.unreadable.push((self.len, e)),
-            Found::Nothing => {}
+            Record::Unreadable(e) => self.unreadable.push((self.len, e)),
+            Record::End => {}
         }
     }
     /// Empties the batch, keeping its records' storage.
@@ -195,17 +195,7 @@ impl UncheckedBatch {
 #[derive(Default)]
 pub struct UncheckedRecord {
     record: csv::StringRecord,
-    found: Found,
-}
-
-#[derive(Default)]
-enum Found {
-    /// A record at this line of the file.
-    Line(u64),
-    /// A record that is not UTF-8.
-    Unreadable(Error),
-    #[default]
-    Nothing,
+    found: Record,
 }
 
 /// The rows a reader passed over because they could not be read, with
@@ -752,12 +742,8 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// [`RowCheck::check_batch`] does that, once records are gathered in a batch with
     /// [`UncheckedBatch::push`]. False at the end of the file.
     pub fn read_unchecked(&mut self, next: &mut UncheckedRecord) -> Result<bool> {
-        next.found = match self.next_record(&mut next.record)? {
-            Record::Read(line) => Found::Line(line),
-            Record::Unreadable(e) => Found::Unreadable(e),
-            Record::End => return Ok(false),
-        };
-        Ok(true)
+        next.found = self.next_record(&mut next.record)?;
+        Ok(!matches!(next.found, Record::End))
     }
 
     /// Counts rows that were read with [`DataReader::read_unchecked`] and checked
@@ -874,11 +860,14 @@ impl<R: std::io::BufRead> DataReader<R> {
 }
 
 /// What [`DataReader::next_record`] found.
+#[derive(Default)]
 enum Record {
     /// A record that is not blank, at this line of the file.
     Read(u64),
     /// A record that is not UTF-8.
     Unreadable(Error),
+    /// The end of the file (or, in an [`UncheckedRecord`], nothing yet).
+    #[default]
     End,
 }
 
