@@ -216,6 +216,13 @@ impl SkippedRows {
             self.first.push(e.to_string());
         }
     }
+
+    /// Adds the rows `later` passed over, which come after these in the file.
+    fn add(&mut self, later: SkippedRows) {
+        self.count += later.count;
+        let room = Self::KEPT.saturating_sub(self.first.len());
+        self.first.extend(later.first.into_iter().take(room));
+    }
 }
 
 /// How a file writes its numbers: what `apply` needs to write its own the same way.
@@ -750,11 +757,7 @@ impl<R: std::io::BufRead> DataReader<R> {
     /// elsewhere: `rows` passed, and `skipped` were passed over.
     pub fn add_checked(&mut self, rows: usize, skipped: SkippedRows) {
         self.rows_read += rows;
-        self.skipped.count += skipped.count;
-        let room = SkippedRows::KEPT.saturating_sub(self.skipped.first.len());
-        self.skipped
-            .first
-            .extend(skipped.first.into_iter().take(room));
+        self.skipped.add(skipped);
     }
 
     /// Reads the next record that is not blank into `record`. A record the CSV reader

@@ -39,12 +39,18 @@ impl RowWriter {
         }
     }
 
-    /// Appends one field to the row being built.
-    pub fn field(&mut self, field: &[u8]) {
+    /// Starts a field: the separator, unless it is the row's first. Whether it is.
+    fn start_field(&mut self) -> bool {
         let first = std::mem::replace(&mut self.at_row_start, false);
         if !first {
             self.buffer.push(self.delimiter);
         }
+        first
+    }
+
+    /// Appends one field to the row being built.
+    pub fn field(&mut self, field: &[u8]) {
+        let first = self.start_field();
         let quoted = field.iter().any(|&b| self.needs_quotes[b as usize])
             || (first && field.first() == Some(&b'#'));
         if !quoted {
@@ -78,9 +84,7 @@ impl RowWriter {
         }
         self.buffer.reserve(bytes.len() + record.len());
         for f in record.iter() {
-            if !std::mem::replace(&mut self.at_row_start, false) {
-                self.buffer.push(d);
-            }
+            self.start_field();
             self.buffer.extend_from_slice(f.as_bytes());
         }
     }
@@ -91,9 +95,7 @@ impl RowWriter {
     /// numbers have decimal commas is not separated by commas.
     pub fn number(&mut self, value: f64, decimal_comma: bool, format: &mut zmij::Buffer) {
         let text = format.format(value).as_bytes();
-        if !std::mem::replace(&mut self.at_row_start, false) {
-            self.buffer.push(self.delimiter);
-        }
+        self.start_field();
         let start = self.buffer.len();
         self.buffer.extend_from_slice(text);
         if decimal_comma {
