@@ -40,6 +40,9 @@ impl RowWriter {
     }
 
     /// Starts a field: the separator, unless it is the row's first. Whether it is.
+    /// Forced inline: left to the compiler, 1 M rows applied 3 % slower (perf stat,
+    /// three alternated runs against the binary before it was split out).
+    #[inline(always)]
     fn start_field(&mut self) -> bool {
         let first = std::mem::replace(&mut self.at_row_start, false);
         if !first {
