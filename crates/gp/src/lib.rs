@@ -26,6 +26,7 @@
 //! # Ok::<(), gp::GpError>(())
 //! ```
 
+mod dense;
 mod kernel;
 mod model;
 pub mod optimize;

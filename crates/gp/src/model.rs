@@ -13,6 +13,7 @@ use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::dense;
 use crate::optimize::{minimize, LbfgsbSettings, Termination};
 use crate::pairs::{cross_into, packed_offset, PairBlock};
 use crate::{GpError, InputScaler, InputScaling, Inputs, Kernel};
@@ -202,7 +203,8 @@ impl From<GaussianProcess> for StoredModel {
 #[derive(Clone, Debug)]
 struct Factor {
     n: usize,
-    /// Lower triangle, column-major n × n (upper part zero).
+    /// Lower triangle, column-major n × n; the part above the diagonal is never read
+    /// (it holds what was there before, or values the factorisation left).
     l: Vec<f64>,
     alpha: Vec<f64>,
     /// Σ log Lᵢᵢ = ½ log det.
@@ -403,22 +405,26 @@ impl Factor {
 
     /// Factorises the matrix whose lower triangle `l` holds (column-major, n × n).
     fn from_lower(mut l: Vec<f64>, n: usize, y: &[f64]) -> Option<Factor> {
-        let par = cholesky_par(n);
-        let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
-            n,
-            par,
-            Default::default(),
-        ));
-        let stack = MemStack::new(&mut mem);
-        let ok = llt::factor::cholesky_in_place(
-            MatMut::from_column_major_slice_mut(&mut l, n, n),
-            Default::default(),
-            par,
-            stack,
-            Default::default(),
-        )
-        .ok();
-        if ok.is_none() {
+        let ok = if n <= dense::SMALL_MAX {
+            dense::cholesky_lower(&mut l, n)
+        } else {
+            let par = cholesky_par(n);
+            let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+                n,
+                par,
+                Default::default(),
+            ));
+            let stack = MemStack::new(&mut mem);
+            llt::factor::cholesky_in_place(
+                MatMut::from_column_major_slice_mut(&mut l, n, n),
+                Default::default(),
+                par,
+                stack,
+                Default::default(),
+            )
+            .is_ok()
+        };
+        if !ok {
             give_back(l);
             return None;
         }
@@ -432,11 +438,11 @@ impl Factor {
             half_log_det += d.ln();
         }
         let mut alpha = y.to_vec();
-        {
+        if n <= dense::SMALL_MAX {
+            dense::solve_with_cholesky(&l, n, &mut alpha);
+        } else {
             let rhs = MatMut::from_column_major_slice_mut(&mut alpha, n, 1);
             solve_lower_triangular_in_place(lref, rhs, Par::Seq);
-        }
-        {
             let rhs = MatMut::from_column_major_slice_mut(&mut alpha, n, 1);
             solve_upper_triangular_in_place(lref.transpose(), rhs, Par::Seq);
         }
@@ -501,11 +507,15 @@ impl Factor {
     /// Lower triangle of K⁻¹, column-major, from the factor.
     fn inverse_lower(&self) -> Vec<f64> {
         let n = self.n;
+        // Both write the lower triangle, the only part read: no zeroing needed.
+        let mut out = take_scratch(n * n);
+        if n <= dense::SMALL_MAX {
+            dense::inverse_from_cholesky(&self.l, n, &mut out);
+            return out;
+        }
         // Measured on 2 cores at n = 1000: the inverse gains from threads (16 → 10 ms)
         // where the factorisation does not.
         let par = if n >= 400 { Par::rayon(0) } else { Par::Seq };
-        // faer writes the lower triangle, the only part read: no zeroing needed.
-        let mut out = take_scratch(n * n);
         let mut mem = MemBuffer::new(llt::inverse::inverse_scratch::<f64>(n, par));
         let stack = MemStack::new(&mut mem);
         llt::inverse::inverse(
