@@ -22,8 +22,10 @@ fn likelihood(c: &mut Criterion) {
     }
 }
 
-/// One evaluation against the dense linear algebra it cannot avoid: the factorisation
-/// (the yardstick) and the inverse that the gradient needs.
+/// One evaluation against the dense linear algebra it cannot avoid, done by faer: the
+/// factorisation (the yardstick) and the inverse that the gradient needs. The
+/// evaluation itself uses faer above `dense::SMALL_MAX` (200) and the crate's own
+/// routines below, so at n = 96 the faer rows show what those replaced.
 fn likelihood_at(c: &mut Criterion, n: usize) {
     let (x, y) = data(n, 1);
     let model = GaussianProcess::fit(

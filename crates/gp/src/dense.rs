@@ -185,7 +185,10 @@ fn transposed_inverse(l: &[f64], n: usize, t: &mut [f64]) {
         let r0 = j0 & !(ROWS - 1);
         for i0 in (r0..n).step_by(ROWS) {
             // Rows j0..i0 of the panel are done; the panel is zero above row j0.
-            let acc = nt_block(l, t, n, i0, j0, j0..i0);
+            // black_box: inlined next to the transposing code below, the product was
+            // vectorised across c instead of r, with lane permutes in its inner loop
+            // (seen in `perf annotate`); the fit ran ~4 % slower that way.
+            let acc = std::hint::black_box(nt_block(l, t, n, i0, j0, j0..i0));
             let d = &diag_inv[i0 / ROWS];
             let mut m = [[0.0; ROWS]; COLS];
             for c in 0..COLS {
