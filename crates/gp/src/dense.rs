@@ -5,7 +5,7 @@
 //! recursion and dispatch (its triangular inverse recurses down to 2 × 2 blocks). On a
 //! 2-core AVX2 machine (AMD EPYC), at n = 96, in three runs of a scratch timing, faer
 //! took 32–38 µs for the factor and 76–94 µs for the inverse; the loops below took
-//! 13–23 and 35–60 µs in the same runs, with results equal to ~1e-14. Past
+//! 13–23 and 35–60 µs in the same runs, agreeing with faer to ~1e-13. Past
 //! [`SMALL_MAX`] faer's cache blocking wins and it is used instead.
 //!
 //! Every step is one register-blocked product, [`nt_block`]: an 8 × 4 block of
