@@ -172,8 +172,9 @@ pub(crate) fn inverse_from_cholesky(l: &[f64], n: usize, out: &mut [f64]) {
 }
 
 /// Writes T = (L⁻¹)ᵀ into `t` (column-major; `n` a multiple of 8): T[i, k] for k ≥ i,
-/// and zeros for k < i from the start of i's 8-row block: the only entries [`gram_lower`] and the
-/// panels below read. What `t` held before is never read, so it needs no zeroing.
+/// and zeros for k < i from the start of i's 8-row block, the only entries that
+/// [`gram_lower`] and the later panels read. What `t` held before is never read, so it
+/// needs no zeroing.
 ///
 /// Column panel by column panel of L⁻¹, each row block is the panel's right-hand side
 /// less what the rows above contribute, times the inverse of L's 8 × 8 diagonal block.
@@ -234,8 +235,9 @@ fn diagonal_block_inverse(l: &[f64], n: usize, o: usize) -> [[f64; ROWS]; ROWS] 
     inv
 }
 
-/// Lower triangle of T Tᵀ for T upper triangular (zero below the diagonal, as
-/// [`transposed_inverse`] leaves it): with T = (L⁻¹)ᵀ that is L⁻ᵀL⁻¹ = (L Lᵀ)⁻¹.
+/// Lower triangle of T Tᵀ for T upper triangular, of which only the upper triangle and
+/// the zeros below the diagonal within each 8-row block are read (what
+/// [`transposed_inverse`] writes): with T = (L⁻¹)ᵀ that is L⁻ᵀL⁻¹ = (L Lᵀ)⁻¹.
 fn gram_lower(t: &[f64], n: usize, out: &mut [f64]) {
     for j0 in (0..n).step_by(COLS) {
         let r0 = j0 & !(ROWS - 1);
