@@ -2,7 +2,8 @@
 //!
 //! - [`Kernel`]: covariance functions with hyperparameters in log space (θ), bounds, and
 //!   analytic gradients; sums and products; a short text form (`"rbf+linear"`).
-//! - [`GaussianProcess::fit`]: K + σn²I factorised by Cholesky (faer), jitter added in
+//! - [`GaussianProcess::fit`]: K + σn²I factorised by Cholesky (the crate's own
+//!   register-blocked routines up to 200 points, faer above), jitter added in
 //!   growing steps when that fails, hyperparameters by maximising the log marginal
 //!   likelihood with bounded L-BFGS ([`optimize`]) from data-driven starts plus seeded
 //!   random restarts.
@@ -10,7 +11,8 @@
 //!   leave-one-out predictions of the training targets
 //!   ([`GaussianProcess::leave_one_out`]).
 //! - [`SparseGp`]: Titsias' variational sparse GP with m inducing points, O(nm²) time
-//!   and O(nm) memory, for data too large for the exact fit.
+//!   and O(nm) memory, for data too large for the exact fit; the inducing points are
+//!   chosen by k-means++ and can also be optimised ([`SparseSettings`]).
 //! - Input scaling and target normalisation fitted on the training data and kept with
 //!   the model; the whole model serialises to JSON and predicts the same numbers after.
 //!
@@ -41,7 +43,7 @@ pub use model::{
 };
 pub use optimize::{LbfgsbSettings, Termination};
 pub use scaling::{InputScaler, InputScaling};
-pub use sparse::{kmeans_pp, SparseGp};
+pub use sparse::{kmeans_pp, InducingOptimization, SparseGp, SparseSettings, KMM_JITTER};
 
 use serde::{Deserialize, Serialize};
 

@@ -9,7 +9,7 @@
 
 use std::ops::Range;
 
-use crate::kernel::{exp_neg, matern};
+use crate::kernel::{exp_neg, matern, MaternNu};
 use crate::{Inputs, Kernel};
 
 /// A set of point pairs and what the kernels need of them.
@@ -88,9 +88,7 @@ impl PairBlock {
         debug_assert_eq!(dim, b.dim());
         let len = m * cols.len();
         let mut block = PairBlock::empty(kernel, dim, len);
-        let by_dim: Vec<f64> = (0..dim)
-            .flat_map(|d| (0..m).map(move |i| a.row(i)[d]))
-            .collect();
+        let by_dim = by_dimension(a);
         block.sq_dist.resize(len, 0.0);
         if block.need.dot {
             block.dot.resize(len, 0.0);
@@ -161,6 +159,13 @@ impl PairBlock {
         let need = needs(kernel);
         1 + if need.diff_sq { dim } else { 0 } + usize::from(need.dot)
     }
+}
+
+/// The points' coordinates dimension by dimension: `[d·n + i]` is point i's d-th.
+pub(crate) fn by_dimension(x: &Inputs) -> Vec<f64> {
+    (0..x.dim())
+        .flat_map(|d| (0..x.len()).map(move |i| x.row(i)[d]))
+        .collect()
 }
 
 /// Columns `cols` of K(A, B), column-major, into `out` (`a.len() · cols.len()` numbers).
@@ -381,6 +386,229 @@ impl Kernel {
     }
 }
 
+/// Derivatives of k, pair by pair, with respect to the quantities a [`PairBlock`] holds:
+/// ∂k/∂r², ∂k/∂dᵢ² (per dimension, dimension-major; empty unless an ARD kernel reads the
+/// squared differences) and ∂k/∂(p·q) (empty unless a linear kernel reads the dot
+/// product). The gradient with respect to the first point of a pair (p, q) then follows
+/// by the chain rule, ∂k/∂pᵢ = 2(pᵢ − qᵢ)(∂k/∂r² + ∂k/∂dᵢ²) + qᵢ ∂k/∂(p·q), which is how
+/// the sparse GP moves its inducing points: every kernel is written once, in these three
+/// quantities, instead of once per input dimension.
+pub(crate) struct PairGradient {
+    pub sq_dist: Vec<f64>,
+    pub diff_sq: Vec<f64>,
+    pub dot: Vec<f64>,
+}
+
+impl PairGradient {
+    /// Zeros shaped for `block`.
+    pub fn for_block(block: &PairBlock) -> PairGradient {
+        let len = block.len;
+        PairGradient {
+            sq_dist: vec![0.0; len],
+            diff_sq: vec![0.0; block.diff_sq.len()],
+            dot: vec![0.0; if block.need.dot { len } else { 0 }],
+        }
+    }
+
+    fn fill(&mut self, v: f64) {
+        self.sq_dist.fill(v);
+        self.diff_sq.fill(v);
+        self.dot.fill(v);
+    }
+
+    /// The arrays one after the other, for element-wise updates.
+    fn parts_mut(&mut self) -> [&mut Vec<f64>; 3] {
+        [&mut self.sq_dist, &mut self.diff_sq, &mut self.dot]
+    }
+
+    /// Adds Σⱼ wᵢⱼ ∂k(aᵢ, bⱼ)/∂aᵢ into `out[d·m + i]` (dimension-major) for the pairs of
+    /// a [`PairBlock::cross`] block of `b`'s columns `cols`, whose m points `a` come here
+    /// dimension by dimension (`a_by_dim[d·m + i]`); `weights` follows the block's pair
+    /// order. The loops run over i, so that they vectorise.
+    pub fn add_weighted_wrt_first(
+        &self,
+        a_by_dim: &[f64],
+        b: &Inputs,
+        cols: Range<usize>,
+        weights: &[f64],
+        out: &mut [f64],
+    ) {
+        let dim = b.dim();
+        let m = a_by_dim.len() / dim;
+        let len = m * cols.len();
+        debug_assert_eq!(weights.len(), len);
+        debug_assert_eq!(out.len(), m * dim);
+        for (c, j) in cols.enumerate() {
+            let q = b.row(j);
+            let at = c * m..(c + 1) * m;
+            let w = &weights[at.clone()];
+            let radial = &self.sq_dist[at.clone()];
+            for (d, &qd) in q.iter().enumerate() {
+                let ad = &a_by_dim[d * m..(d + 1) * m];
+                let o = &mut out[d * m..(d + 1) * m];
+                if self.diff_sq.is_empty() {
+                    for (((o, &w), &r), &x) in o.iter_mut().zip(w).zip(radial).zip(ad) {
+                        *o += w * 2.0 * (x - qd) * r;
+                    }
+                } else {
+                    let per_dim = &self.diff_sq[d * len..][at.clone()];
+                    for ((((o, &w), &r), &x), &rd) in
+                        o.iter_mut().zip(w).zip(radial).zip(ad).zip(per_dim)
+                    {
+                        *o += w * 2.0 * (x - qd) * (r + rd);
+                    }
+                }
+                if !self.dot.is_empty() {
+                    for ((o, &w), &t) in o.iter_mut().zip(w).zip(&self.dot[at.clone()]) {
+                        *o += w * t * qd;
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Kernel {
+    /// k over every pair of `block` into `k`, and its derivatives with respect to the
+    /// block's pair quantities into `d` (shaped by [`PairGradient::for_block`]).
+    ///
+    /// Where a kernel's derivative in r² is infinite at r = 0 (Matérn ½, and γ-exponential
+    /// with γ < 2: a cusp), it is set to 0 there; it only ever multiplies p − q = 0, so
+    /// the gradient with respect to a point is then the one-sided 0 rather than NaN.
+    pub(crate) fn eval_block_pair_gradient(
+        &self,
+        block: &PairBlock,
+        k: &mut [f64],
+        d: &mut PairGradient,
+    ) {
+        let m = block.len;
+        debug_assert_eq!(k.len(), m);
+        if m == 0 {
+            return;
+        }
+        match self {
+            Kernel::Constant { .. } | Kernel::White { .. } => {
+                self.eval_block(block, k, None);
+                d.fill(0.0);
+            }
+            Kernel::Rbf { length } => {
+                let inv = 1.0 / (length.value * length.value);
+                for ((kv, dv), &s) in k.iter_mut().zip(&mut d.sq_dist).zip(&block.sq_dist) {
+                    *kv = exp_neg(0.5 * s * inv);
+                    *dv = -0.5 * inv * *kv;
+                }
+                d.diff_sq.fill(0.0);
+                d.dot.fill(0.0);
+            }
+            Kernel::RbfArd { lengths } => {
+                self.eval_block(block, k, None);
+                d.sq_dist.fill(0.0);
+                d.dot.fill(0.0);
+                for (dim, l) in lengths.iter().enumerate() {
+                    let inv = 1.0 / (l.value * l.value);
+                    for (dv, &kv) in d.diff_sq[dim * m..(dim + 1) * m].iter_mut().zip(&*k) {
+                        *dv = -0.5 * inv * kv;
+                    }
+                }
+            }
+            Kernel::Matern { nu, length } => {
+                let l = length.value;
+                let inv_l2 = 1.0 / (l * l);
+                for ((kv, dv), &s) in k.iter_mut().zip(&mut d.sq_dist).zip(&block.sq_dist) {
+                    let u = s.sqrt() / l;
+                    // dk/dr² = k'(u) / (2ℓ²u), with k'(u)/u written out so that it is
+                    // finite at u = 0 for ν = 3/2 and 5/2.
+                    let (value, slope) = match nu {
+                        MaternNu::Half => {
+                            let e = exp_neg(u);
+                            (e, if u > 0.0 { -e / (2.0 * u) } else { 0.0 })
+                        }
+                        MaternNu::ThreeHalves => {
+                            let a = 3f64.sqrt() * u;
+                            let e = exp_neg(a);
+                            ((1.0 + a) * e, -1.5 * e)
+                        }
+                        MaternNu::FiveHalves => {
+                            let a = 5f64.sqrt() * u;
+                            let e = exp_neg(a);
+                            ((1.0 + a + a * a / 3.0) * e, -5.0 / 6.0 * (1.0 + a) * e)
+                        }
+                    };
+                    *kv = value;
+                    *dv = slope * inv_l2;
+                }
+                d.diff_sq.fill(0.0);
+                d.dot.fill(0.0);
+            }
+            Kernel::RationalQuadratic { length, alpha } => {
+                let (l, al) = (length.value, alpha.value);
+                let scale = 1.0 / (2.0 * al * l * l);
+                for ((kv, dv), &s) in k.iter_mut().zip(&mut d.sq_dist).zip(&block.sq_dist) {
+                    let base = 1.0 + s * scale;
+                    *kv = base.powf(-al);
+                    *dv = -al * scale * *kv / base;
+                }
+                d.diff_sq.fill(0.0);
+                d.dot.fill(0.0);
+            }
+            Kernel::GammaExponential { length, gamma } => {
+                let (inv, gm) = (1.0 / length.value, gamma.value);
+                for ((kv, dv), &s) in k.iter_mut().zip(&mut d.sq_dist).zip(&block.sq_dist) {
+                    if s == 0.0 {
+                        *kv = 1.0;
+                        *dv = 0.0;
+                        continue;
+                    }
+                    let p = (s.sqrt() * inv).powf(gm);
+                    *kv = exp_neg(p);
+                    // k = exp(−ρ^γ), ρ² = r²/ℓ²: dk/dr² = −γ ρ^γ k / (2r²).
+                    *dv = -gm * p * *kv / (2.0 * s);
+                }
+                d.diff_sq.fill(0.0);
+                d.dot.fill(0.0);
+            }
+            Kernel::Linear { .. } => {
+                self.eval_block(block, k, None);
+                d.sq_dist.fill(0.0);
+                d.diff_sq.fill(0.0);
+                d.dot.fill(1.0);
+            }
+            Kernel::Sum(a, b) => {
+                a.eval_block_pair_gradient(block, k, d);
+                let mut kb = vec![0.0; m];
+                let mut db = PairGradient::for_block(block);
+                b.eval_block_pair_gradient(block, &mut kb, &mut db);
+                for (x, y) in k.iter_mut().zip(&kb) {
+                    *x += y;
+                }
+                for (da, db) in d.parts_mut().into_iter().zip(db.parts_mut()) {
+                    for (x, y) in da.iter_mut().zip(db.iter()) {
+                        *x += y;
+                    }
+                }
+            }
+            Kernel::Product(a, b) => {
+                a.eval_block_pair_gradient(block, k, d);
+                let mut kb = vec![0.0; m];
+                let mut db = PairGradient::for_block(block);
+                b.eval_block_pair_gradient(block, &mut kb, &mut db);
+                // d(ab) = b·da + a·db, pair by pair (the per-dimension array holds
+                // one run of the pairs per dimension).
+                for (da, db) in d.parts_mut().into_iter().zip(db.parts_mut()) {
+                    for (ca, cb) in da.chunks_exact_mut(m).zip(db.chunks_exact(m)) {
+                        for ((x, y), (ka, kb)) in ca.iter_mut().zip(cb).zip(k.iter().zip(&kb)) {
+                            *x = kb * *x + ka * y;
+                        }
+                    }
+                }
+                for (x, y) in k.iter_mut().zip(&kb) {
+                    *x *= y;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -496,6 +724,58 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn pair_gradients_give_the_gradient_in_the_first_point() {
+        // Σⱼ wᵢⱼ ∂k(aᵢ, bⱼ)/∂aᵢ against central differences of the per-pair definition,
+        // with uneven weights. At the coinciding pairs (b repeats a's points) the
+        // differences are 0 even at a cusp, as the block's convention is.
+        let a = points(9, 3);
+        let b = points(14, 3);
+        let cols = 2..12;
+        let h = 1e-6;
+        for kernel in kernels() {
+            let block = PairBlock::cross(&kernel, &a, &b, cols.clone());
+            let len = block.len();
+            let mut k = vec![0.0; len];
+            let mut d = PairGradient::for_block(&block);
+            kernel.eval_block_pair_gradient(&block, &mut k, &mut d);
+            let weights: Vec<f64> = (0..len).map(|t| (t as f64 * 0.37).sin() + 0.2).collect();
+            let mut got = vec![0.0; 9 * 3];
+            d.add_weighted_wrt_first(&by_dimension(&a), &b, cols.clone(), &weights, &mut got);
+            let mut want = vec![0.0; 9 * 3];
+            for (c, j) in cols.clone().enumerate() {
+                for i in 0..9 {
+                    let t = c * 9 + i;
+                    let (p, q) = (a.row(i), b.row(j));
+                    let v = kernel.eval(p, q, false);
+                    assert!(
+                        (k[t] - v).abs() <= 1e-13 * (1.0 + v.abs()),
+                        "{}",
+                        kernel.spec()
+                    );
+                    for dim in 0..3 {
+                        let mut up = p.to_vec();
+                        let mut down = p.to_vec();
+                        up[dim] += h;
+                        down[dim] -= h;
+                        let fd =
+                            (kernel.eval(&up, q, false) - kernel.eval(&down, q, false)) / (2.0 * h);
+                        want[dim * 9 + i] += weights[t] * fd;
+                    }
+                }
+            }
+            for (idx, (g, w)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (g - w).abs() <= 1e-7 * (1.0 + w.abs()),
+                    "{} point {} dimension {}: {g} against {w}",
+                    kernel.spec(),
+                    idx % 9,
+                    idx / 9
+                );
             }
         }
     }

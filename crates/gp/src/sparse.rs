@@ -6,7 +6,11 @@
 //! maximised over the hyperparameters with its analytic gradient. One evaluation costs
 //! two n×m×m products (S = KmnKnm and the gradient's R·Kmn) and O(nm) memory; nothing
 //! n × n is ever formed. Inducing points are chosen by k-means++ seeding on the scaled
-//! inputs and then held fixed.
+//! inputs. By default they then stay where they are. With
+//! [`SparseSettings::optimize_inducing`], a second search then moves them together with
+//! the hyperparameters, by the bound's analytic gradient in Z. That gradient is the
+//! contraction of ∂F/∂Kmn and ∂F/∂Kmm, which the θ gradient already forms, with each
+//! kernel's derivative in its first point: O(n m d) more per evaluation.
 
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::BlockStructure;
@@ -21,7 +25,8 @@ use crate::model::{
     dot, give_back, predict_in_batches, release_buffers, search, split_theta, take_scratch,
     Prepared,
 };
-use crate::pairs::{cross_into, PairBlock};
+use crate::optimize::{minimize, Termination};
+use crate::pairs::{by_dimension, cross_into, PairBlock, PairGradient};
 use crate::{GpError, GpSettings, InputScaler, Inputs, Kernel, OptimizationReport, Prediction};
 
 /// Kmm's diagonal is multiplied by 1 + KMM_JITTER. Relative to the kernel's own scale, it
@@ -48,6 +53,9 @@ pub struct SparseGp {
     jitter: f64,
     bound: f64,
     report: Option<OptimizationReport>,
+    /// Present when the inducing points were moved.
+    #[serde(default)]
+    inducing_optimization: Option<InducingOptimization>,
     n_train: usize,
     /// σ⁻² P⁻¹ Kmn y: prediction weights of the inducing points.
     alpha: Vec<f64>,
@@ -113,7 +121,17 @@ struct Evaluation {
     l_b: Mat<f64>,
 }
 
-/// The bound and its gradient at θ (kernel θ then ln σ² if fitted).
+/// What [`evaluate`] differentiates the bound by.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Gradient {
+    None,
+    /// θ: the kernel's, then ln σ² if fitted.
+    Theta,
+    /// θ, then the inducing points' coordinates (point by point, in scaled input space).
+    ThetaAndInducing,
+}
+
+/// The bound and its gradient at θ.
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     base: &Kernel,
@@ -123,7 +141,7 @@ fn evaluate(
     y: &[f64],
     z: &Inputs,
     jitter: f64,
-    with_gradient: bool,
+    with_gradient: Gradient,
 ) -> Result<Evaluation, GpError> {
     let (kernel, s2) = split_theta(base, fixed_noise, theta)?;
     let n = x.len();
@@ -232,7 +250,8 @@ fn evaluate(
         .map(|i| (0..m).map(|k| linv[(k, i)] * binv_c[(k, 0)]).sum())
         .collect();
     let alpha: Vec<f64> = v.iter().map(|x| x / s2).collect();
-    if !bound.is_finite() || alpha.iter().any(|a| !a.is_finite()) || !with_gradient {
+    if !bound.is_finite() || alpha.iter().any(|a| !a.is_finite()) || with_gradient == Gradient::None
+    {
         give_back(ubuf);
         if !bound.is_finite() || alpha.iter().any(|a| !a.is_finite()) {
             return Err(GpError::NotPositiveDefinite { jitter });
@@ -276,6 +295,9 @@ fn evaluate(
         par,
     );
     let w: Vec<f64> = ubuf.chunks(m).map(|col| dot(col, &v)).collect();
+    let wrt_z = with_gradient == Gradient::ThetaAndInducing;
+    let dim = z.dim();
+    let z_by_dim = if wrt_z { by_dimension(z) } else { Vec::new() };
     let zvec: Vec<f64> = (0..n)
         .map(|j| y[j] / (s2 * s2) - w[j] / (s2 * s2 * s2))
         .collect();
@@ -298,6 +320,15 @@ fn evaluate(
                 }
             }
             let mut acc: Vec<f64> = gv.chunks_exact(len).map(|g| dot(g, &c)).collect();
+            // ∂F/∂Z through Kmn: c is ∂F/∂Kmn pair by pair, so Σⱼ cᵢⱼ ∂k(zᵢ, xⱼ)/∂zᵢ,
+            // appended dimension-major after the θ part.
+            if wrt_z {
+                let mut pd = PairGradient::for_block(&pairs);
+                kernel.eval_block_pair_gradient(&pairs, &mut kv, &mut pd);
+                let mut gz = vec![0.0; m * dim];
+                pd.add_weighted_wrt_first(&z_by_dim, x, cols.clone(), &c, &mut gz);
+                acc.extend(gz);
+            }
             let mut g = vec![0.0; p];
             for j in cols {
                 let xj = x.row(j);
@@ -311,11 +342,29 @@ fn evaluate(
         .collect();
     give_back(rubuf);
     give_back(ubuf);
-    let mut gradient = vec![0.0; p];
+    let mut sums = vec![0.0; p + if wrt_z { m * dim } else { 0 }];
     for b in blocks {
-        for (a, v) in gradient.iter_mut().zip(b) {
+        for (a, v) in sums.iter_mut().zip(b) {
             *a += v;
         }
+    }
+    let mut gz = sums.split_off(p);
+    let mut gradient = sums;
+    if wrt_z {
+        // Through Kmm: every entry (a, c) moves with z_a and with z_c, and G_M and k are
+        // symmetric, so ∂F/∂z_a = 2 Σ_c G_M[a, c] ∂k(z_a, z_c)/∂z_a (the jittered
+        // diagonal included: there ∂k(z, z)/∂z = 2 ∂₁k(z, z)).
+        let pairs = PairBlock::cross(&kernel, z, z, 0..m);
+        let mut kv = vec![0.0; m * m];
+        let mut pd = PairGradient::for_block(&pairs);
+        kernel.eval_block_pair_gradient(&pairs, &mut kv, &mut pd);
+        let weights: Vec<f64> = (0..m * m)
+            .map(|t| {
+                let (a, c) = (t % m, t / m);
+                2.0 * g_m[(a, c)] * if a == c { 1.0 + jitter } else { 1.0 }
+            })
+            .collect();
+        pd.add_weighted_wrt_first(&z_by_dim, z, 0..m, &weights, &mut gz);
     }
     let mut g = vec![0.0; p];
     for a in 0..m {
@@ -339,6 +388,10 @@ fn evaluate(
             + 0.5 * (t - tr_q) / (s2 * s2);
         gradient.push(s2 * d);
     }
+    if wrt_z {
+        // Point by point, as θ lists the coordinates.
+        gradient.extend((0..m * dim).map(|t| gz[(t % dim) * m + t / dim]));
+    }
     Ok(Evaluation {
         bound,
         gradient,
@@ -346,6 +399,121 @@ fn evaluate(
         l_kmm: l,
         l_b,
     })
+}
+
+/// How a sparse GP chooses and treats its inducing points.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SparseSettings {
+    /// Inducing points, chosen by k-means++ among the training points (all of them when
+    /// this is at least n).
+    pub inducing: usize,
+    /// After the hyperparameters, maximise the bound over the hyperparameters and the
+    /// inducing points' coordinates together (m·d more variables; the gradient with
+    /// respect to Z costs O(n m d) per evaluation beside the O(n m²) of the rest, but
+    /// the search takes many more evaluations). Never lowers the bound: the search starts
+    /// from the fixed-points optimum. Ignored when every training point is inducing.
+    pub optimize_inducing: bool,
+    /// Relative jitter on Kmm's diagonal ([`KMM_JITTER`]).
+    pub jitter: f64,
+}
+
+impl SparseSettings {
+    pub fn new(inducing: usize) -> Self {
+        SparseSettings {
+            inducing,
+            optimize_inducing: false,
+            jitter: KMM_JITTER,
+        }
+    }
+}
+
+/// What moving the inducing points did ([`SparseSettings::optimize_inducing`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InducingOptimization {
+    /// The bound with the k-means++ points, at the hyperparameters optimised for them.
+    pub bound_before: f64,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub termination: Termination,
+}
+
+/// Maximises the bound over θ and the inducing points together, from θ (the optimum for
+/// the fixed points) and Z. Returns the new θ and Z and what the search did.
+fn move_inducing(
+    prep: &Prepared,
+    settings: &GpSettings,
+    theta: &[f64],
+    z: &Inputs,
+    jitter: f64,
+) -> Result<(Vec<f64>, Inputs, InducingOptimization), GpError> {
+    let (mut bounds, _) = prep.bounds_and_start();
+    let p = theta.len();
+    debug_assert_eq!(p, bounds.len());
+    let (n, dim) = (prep.x.len(), z.dim());
+    // Each coordinate within the training range widened by that range on either side: a
+    // point further out is near no data, and only its distance from the rest still
+    // moves the bound.
+    let range: Vec<(f64, f64)> = (0..dim)
+        .map(|d| {
+            let (lo, hi) = (0..n).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), i| {
+                let v = prep.x.row(i)[d];
+                (lo.min(v), hi.max(v))
+            });
+            let w = if hi > lo { hi - lo } else { 1.0 };
+            (lo - w, hi + w)
+        })
+        .collect();
+    for _ in 0..z.len() {
+        bounds.extend_from_slice(&range);
+    }
+    let bound_before = evaluate(
+        &prep.kernel,
+        prep.fixed_noise,
+        theta,
+        &prep.x,
+        &prep.y,
+        z,
+        jitter,
+        Gradient::None,
+    )?
+    .bound;
+    let mut start = theta.to_vec();
+    start.extend_from_slice(z.values());
+    let per_point = 1.0 / n as f64;
+    let objective = |t: &[f64]| {
+        let (th, coords) = t.split_at(p);
+        let points = Inputs::new(coords.to_vec(), dim).ok()?;
+        evaluate(
+            &prep.kernel,
+            prep.fixed_noise,
+            th,
+            &prep.x,
+            &prep.y,
+            &points,
+            jitter,
+            Gradient::ThetaAndInducing,
+        )
+        .ok()
+        .map(|e| {
+            (
+                -e.bound * per_point,
+                e.gradient.into_iter().map(|g| -g * per_point).collect(),
+            )
+        })
+    };
+    let best = minimize(objective, &start, &bounds, &settings.optimizer)
+        .ok_or(GpError::OptimisationFailed { starts: 1 })?;
+    let (th, coords) = best.x.split_at(p);
+    Ok((
+        th.to_vec(),
+        Inputs::new(coords.to_vec(), dim)?,
+        InducingOptimization {
+            bound_before,
+            iterations: best.iterations,
+            evaluations: best.evaluations,
+            termination: best.termination,
+        },
+    ))
 }
 
 impl SparseGp {
@@ -357,7 +525,13 @@ impl SparseGp {
         settings: &GpSettings,
         inducing: usize,
     ) -> Result<Self, GpError> {
-        Self::fit_observed(inputs, targets, settings, inducing, &|_, _| {})
+        Self::fit_sparse(
+            inputs,
+            targets,
+            settings,
+            &SparseSettings::new(inducing),
+            &|_, _| {},
+        )
     }
 
     pub fn fit_observed(
@@ -367,7 +541,13 @@ impl SparseGp {
         inducing: usize,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Self, GpError> {
-        Self::fit_with_jitter(inputs, targets, settings, inducing, KMM_JITTER, on_start)
+        Self::fit_sparse(
+            inputs,
+            targets,
+            settings,
+            &SparseSettings::new(inducing),
+            on_start,
+        )
     }
 
     /// As [`SparseGp::fit_observed`] with another relative jitter on Kmm's diagonal.
@@ -379,6 +559,22 @@ impl SparseGp {
         jitter: f64,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Self, GpError> {
+        let sparse = SparseSettings {
+            jitter,
+            ..SparseSettings::new(inducing)
+        };
+        Self::fit_sparse(inputs, targets, settings, &sparse, on_start)
+    }
+
+    /// Fits as `sparse` says; `on_start` is told as each hyperparameter start finishes.
+    pub fn fit_sparse(
+        inputs: &Inputs,
+        targets: &[f64],
+        settings: &GpSettings,
+        sparse: &SparseSettings,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Self, GpError> {
+        let (inducing, jitter) = (sparse.inducing, sparse.jitter);
         if settings
             .kernel
             .spec()
@@ -401,7 +597,7 @@ impl SparseGp {
         // 46 s at n = 100 000).
         prep.given_theta = None;
         let n = prep.x.len();
-        let z = if inducing >= n {
+        let mut z = if inducing >= n {
             prep.x.clone()
         } else {
             prep.x.select(&kmeans_pp(&prep.x, inducing, settings.seed))
@@ -419,7 +615,7 @@ impl SparseGp {
                 &prep.y,
                 &z,
                 jitter,
-                true,
+                Gradient::Theta,
             )
             .ok()
             .map(|e| {
@@ -429,13 +625,20 @@ impl SparseGp {
                 )
             })
         });
-        release_buffers();
-        let (theta, mut report) = result?;
+        let (mut theta, mut report) = result?;
         if let Some(r) = report.as_mut() {
             for v in r.start_lml.iter_mut().flatten() {
                 *v *= n as f64;
             }
         }
+        let mut inducing_optimization = None;
+        if sparse.optimize_inducing && inducing < n {
+            let (t, moved, record) = move_inducing(&prep, settings, &theta, &z, jitter)?;
+            theta = t;
+            z = moved;
+            inducing_optimization = Some(record);
+        }
+        release_buffers();
         let e = evaluate(
             &prep.kernel,
             prep.fixed_noise,
@@ -444,7 +647,7 @@ impl SparseGp {
             &prep.y,
             &z,
             jitter,
-            false,
+            Gradient::None,
         )?;
         let (kernel, noise) = split_theta(&prep.kernel, prep.fixed_noise, &theta)?;
         Ok(SparseGp {
@@ -457,6 +660,7 @@ impl SparseGp {
             jitter,
             bound: e.bound,
             report,
+            inducing_optimization,
             n_train: n,
             alpha: e.alpha,
             l_kmm: col_major(&e.l_kmm),
@@ -484,6 +688,31 @@ impl SparseGp {
     pub fn n_inducing(&self) -> usize {
         self.inducing.len()
     }
+    /// What moving the inducing points did, if they were moved.
+    pub fn inducing_optimization(&self) -> Option<&InducingOptimization> {
+        self.inducing_optimization.as_ref()
+    }
+    /// The inducing points in the model's scaled input space (where the kernel sees
+    /// them).
+    pub fn inducing_points_scaled(&self) -> &Inputs {
+        &self.inducing
+    }
+    /// The inducing points in the units of the training inputs.
+    pub fn inducing_points(&self) -> Inputs {
+        let d = self.inducing.dim();
+        let values = self
+            .inducing
+            .values()
+            .chunks(d)
+            .flat_map(|row| {
+                row.iter()
+                    .zip(&self.scaler.offset)
+                    .zip(&self.scaler.scale)
+                    .map(|((v, o), s)| v * s + o)
+            })
+            .collect();
+        Inputs::new(values, d).expect("same shape")
+    }
     pub fn n_train(&self) -> usize {
         self.n_train
     }
@@ -504,6 +733,36 @@ impl SparseGp {
         targets: &[f64],
         theta: &[f64],
     ) -> Result<(f64, Vec<f64>), GpError> {
+        self.bound_with(inputs, targets, theta, &self.inducing, Gradient::Theta)
+    }
+
+    /// The bound at θ with the inducing points `inducing` (in the scaled input space of
+    /// [`SparseGp::inducing_points_scaled`]), and its gradient: θ's part, then the
+    /// points' coordinates point by point (for tests).
+    pub fn bound_with_inducing_at(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+        theta: &[f64],
+        inducing: &Inputs,
+    ) -> Result<(f64, Vec<f64>), GpError> {
+        self.bound_with(inputs, targets, theta, inducing, Gradient::ThetaAndInducing)
+    }
+
+    fn bound_with(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+        theta: &[f64],
+        inducing: &Inputs,
+        gradient: Gradient,
+    ) -> Result<(f64, Vec<f64>), GpError> {
+        if inducing.dim() != self.inducing.dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.inducing.dim(),
+                got: inducing.dim(),
+            });
+        }
         let x = self.scaler.transform(inputs);
         let y: Vec<f64> = targets
             .iter()
@@ -515,9 +774,9 @@ impl SparseGp {
             theta,
             &x,
             &y,
-            &self.inducing,
+            inducing,
             self.jitter,
-            true,
+            gradient,
         )?;
         Ok((e.bound, e.gradient))
     }

@@ -3,7 +3,7 @@
 
 mod common;
 use common::data;
-use gp::{GaussianProcess, GpSettings, Kernel, NoiseVariance, SparseGp};
+use gp::{GaussianProcess, GpSettings, Inputs, Kernel, NoiseVariance, SparseGp, SparseSettings};
 
 #[test]
 fn with_every_point_inducing_the_bound_is_the_exact_likelihood() {
@@ -67,35 +67,45 @@ fn with_every_point_inducing_the_bound_is_the_exact_likelihood() {
     }
 }
 
+/// A sparse GP with `m` inducing points and its hyperparameters left at their starts,
+/// and a θ away from them, at which to compare gradients.
+fn unfitted(spec: &str, x: &Inputs, y: &[f64], m: usize) -> (SparseGp, Vec<f64>) {
+    let settings = GpSettings {
+        kernel: Kernel::from_spec(spec).unwrap(),
+        optimize: false,
+        ..GpSettings::default()
+    };
+    let model = SparseGp::fit(x, y, &settings, m).unwrap();
+    let theta = model
+        .theta()
+        .iter()
+        .enumerate()
+        .map(|(i, t)| t + 0.2 * (i as f64 - 1.0))
+        .collect();
+    (model, theta)
+}
+
+/// The derivative of `f` at 0 by the five-point stencil with step h = 1e-3. The bound
+/// goes through Kmm⁻¹ (condition number up to 1/jitter), so its values carry ~1e-10
+/// relative rounding noise: a step of 1e-5 would amplify that to 1e-3. With h = 1e-3 the
+/// truncation error is O(h⁴) ≈ 1e-12 and the rounding error ~1e-8/h ≈ 1e-5 at most.
+fn five_point(f: impl Fn(f64) -> f64) -> f64 {
+    let h = 1e-3;
+    (8.0 * (f(h) - f(-h)) - (f(2.0 * h) - f(-2.0 * h))) / (12.0 * h)
+}
+
 #[test]
 fn bound_gradient_matches_finite_differences() {
     let (x, y) = data(120, 3);
     for spec in ["rbf", "matern52+linear", "rbf-ard"] {
-        let settings = GpSettings {
-            kernel: Kernel::from_spec(spec).unwrap(),
-            optimize: false,
-            ..GpSettings::default()
-        };
-        let model = SparseGp::fit(&x, &y, &settings, 25).unwrap();
-        let theta: Vec<f64> = model
-            .theta()
-            .iter()
-            .enumerate()
-            .map(|(i, t)| t + 0.2 * (i as f64 - 1.0))
-            .collect();
+        let (model, theta) = unfitted(spec, &x, &y, 25);
         let (_, grad) = model.bound_at(&x, &y, &theta).unwrap();
-        // The bound goes through Kmm⁻¹ (condition number up to 1/jitter), so its values
-        // carry ~1e-10 relative rounding noise: a step of 1e-5 would amplify that to 1e-3.
-        // A five-point stencil with h = 1e-3 has truncation error O(h⁴) ≈ 1e-12 and
-        // rounding error ~1e-8/h ≈ 1e-5 at most.
-        let h = 1e-3;
         for j in 0..theta.len() {
-            let at = |d: f64| {
+            let fd = five_point(|d| {
                 let mut t = theta.clone();
                 t[j] += d;
                 model.bound_at(&x, &y, &t).unwrap().0
-            };
-            let fd = (8.0 * (at(h) - at(-h)) - (at(2.0 * h) - at(-2.0 * h))) / (12.0 * h);
+            });
             assert!(
                 (grad[j] - fd).abs() < 1e-5 * grad[j].abs().max(1.0),
                 "{spec} θ{j}: {} vs {fd}",
@@ -103,6 +113,101 @@ fn bound_gradient_matches_finite_differences() {
             );
         }
     }
+}
+
+#[test]
+fn bound_gradient_in_the_inducing_points_matches_finite_differences() {
+    let (x, y) = data(120, 3);
+    for spec in ["rbf", "matern52+linear", "rbf-ard", "rq*linear", "matern32"] {
+        let (model, theta) = unfitted(spec, &x, &y, 10);
+        // k-means++ picks training points; moved off them (and off each other's grid) so
+        // that no inducing point sits on a data point.
+        let z0 = model.inducing_points_scaled();
+        let moved: Vec<f64> = z0
+            .values()
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + 0.03 * ((i as f64 * 1.7).sin()))
+            .collect();
+        let z = Inputs::new(moved, 3).unwrap();
+        let (_, grad) = model.bound_with_inducing_at(&x, &y, &theta, &z).unwrap();
+        assert_eq!(grad.len(), theta.len() + 30);
+        // θ's part is the gradient bound_at gives with these points.
+        let (_, at_z0) = model.bound_with_inducing_at(&x, &y, &theta, z0).unwrap();
+        let (_, theta_only) = model.bound_at(&x, &y, &theta).unwrap();
+        assert_eq!(&at_z0[..theta.len()], &theta_only[..]);
+        // The coordinates are in the unit cube, as the step assumes.
+        for j in 0..30 {
+            let fd = five_point(|d| {
+                let mut v = z.values().to_vec();
+                v[j] += d;
+                let zj = Inputs::new(v, 3).unwrap();
+                model.bound_with_inducing_at(&x, &y, &theta, &zj).unwrap().0
+            });
+            let g = grad[theta.len() + j];
+            assert!(
+                (g - fd).abs() < 1e-5 * g.abs().max(1.0),
+                "{spec} inducing point {} coordinate {}: {g} vs {fd}",
+                j / 3,
+                j % 3
+            );
+        }
+    }
+}
+
+#[test]
+fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood() {
+    let (x, y) = data(400, 6);
+    let settings = GpSettings {
+        kernel: Kernel::from_spec("rbf").unwrap(),
+        ..GpSettings::default()
+    };
+    let fixed = SparseGp::fit(&x, &y, &settings, 8).unwrap();
+    let moved = SparseGp::fit_sparse(
+        &x,
+        &y,
+        &settings,
+        &SparseSettings {
+            optimize_inducing: true,
+            ..SparseSettings::new(8)
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let record = moved.inducing_optimization().unwrap();
+    assert!(fixed.inducing_optimization().is_none());
+    // The search starts where the fixed-points fit ended.
+    assert!((record.bound_before - fixed.bound()).abs() < 1e-9 * fixed.bound().abs());
+    let exact = GaussianProcess::fit(&x, &y, &settings).unwrap();
+    let (lf, lm, le) = (
+        fixed.bound(),
+        moved.bound(),
+        exact.log_marginal_likelihood(),
+    );
+    assert!(lm >= lf, "moved {lm} < fixed {lf}");
+    // A lower bound for any points and θ, so also below the exact GP's optimum.
+    assert!(lm <= le + 1e-6, "moved {lm} > exact {le}");
+    assert_eq!(moved.inducing_points().len(), 8);
+    let (xt, _) = data(500, 7);
+    let truth: Vec<f64> = (0..500)
+        .map(|i| {
+            let r = xt.row(i);
+            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2]
+        })
+        .collect();
+    let err = |g: &SparseGp| -> f64 {
+        let p = g.predict(&xt, false).unwrap().mean;
+        (p.iter()
+            .zip(&truth)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / 500.0)
+            .sqrt()
+    };
+    // Eight points cannot cover the cube where k-means++ puts them; moved, they fit the
+    // function ten times better (measured: 0.311 against 0.030; the exact GP 0.011).
+    let (ef, em) = (err(&fixed), err(&moved));
+    assert!(em < 0.5 * ef, "moved {em} against fixed {ef}");
 }
 
 #[test]

@@ -591,6 +591,101 @@ fn inducing_points_not_below_the_rows_give_the_exact_gp_and_say_so() {
 }
 
 #[test]
+fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
+    let d = scratch("optimize_inducing");
+    let sim = |seed: &str, rows: &str, name: &str| {
+        ok(
+            &d,
+            &[
+                "simulate",
+                "--samples",
+                rows,
+                "--seed",
+                seed,
+                "--nonlinear",
+                "0.02",
+                "--field-range",
+                "45000:55000",
+                "-o",
+                name,
+            ],
+        );
+    };
+    sim("5", "1000", "train.csv");
+    sim("6", "400", "test.csv");
+    let fit = |extra: &[&str], out: &str| {
+        let mut args = vec![
+            "fit",
+            "train.csv",
+            "--method",
+            "gpr",
+            "--inducing",
+            "16",
+            "-o",
+            out,
+        ];
+        args.extend_from_slice(extra);
+        let o = run(&d, &args);
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{err}");
+        (
+            err,
+            read_json(d.join(out))["params"]["gp"]["sparse"].clone(),
+        )
+    };
+    let (err, fixed) = fit(&[], "fixed.json");
+    assert!(!err.contains("inducing points:"), "{err}");
+    assert!(fixed["inducing_optimization"].is_null(), "{fixed}");
+    let (err, moved) = fit(&["--optimize-inducing"], "moved.json");
+    assert!(err.contains("moved the 16 inducing points: bound"), "{err}");
+    let record = &moved["inducing_optimization"];
+    let (before, after) = (
+        record["bound_before"].as_f64().unwrap(),
+        moved["bound"].as_f64().unwrap(),
+    );
+    // The second search starts where the fixed-points fit ended, and only climbs.
+    let fixed_bound = fixed["bound"].as_f64().unwrap();
+    assert!(
+        (before - fixed_bound).abs() <= 1e-9 * fixed_bound.abs(),
+        "{before} vs {fixed_bound}"
+    );
+    assert!(after > before, "{after} vs {before}");
+    // Sixteen points where k-means++ puts them leave the GP next to nothing of this
+    // sensor's cubic error to learn (held-out RMSE 176 nT, in fields the training rows
+    // did not have exactly); moved, they carry most of it (55 nT). Training on
+    // simulation seeds 7 and 9 instead gave 173 → 38 and 180 → 59 nT.
+    let rmse = |model: &str| {
+        let out = ok(&d, &["evaluate", model, "test.csv", "--json"]);
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["after"]["rmse"].as_f64().unwrap()
+    };
+    let (rf, rm) = (rmse("fixed.json"), rmse("moved.json"));
+    assert!(rm < 0.5 * rf, "moved {rm} against fixed {rf}");
+    // On an exact fit there are no inducing points to move, and fit says so.
+    simulate_96(&d, 3, "sim.csv");
+    let o = run(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "hybrid",
+            "--optimize-inducing",
+            "-o",
+            "exact.json",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains(
+            "--optimize-inducing applies to a sparse GP, and 96 training rows were fitted exactly"
+        ),
+        "{err}"
+    );
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");

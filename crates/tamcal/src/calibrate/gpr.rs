@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 
 use gp::{
     GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance, OptimizationReport,
-    Prediction, SparseGp,
+    Prediction, SparseGp, SparseSettings,
 };
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,9 @@ pub struct GpOptions {
     /// Inducing points of a sparse GP: `None` for exact up to [`EXACT_LIMIT`] training
     /// rows and [`DEFAULT_INDUCING`] above; `Some(m)` for sparse with m (exact if m ≥ n).
     pub inducing: Option<usize>,
+    /// Move a sparse GP's inducing points to maximise its bound (after its
+    /// hyperparameters); no effect on an exact fit.
+    pub optimize_inducing: bool,
 }
 
 impl GpOptions {
@@ -53,6 +56,17 @@ impl GpOptions {
     pub(crate) fn inducing_note(&self, rows: usize) -> Option<String> {
         self.inducing.filter(|&m| m >= rows).map(|m| {
             format!("--inducing {m} is not below the {rows} training rows: fitted the exact GP, which a sparse one with every row as an inducing point equals")
+        })
+    }
+
+    /// What to tell the user when `--optimize-inducing` has no inducing points to move.
+    pub(crate) fn optimize_inducing_note(&self, rows: usize) -> Option<String> {
+        let sparse = match self.inducing {
+            Some(m) => m < rows,
+            None => rows > EXACT_LIMIT,
+        };
+        (self.optimize_inducing && !sparse).then(|| {
+            format!("--optimize-inducing applies to a sparse GP, and {rows} training rows were fitted exactly (give --inducing M with M below {rows} for a sparse one)")
         })
     }
 }
@@ -66,6 +80,7 @@ impl Default for GpOptions {
             sensor_noise: None,
             robust: false,
             inducing: None,
+            optimize_inducing: false,
         }
     }
 }
@@ -278,8 +293,15 @@ pub(crate) fn fit_gp(
         ..settings
     };
     Ok(match inducing {
-        Some(m) => FittedGp::Sparse(SparseGp::fit_observed(
-            inputs, targets, &settings, m, on_start,
+        Some(m) => FittedGp::Sparse(SparseGp::fit_sparse(
+            inputs,
+            targets,
+            &settings,
+            &SparseSettings {
+                optimize_inducing: options.optimize_inducing,
+                ..SparseSettings::new(m)
+            },
+            on_start,
         )?),
         None => FittedGp::Exact(GaussianProcess::fit_observed(
             inputs, targets, &settings, on_start,
@@ -365,6 +387,7 @@ impl GprCalibrator {
             }
         }
         warnings.extend(o.inducing_note(e.len()));
+        warnings.extend(o.optimize_inducing_note(e.len()));
         let gp = fit_gp(
             &x,
             &e,

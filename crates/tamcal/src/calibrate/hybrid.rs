@@ -187,6 +187,7 @@ impl HybridCalibrator {
             .filter(|s| *s > 0.0)
             .map(|s| (s / field).powi(2));
         warnings.extend(self.gp.inducing_note(target.len()));
+        warnings.extend(self.gp.optimize_inducing_note(target.len()));
         let gp = fit_gp(
             &x,
             &target,

@@ -172,6 +172,20 @@ impl Model {
         }
     }
 
+    /// What moving a sparse GP's inducing points did (`--optimize-inducing`), and how
+    /// many there are.
+    pub fn inducing_optimization(&self) -> Option<(usize, &gp::InducingOptimization)> {
+        let gp = match self {
+            Model::Gpr(m) => &m.gp,
+            Model::Hybrid(m) => &m.gp,
+            _ => return None,
+        };
+        match gp {
+            gpr::FittedGp::Sparse(g) => g.inducing_optimization().map(|o| (g.n_inducing(), o)),
+            gpr::FittedGp::Exact(_) => None,
+        }
+    }
+
     /// Log marginal likelihood of the GP, for methods with one.
     pub fn lml(&self) -> Option<f64> {
         match self {

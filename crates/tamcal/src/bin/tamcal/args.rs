@@ -293,6 +293,10 @@ pub struct FitArgs {
     /// inducing points above).
     #[arg(long, value_name = "M")]
     pub inducing: Option<usize>,
+    /// Move the sparse GP's inducing points to maximise its bound (slower: every point's
+    /// coordinates join the search).
+    #[arg(long)]
+    pub optimize_inducing: bool,
     /// Set outliers aside (Huber then Tukey weights; for gpr, rows an ellipsoid fit rejects).
     #[arg(long)]
     pub robust: bool,

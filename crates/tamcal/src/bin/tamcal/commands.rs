@@ -184,6 +184,7 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     }
     spec.base = a.base.method();
     spec.gp.inducing = a.inducing;
+    spec.gp.optimize_inducing = a.optimize_inducing;
     if a.inducing == Some(0) {
         return Err(Error::Usage("--inducing must be at least 1".into()));
     }
@@ -231,6 +232,14 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             significant(m.after.rmse, 5),
         )),
         None => log.info(&format!("fitted {} on {rows}; wrote {shown}", file.method.name())),
+    }
+    if let Some((m, o)) = model.inducing_optimization() {
+        log.info(&format!(
+            "moved the {m} inducing points: bound {} → {} in {} evaluations",
+            significant(o.bound_before, 8),
+            significant(model.lml().unwrap_or(f64::NAN), 8),
+            o.evaluations
+        ));
     }
     log.detail(
         &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),
