@@ -9,7 +9,7 @@
 
 mod common;
 
-use tamcal::calibrate::{magnitudes, Correction, Method, Model, TrainingData};
+use tamcal::calibrate::{magnitudes, Correction, HybridInputs, Method, Model, TrainingData};
 use tamcal::dataset::{Dataset, VectorColumns};
 use tamcal::ops::FitSpec;
 use tamcal::paper::{self, median, PaperOptions};
@@ -297,6 +297,67 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
             "{method:?}: sparse {sparse} vs exact {exact}"
         );
     }
+}
+
+#[test]
+fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_field() {
+    // K3 = 0.02: a cubic error of up to 1 000 nT, whose size relative to the field grows
+    // as the field squared, so that the direction alone cannot tell it. Trained where the
+    // field varies by ±10 % (a survey with a scalar reference), the hybrid's GP also
+    // reads the field strength (B̂/F); trained in one field, only the direction.
+    let sensor = Sensor {
+        k3: 0.02,
+        ..Sensor::default()
+    };
+    let survey = Field::Uniform(45_000.0, 55_000.0);
+    let train = simulate(&sensor, survey, 500, 21);
+    let test = simulate(&sensor, survey, 2000, 22);
+    let xt: Vec<[f64; 3]> = test.iter().map(|s| s.measured).collect();
+    let rt: Vec<f64> = test.iter().map(|s| s.reference).collect();
+    let fit = |method: Method, rows: &[tamcal::simulate::Sample]| {
+        let x: Vec<[f64; 3]> = rows.iter().map(|s| s.measured).collect();
+        let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+        let f = FitSpec::with_method(method)
+            .fit(
+                &TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                },
+                &|_, _| {},
+            )
+            .unwrap();
+        let corrected = f.model.correct(&xt).unwrap().magnitude;
+        let rmse = tamcal::metrics::Metrics::of(&corrected, &rt).rmse;
+        (rmse, f.model, f.warnings)
+    };
+    let inputs = |m: &Model| match m {
+        Model::Hybrid(h) => h.gp_inputs,
+        _ => unreachable!(),
+    };
+    let (hybrid, model, _) = fit(Method::Hybrid, &train);
+    assert_eq!(inputs(&model), HybridInputs::VectorOverField);
+    let (ellipsoid, _, _) = fit(Method::Ellipsoid, &train);
+    let (gpr, _, warnings) = fit(Method::Gpr, &train);
+    // gpr says why, and not that it learnt the reference, which varies.
+    let said = |what: &str| warnings.iter().any(|w| w.contains(what));
+    assert!(
+        said("mostly error the ellipsoid cannot describe"),
+        "{warnings:?}"
+    );
+    assert!(!said("learnt the training reference"), "{warnings:?}");
+    // Measured: hybrid 1.77 nT (noise σ = 1 nT), gpr 18.1 nT (its noise bound, the
+    // ellipsoid's residual, takes most of the error for noise), ellipsoid 194 nT; the
+    // hybrid on the direction alone, 76.4 nT.
+    assert!(hybrid < 2.5, "hybrid {hybrid}");
+    assert!(
+        hybrid < 0.2 * gpr && hybrid < 0.02 * ellipsoid,
+        "hybrid {hybrid}, gpr {gpr}, ellipsoid {ellipsoid}"
+    );
+    // The same attitudes in one field: the reference is constant, and the direction it
+    // is (from |B̂|/F the GP could learn its own target).
+    let one_field = simulate(&sensor, Field::Constant(50_000.0), 500, 21);
+    let (_, model, _) = fit(Method::Hybrid, &one_field);
+    assert_eq!(inputs(&model), HybridInputs::Direction);
 }
 
 #[test]

@@ -427,10 +427,20 @@ impl GprCalibrator {
             .sum::<f64>()
             / refs.len() as f64)
             .sqrt();
-        if let Some(s) = estimate {
-            if rmse < 0.5 * s {
+        if data.reference_is_constant() {
+            if let Some(s) = estimate.filter(|&s| rmse < 0.5 * s) {
                 warnings.push(format!(
                     "the in-sample error after calibration ({}) is far below the sensor noise ({}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor",
+                    significant(rmse, 3),
+                    significant(s, 3)
+                ));
+            }
+        } else if let (Some(s), SensorNoiseSource::EllipsoidResidual) = (sigma, source) {
+            // With a reference that varies the GP cannot learn it, so a fit this far
+            // below the bound means the bound was not noise.
+            if rmse < 0.5 * s {
+                warnings.push(format!(
+                    "the in-sample error after calibration ({}) is far below the GP's noise bound, the ellipsoid fit's residual ({}): with a reference that varies, that residual is mostly error the ellipsoid cannot describe (a non-linear sensor), which the bound makes the GP take for noise; give the sensor's own noise with --sensor-noise σ, or use --method hybrid",
                     significant(rmse, 3),
                     significant(s, 3)
                 ));

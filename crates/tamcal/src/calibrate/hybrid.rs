@@ -2,6 +2,12 @@
 //! error |B̂|/b_ref − 1 as a function of the direction B̂/|B̂|. Taking direction and a
 //! relative error makes the learnt correction a property of the sensor, independent of
 //! the field strength it was trained in.
+//!
+//! Where the training rows' field varies far more than that error (a survey with a
+//! scalar reference), the GP reads B̂/F instead, F the base model's field strength: the
+//! direction, and through |B̂|/F the field strength, on which a cubic non-linearity's
+//! relative error depends (as its square). See [`HybridInputs`] for when, and why not
+//! otherwise.
 
 use std::collections::BTreeMap;
 
@@ -18,10 +24,56 @@ use super::{
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
 
+/// What the hybrid's GP reads of a base-corrected reading B̂.
+///
+/// |B̂|/F is the one input that tells field strengths apart, but it is also the GP's
+/// target plus one, times b_ref/F: with a constant reference the GP could learn the
+/// target from it exactly and "correct" every reading to the reference, the trap of the
+/// paper's formulation (measured: held-out RMSE 0.005 nT, far below the 1 nT noise, when
+/// two spikes spread the base fit's magnitudes). Where ln b_ref varies across the
+/// training rows with a standard deviation q times the target's, a predictor of the
+/// target from |B̂|/F explains at most 1/(1 + q²) of its variance; from
+/// [`FIELD_SPREAD_RATIO`] on (1 %), the GP reads B̂/F, and the direction otherwise.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HybridInputs {
+    /// B̂/|B̂|, blind to the field strength; what model files written before
+    /// `gp_inputs` existed have.
+    #[default]
+    Direction,
+    /// B̂/F. Measured on 2 000 rows of a K3 = 0.02 sensor in fields of
+    /// 45 000–55 000 nT: held-out RMSE 1.05 nT, where the direction gave 73 nT.
+    VectorOverField,
+}
+
+/// The spread of ln b_ref over the training rows, relative to the spread of the GP's
+/// target, from which the hybrid's GP also reads the field strength ([`HybridInputs`]).
+pub const FIELD_SPREAD_RATIO: f64 = 10.0;
+
+/// Standard deviation (population).
+fn spread(v: impl Iterator<Item = f64> + Clone) -> f64 {
+    let n = v.clone().count().max(1) as f64;
+    let mean = v.clone().sum::<f64>() / n;
+    (v.map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+impl HybridInputs {
+    fn of(self, v: &Vec3, field: f64) -> Vec3 {
+        let scale = match self {
+            HybridInputs::Direction => norm(v).max(f64::MIN_POSITIVE),
+            HybridInputs::VectorOverField => field,
+        };
+        v.map(|c| c / scale)
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct HybridModel {
     /// `ellipsoid` or `linear9`.
     pub base_method: Method,
+    /// What the GP reads (absent in older files: the direction).
+    #[serde(default)]
+    pub gp_inputs: HybridInputs,
     pub base: serde_json::Value,
     pub kernel: String,
     pub hyperparameters: BTreeMap<String, f64>,
@@ -44,11 +96,7 @@ pub struct HybridModel {
 impl HybridModel {
     /// The field strength of the base model.
     pub fn base_field(&self) -> Option<f64> {
-        match self.base_model().ok()? {
-            Model::Ellipsoid(m) => Some(m.field),
-            Model::Linear9(m) => Some(m.field),
-            _ => None,
-        }
+        field_of(&self.base_model().ok()?)
     }
 
     fn base_model(&self) -> Result<Model> {
@@ -61,18 +109,27 @@ impl HybridModel {
     }
 }
 
+/// The field strength a parametric base model fitted.
+fn field_of(base: &Model) -> Option<f64> {
+    match base {
+        Model::Ellipsoid(m) => Some(m.field),
+        Model::Linear9(m) => Some(m.field),
+        _ => None,
+    }
+}
+
 impl Correction for HybridModel {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
-        let base = self.base_model()?.correct(readings)?;
+        let base_model = self.base_model()?;
+        let field = field_of(&base_model)
+            .ok_or_else(|| Error::Unsupported("hybrid base is not parametric".into()))?;
+        let base = base_model.correct(readings)?;
         let vectors = base
             .vector
             .ok_or_else(|| Error::Unsupported("hybrid base has no vector".into()))?;
         let dirs: Vec<f64> = vectors
             .iter()
-            .flat_map(|v| {
-                let n = norm(v).max(f64::MIN_POSITIVE);
-                v.map(|c| c / n)
-            })
+            .flat_map(|v| self.gp_inputs.of(v, field))
             .collect();
         let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
         let var = p.variance.unwrap_or_default();
@@ -105,7 +162,8 @@ impl Correction for HybridModel {
 const OVERFIT_RATIO: f64 = 0.1;
 
 /// The shortest length scale of the hybrid's kernel, in radians of direction (its
-/// inputs are unit vectors). What a linear model leaves of a magnetometer's error varies
+/// inputs lie on or near the unit sphere, where the distance between two is about the
+/// angle between their directions). What a linear model leaves of a magnetometer's error varies
 /// slowly with direction: a cubic non-linearity is a spherical harmonic of degree 3,
 /// whose features span about a radian. A GP free to go shorter can make every training
 /// row independent of the others and take their noise for signal. The likelihood then
@@ -159,11 +217,7 @@ impl HybridCalibrator {
                 )))
             }
         };
-        let field = match &base {
-            Model::Ellipsoid(m) => m.field,
-            Model::Linear9(m) => m.field,
-            _ => unreachable!("base is parametric"),
-        };
+        let field = field_of(&base).expect("the base is parametric");
         let corrected = base.correct(data.readings)?;
         let vectors = corrected.vector.expect("parametric models give vectors");
         let keep: Vec<usize> = (0..vectors.len())
@@ -172,14 +226,23 @@ impl HybridCalibrator {
         let distinct = distinct_rows(data.readings, data.reference, &keep);
         let repeated_rows = keep.len() - distinct.len();
         let keep = distinct;
-        let mut dirs = Vec::with_capacity(3 * keep.len());
-        let mut target = Vec::with_capacity(keep.len());
-        for &i in &keep {
-            let m = norm(&vectors[i]);
-            dirs.extend(vectors[i].map(|c| c / m));
-            let r = data.reference.map_or(field, |r| r[i]);
-            target.push(m / r - 1.0);
-        }
+        let reference = |i: usize| data.reference.map_or(field, |r| r[i]);
+        let target: Vec<f64> = keep
+            .iter()
+            .map(|&i| norm(&vectors[i]) / reference(i) - 1.0)
+            .collect();
+        let field_spread = spread(keep.iter().map(|&i| reference(i).ln()));
+        let gp_inputs = if field_spread > 0.0
+            && field_spread >= FIELD_SPREAD_RATIO * spread(target.iter().copied())
+        {
+            HybridInputs::VectorOverField
+        } else {
+            HybridInputs::Direction
+        };
+        let dirs: Vec<f64> = keep
+            .iter()
+            .flat_map(|&i| gp_inputs.of(&vectors[i], field))
+            .collect();
         let x = Inputs::new(dirs, 3)?;
         let min_var = self
             .gp
@@ -208,6 +271,7 @@ impl HybridCalibrator {
         }
         let model = HybridModel {
             base_method: self.base,
+            gp_inputs,
             base: base.params(),
             kernel: gp::Kernel::from_spec(&self.gp.kernel)?.spec(),
             hyperparameters: hyperparameters(gp.kernel(), gp.noise_variance()),
@@ -233,5 +297,58 @@ impl Calibrator for HybridCalibrator {
     }
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
         self.fit_observed(data, &|_, _| {})
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simulate::{simulate, Field, Sensor};
+
+    #[test]
+    fn a_model_file_without_gp_inputs_reads_the_direction_as_before() {
+        let sensor = Sensor {
+            k3: 1e-3,
+            ..Sensor::default()
+        };
+        let rows = simulate(&sensor, Field::Uniform(45_000.0, 55_000.0), 120, 3);
+        let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+        let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+        let data = TrainingData {
+            readings: &x,
+            reference: Some(&r),
+        };
+        let fitted = HybridCalibrator::default().fit(&data).unwrap();
+        let mut params = fitted.model.params();
+        assert_eq!(params["gp_inputs"], "vector-over-field");
+        // Written before the field existed: the same GP, read on directions.
+        params.as_object_mut().unwrap().remove("gp_inputs");
+        let old = Model::from_params(Method::Hybrid, params).unwrap();
+        let Model::Hybrid(h) = &old else {
+            unreachable!()
+        };
+        assert_eq!(h.gp_inputs, HybridInputs::Direction);
+        let new = fitted.model.correct(&x).unwrap().magnitude;
+        let read_old = old.correct(&x).unwrap().magnitude;
+        assert!(new.iter().zip(&read_old).any(|(a, b)| a != b));
+        // What the old reading gives is what the GP predicts on the directions.
+        let Model::Hybrid(fresh) = &fitted.model else {
+            unreachable!()
+        };
+        let base = fresh
+            .base_model()
+            .unwrap()
+            .correct(&x)
+            .unwrap()
+            .vector
+            .unwrap();
+        let dirs: Vec<f64> = base.iter().flat_map(|v| v.map(|c| c / norm(v))).collect();
+        let p = fresh
+            .gp
+            .predict(&Inputs::new(dirs, 3).unwrap(), false)
+            .unwrap();
+        for ((v, m), e) in base.iter().zip(&read_old).zip(&p.mean) {
+            assert!((m - norm(v) / (1.0 + e)).abs() <= 1e-9 * m);
+        }
     }
 }

@@ -14,7 +14,7 @@ pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
     DEFAULT_RESTARTS, EXACT_LIMIT,
 };
-pub use hybrid::{HybridCalibrator, HybridModel};
+pub use hybrid::{HybridCalibrator, HybridInputs, HybridModel, FIELD_SPREAD_RATIO};
 pub use linear9::{Linear9Calibrator, Linear9Model};
 
 use serde::{Deserialize, Serialize};
