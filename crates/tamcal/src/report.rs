@@ -855,7 +855,10 @@ pub fn model_report(
     // a noise variance of 1e-5 next to a sensor noise of 1 nT reads as a contradiction.
     let scales = match r.model {
         crate::calibrate::Model::Gpr(_) => "<p>The kernel's hyperparameters act on inputs min-max scaled to [0, 1] and on targets normalised to zero mean and unit variance. The noise σ is in the data's units.</p>\n",
-        crate::calibrate::Model::Hybrid(_) => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
+        crate::calibrate::Model::Hybrid(m) => match m.gp_inputs {
+            crate::calibrate::HybridInputs::Direction => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
+            crate::calibrate::HybridInputs::VectorOverField => "<p>The kernel's hyperparameters act on the corrected vectors over the fitted field strength (the direction, and the relative field strength, which varied over the training rows) and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
+        },
         _ => "",
     };
     sections.push(Section {
