@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
 use super::{
-    check_training, magnitudes, Calibrator, Corrected, Correction, Fitted, Method, Model,
-    TrainingData,
+    check_training, constant_value, magnitudes, Calibrator, Corrected, Correction, Fitted, Method,
+    Model, TrainingData,
 };
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
@@ -318,6 +318,41 @@ pub(crate) fn hyperparameters(k: &Kernel, noise_variance: f64) -> BTreeMap<Strin
     map
 }
 
+/// What to say when the in-sample error after calibration, `rmse`, is far below the
+/// noise: a correction cannot remove noise. `estimate` is the ellipsoid fit's residual;
+/// `sigma` and `source` the noise bound the GP had.
+fn in_sample_warning(
+    rmse: f64,
+    refs: &[f64],
+    estimate: Option<f64>,
+    sigma: Option<f64>,
+    source: SensorNoiseSource,
+) -> Option<String> {
+    let mean = refs.iter().sum::<f64>() / refs.len() as f64;
+    let spread = (refs.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / refs.len() as f64).sqrt();
+    // A reference that varies by less than the noise still leaves |Bs| − b_ref nearly a
+    // function of Bs, so the trap stays open; one that varies more closes it.
+    let trap_open = constant_value(refs).is_some() || estimate.is_some_and(|s| spread < s);
+    if trap_open {
+        let s = estimate.filter(|&s| rmse < 0.5 * s)?;
+        return Some(format!(
+            "the in-sample error after calibration ({}) is far below the sensor noise ({}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor",
+            significant(rmse, 3),
+            significant(s, 3)
+        ));
+    }
+    // The GP cannot have learnt a reference that varies this much, so a fit this far below
+    // its bound means the bound was not noise.
+    match (sigma, source) {
+        (Some(s), SensorNoiseSource::EllipsoidResidual) if rmse < 0.5 * s => Some(format!(
+            "the in-sample error after calibration ({}) is far below the GP's noise bound, the ellipsoid fit's residual ({}): with a reference that varies, that residual is mostly error the ellipsoid cannot describe (a non-linear sensor), which the bound makes the GP take for noise; give the sensor's own noise with --sensor-noise σ, or use --method hybrid",
+            significant(rmse, 3),
+            significant(s, 3)
+        )),
+        _ => None,
+    }
+}
+
 impl GprCalibrator {
     pub fn fit_observed(
         &self,
@@ -427,25 +462,7 @@ impl GprCalibrator {
             .sum::<f64>()
             / refs.len() as f64)
             .sqrt();
-        if data.reference_is_constant() {
-            if let Some(s) = estimate.filter(|&s| rmse < 0.5 * s) {
-                warnings.push(format!(
-                    "the in-sample error after calibration ({}) is far below the sensor noise ({}): a real correction cannot remove noise, so the model has learnt the training reference rather than the sensor",
-                    significant(rmse, 3),
-                    significant(s, 3)
-                ));
-            }
-        } else if let (Some(s), SensorNoiseSource::EllipsoidResidual) = (sigma, source) {
-            // With a reference that varies the GP cannot learn it, so a fit this far
-            // below the bound means the bound was not noise.
-            if rmse < 0.5 * s {
-                warnings.push(format!(
-                    "the in-sample error after calibration ({}) is far below the GP's noise bound, the ellipsoid fit's residual ({}): with a reference that varies, that residual is mostly error the ellipsoid cannot describe (a non-linear sensor), which the bound makes the GP take for noise; give the sensor's own noise with --sensor-noise σ, or use --method hybrid",
-                    significant(rmse, 3),
-                    significant(s, 3)
-                ));
-            }
-        }
+        warnings.extend(in_sample_warning(rmse, &refs, estimate, sigma, source));
         if model.jitter > 0.0 {
             warnings.push(format!(
                 "the kernel matrix needed jitter {:.1e} on its diagonal (near-duplicate readings)",
@@ -467,5 +484,41 @@ impl Calibrator for GprCalibrator {
     }
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
         self.fit_observed(data, &|_, _| {})
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fit_below_the_noise_is_blamed_on_the_reference_only_where_it_could_be_learnt() {
+        use SensorNoiseSource::{EllipsoidResidual, User};
+        let warn =
+            |refs: &[f64], source| in_sample_warning(0.01, refs, Some(1.0), Some(1.0), source);
+        let learnt = "learnt the training reference";
+        let not_noise = "mostly error the ellipsoid cannot describe";
+        // Constant, or varying by less than the noise: the trap.
+        for refs in [[50_000.0; 4], [50_000.0, 50_000.2, 49_999.9, 50_000.1]] {
+            for source in [EllipsoidResidual, User] {
+                assert!(warn(&refs, source).unwrap().contains(learnt), "{refs:?}");
+            }
+        }
+        // Varying by far more: not the trap; the ellipsoid's residual was no noise bound.
+        let survey = [45_000.0, 52_000.0, 48_500.0, 55_000.0];
+        assert!(warn(&survey, EllipsoidResidual)
+            .unwrap()
+            .contains(not_noise));
+        // A bound the user gave is the user's to judge.
+        assert_eq!(warn(&survey, User), None);
+        // An in-sample error near the noise says nothing.
+        assert_eq!(
+            in_sample_warning(0.9, &survey, Some(1.0), Some(1.0), EllipsoidResidual),
+            None
+        );
+        assert_eq!(
+            in_sample_warning(0.9, &[50_000.0; 4], Some(1.0), Some(1.0), User),
+            None
+        );
     }
 }

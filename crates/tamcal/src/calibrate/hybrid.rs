@@ -161,17 +161,17 @@ impl Correction for HybridModel {
 /// sensor's fits and 4 at K3 = 2e-4 interpolated (below 0.1).
 const OVERFIT_RATIO: f64 = 0.1;
 
-/// The shortest length scale of the hybrid's kernel, in radians of direction (its
-/// inputs lie on or near the unit sphere, where the distance between two is about the
-/// angle between their directions). What a linear model leaves of a magnetometer's error varies
-/// slowly with direction: a cubic non-linearity is a spherical harmonic of degree 3,
-/// whose features span about a radian. A GP free to go shorter can make every training
-/// row independent of the others and take their noise for signal. The likelihood then
-/// cannot tell signal from noise, and its best point may be either; with 80 rows, it was
-/// the signal on 59 of 100 seeds of a linear sensor (`cargo run --release --example
-/// hybrid_noise`). With this bound it was on none, and the held-out RMSE was as good
-/// or better with every non-linearity there; on the real recordings the hybrid stays
-/// within 2 % of the ellipsoid (`real_holdout`).
+/// The shortest length scale of the hybrid's kernel, in radians of direction (its inputs
+/// lie on or near the unit sphere, where the distance between two is about the angle
+/// between their directions). What a linear model leaves of a magnetometer's error varies
+/// slowly with direction: a cubic non-linearity is a spherical harmonic of degree 3, whose
+/// features span about a radian. A GP free to go shorter can make every training row
+/// independent of the others and take their noise for signal. The likelihood then cannot
+/// tell signal from noise, and its best point may be either; with 80 rows, it was the
+/// signal on 59 of 100 seeds of a linear sensor (`cargo run --release --example
+/// hybrid_noise`). With this bound it was on none, and the held-out RMSE was as good or
+/// better with every non-linearity there; on the real recordings the hybrid stays within
+/// 2 % of the ellipsoid (`real_holdout`).
 pub const MIN_LENGTH: f64 = 0.1;
 
 #[derive(Clone, Debug)]
