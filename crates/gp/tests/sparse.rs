@@ -2,7 +2,7 @@
 //! differences.
 
 mod common;
-use common::data;
+use common::{data, truth};
 use gp::{GaussianProcess, GpSettings, Inputs, Kernel, NoiseVariance, SparseGp, SparseSettings};
 
 #[test]
@@ -189,16 +189,11 @@ fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood
     assert!(lm <= le + 1e-6, "moved {lm} > exact {le}");
     assert_eq!(moved.inducing_points().len(), 8);
     let (xt, _) = data(500, 7);
-    let truth: Vec<f64> = (0..500)
-        .map(|i| {
-            let r = xt.row(i);
-            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2]
-        })
-        .collect();
+    let noiseless: Vec<f64> = (0..500).map(|i| truth(xt.row(i))).collect();
     let err = |g: &SparseGp| -> f64 {
         let p = g.predict(&xt, false).unwrap().mean;
         (p.iter()
-            .zip(&truth)
+            .zip(&noiseless)
             .map(|(a, b)| (a - b).powi(2))
             .sum::<f64>()
             / 500.0)
@@ -214,12 +209,7 @@ fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood
 fn sparse_fit_on_2000_points_is_within_5_percent_of_exact() {
     let (x, y) = data(2000, 4);
     let (xt, yt) = data(500, 5);
-    let truth: Vec<f64> = (0..500)
-        .map(|i| {
-            let r = xt.row(i);
-            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2]
-        })
-        .collect();
+    let noiseless: Vec<f64> = (0..500).map(|i| truth(xt.row(i))).collect();
     let settings = GpSettings {
         kernel: Kernel::from_spec("rbf").unwrap(),
         ..GpSettings::default()
@@ -237,7 +227,7 @@ fn sparse_fit_on_2000_points_is_within_5_percent_of_exact() {
     // And both see through the noise to the function (noise RMS 0.05/√3 ≈ 0.029).
     let err = |p: &[f64]| {
         (p.iter()
-            .zip(&truth)
+            .zip(&noiseless)
             .map(|(a, b)| (a - b).powi(2))
             .sum::<f64>()
             / 500.0)

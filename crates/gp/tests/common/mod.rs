@@ -19,9 +19,12 @@ pub fn data(n: usize, seed: u64) -> (Inputs, Vec<f64>) {
         .collect();
     let y = rows
         .iter()
-        .map(|r| {
-            (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2] + 0.05 * rng.random_range(-1.0..1.0)
-        })
+        .map(|r| truth(r) + 0.05 * rng.random_range(-1.0..1.0))
         .collect();
     (Inputs::from_rows(&rows), y)
+}
+
+/// The noiseless target of [`data`] at a point.
+pub fn truth(r: &[f64]) -> f64 {
+    (3.0 * r[0]).sin() + (2.0 * r[1]).cos() * r[2]
 }
