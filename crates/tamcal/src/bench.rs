@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibrate::{magnitudes, TrainingData};
 use crate::dataset::{DataReader, VectorColumns};
 use crate::error::{Error, Result};
+use crate::metrics::variance;
 use crate::ops::{apply_stream, FitSpec};
 use crate::simulate::{simulate, to_csv, Field, Sensor};
 
@@ -210,11 +211,6 @@ fn timed<T>(repeats: usize, mut fit: impl FnMut() -> Result<T>) -> Result<(Vec<f
         last = Some(r);
     }
     Ok((times, last.expect("at least one run")))
-}
-
-fn variance(v: &[f64]) -> f64 {
-    let m = v.iter().sum::<f64>() / v.len() as f64;
-    v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
 }
 
 /// Runs every timing; `progress(what)` is called before each.

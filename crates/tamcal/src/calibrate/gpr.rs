@@ -22,7 +22,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
-use crate::metrics::significant;
+use crate::metrics::{significant, variance};
 
 /// Random restarts of an exact fit unless asked otherwise.
 pub const DEFAULT_RESTARTS: usize = 2;
@@ -257,9 +257,7 @@ pub(crate) fn fit_gp(
     if let Some(lo) = min_length {
         kernel.bound_lengths_below(lo);
     }
-    let n = targets.len() as f64;
-    let mean = targets.iter().sum::<f64>() / n;
-    let var = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / n).max(f64::MIN_POSITIVE);
+    let var = variance(targets).max(f64::MIN_POSITIVE);
     let noise = match min_noise_var {
         Some(lo) if lo > 0.0 => NoiseVariance::Fit {
             initial: Some((1e-2 * var).max(lo)),
@@ -328,8 +326,7 @@ fn in_sample_warning(
     sigma: Option<f64>,
     source: SensorNoiseSource,
 ) -> Option<String> {
-    let mean = refs.iter().sum::<f64>() / refs.len() as f64;
-    let spread = (refs.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / refs.len() as f64).sqrt();
+    let spread = variance(refs).sqrt();
     // A reference that varies by less than the noise still leaves |Bs| − b_ref nearly a
     // function of Bs, so the trap stays open; one that varies more closes it.
     let trap_open = constant_value(refs).is_some() || estimate.is_some_and(|s| spread < s);
@@ -408,9 +405,7 @@ impl GprCalibrator {
             .map(|(b, r)| b - r)
             .collect();
         if let (Some(sigma), SensorNoiseSource::User) = (sigma, source) {
-            let mean = e.iter().sum::<f64>() / e.len() as f64;
-            let spread =
-                (e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / e.len() as f64).sqrt();
+            let spread = variance(&e).sqrt();
             // A noise that large explains every error as noise: a σ in other units than
             // the data's (nT for data in µT) is the likely cause.
             if sigma >= spread {

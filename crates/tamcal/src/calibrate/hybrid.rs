@@ -23,6 +23,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
+use crate::metrics::variance;
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
 ///
@@ -49,13 +50,6 @@ pub enum HybridInputs {
 /// The spread of ln b_ref over the training rows, relative to the spread of the GP's
 /// target, from which the hybrid's GP also reads the field strength ([`HybridInputs`]).
 pub const FIELD_SPREAD_RATIO: f64 = 10.0;
-
-/// Standard deviation (population).
-fn spread(v: impl Iterator<Item = f64> + Clone) -> f64 {
-    let n = v.clone().count().max(1) as f64;
-    let mean = v.clone().sum::<f64>() / n;
-    (v.map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
-}
 
 impl HybridInputs {
     fn of(self, v: &Vec3, field: f64) -> Vec3 {
@@ -231,9 +225,10 @@ impl HybridCalibrator {
             .iter()
             .map(|&i| norm(&vectors[i]) / reference(i) - 1.0)
             .collect();
-        let field_spread = spread(keep.iter().map(|&i| reference(i).ln()));
+        let log_reference: Vec<f64> = keep.iter().map(|&i| reference(i).ln()).collect();
+        let field_spread = variance(&log_reference).sqrt();
         let gp_inputs = if field_spread > 0.0
-            && field_spread >= FIELD_SPREAD_RATIO * spread(target.iter().copied())
+            && field_spread >= FIELD_SPREAD_RATIO * variance(&target).sqrt()
         {
             HybridInputs::VectorOverField
         } else {
