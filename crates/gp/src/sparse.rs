@@ -466,20 +466,11 @@ fn move_inducing(
     for _ in 0..z.len() {
         bounds.extend_from_slice(&range);
     }
-    let bound_before = evaluate(
-        &prep.kernel,
-        prep.fixed_noise,
-        theta,
-        &prep.x,
-        &prep.y,
-        z,
-        jitter,
-        Gradient::None,
-    )?
-    .bound;
     let mut start = theta.to_vec();
     start.extend_from_slice(z.values());
     let per_point = 1.0 / n as f64;
+    // The search's first evaluation is at the start (inside the box): the bound before.
+    let mut bound_before = None;
     let objective = |t: &[f64]| {
         let (th, coords) = t.split_at(p);
         let points = Inputs::new(coords.to_vec(), dim).ok()?;
@@ -495,6 +486,7 @@ fn move_inducing(
         )
         .ok()
         .map(|e| {
+            bound_before.get_or_insert(e.bound);
             (
                 -e.bound * per_point,
                 e.gradient.into_iter().map(|g| -g * per_point).collect(),
@@ -503,6 +495,7 @@ fn move_inducing(
     };
     let best = minimize(objective, &start, &bounds, &settings.optimizer)
         .ok_or(GpError::OptimisationFailed { starts: 1 })?;
+    let bound_before = bound_before.expect("the start was evaluated");
     let (th, coords) = best.x.split_at(p);
     Ok((
         th.to_vec(),
