@@ -187,6 +187,16 @@ fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood
     assert!(lm >= lf, "moved {lm} < fixed {lf}");
     // A lower bound for any points and θ, so also below the exact GP's optimum.
     assert!(lm <= le + 1e-6, "moved {lm} > exact {le}");
+    // k-means++ picks training points: back in the inputs' units, each fixed one is one.
+    let chosen = fixed.inducing_points();
+    assert_eq!(chosen.len(), 8);
+    for i in 0..8 {
+        let p = chosen.row(i);
+        assert!(
+            (0..x.len()).any(|j| x.row(j).iter().zip(p).all(|(a, b)| (a - b).abs() < 1e-12)),
+            "inducing point {i} {p:?} is no training point"
+        );
+    }
     assert_eq!(moved.inducing_points().len(), 8);
     let (xt, _) = data(500, 7);
     let noiseless: Vec<f64> = (0..500).map(|i| truth(xt.row(i))).collect();
