@@ -556,6 +556,17 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
         }
     }
+    if let Some((m, o)) = model.inducing_optimization() {
+        rows.push(vec![
+            format!("{m} inducing points moved: bound"),
+            format!(
+                "{} → {} ({} evaluations)",
+                num(o.bound_before),
+                num(model.lml().unwrap_or(f64::NAN)),
+                o.evaluations
+            ),
+        ]);
+    }
     rows
 }
 

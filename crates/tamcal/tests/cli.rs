@@ -661,6 +661,13 @@ fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
     };
     let (rf, rm) = (rmse("fixed.json"), rmse("moved.json"));
     assert!(rm < 0.5 * rf, "moved {rm} against fixed {rf}");
+    // The report says so too, among the fitted parameters.
+    ok(&d, &["report", "moved.json", "test.csv", "--out", "report"]);
+    let html = std::fs::read_to_string(d.join("report/report.html")).unwrap();
+    assert!(
+        html.contains("16 inducing points moved: bound"),
+        "no row for the moved points in report/report.html"
+    );
     // On an exact fit there are no inducing points to move, and fit says so.
     simulate_96(&d, 3, "sim.csv");
     let o = run(
