@@ -67,6 +67,11 @@ fn with_every_point_inducing_the_bound_is_the_exact_likelihood() {
     }
 }
 
+/// Root-mean-square of a − b.
+fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
+    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len() as f64).sqrt()
+}
+
 /// A sparse GP with `m` inducing points and its hyperparameters left at their starts,
 /// and a θ away from them, at which to compare gradients.
 fn unfitted(spec: &str, x: &Inputs, y: &[f64], m: usize) -> (SparseGp, Vec<f64>) {
@@ -200,15 +205,7 @@ fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood
     assert_eq!(moved.inducing_points().len(), 8);
     let (xt, _) = data(500, 7);
     let noiseless: Vec<f64> = (0..500).map(|i| truth(xt.row(i))).collect();
-    let err = |g: &SparseGp| -> f64 {
-        let p = g.predict(&xt, false).unwrap().mean;
-        (p.iter()
-            .zip(&noiseless)
-            .map(|(a, b)| (a - b).powi(2))
-            .sum::<f64>()
-            / 500.0)
-            .sqrt()
-    };
+    let err = |g: &SparseGp| rms_difference(&g.predict(&xt, false).unwrap().mean, &noiseless);
     // Eight points cannot cover the cube where k-means++ puts them; moved, they fit the
     // function ten times better (measured: 0.311 against 0.030; the exact GP 0.011).
     let (ef, em) = (err(&fixed), err(&moved));
@@ -224,8 +221,7 @@ fn sparse_fit_on_2000_points_is_within_5_percent_of_exact() {
         kernel: Kernel::from_spec("rbf").unwrap(),
         ..GpSettings::default()
     };
-    let rmse =
-        |p: &[f64]| (p.iter().zip(&yt).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / 500.0).sqrt();
+    let rmse = |p: &[f64]| rms_difference(p, &yt);
     let exact = GaussianProcess::fit(&x, &y, &settings).unwrap();
     let sparse = SparseGp::fit(&x, &y, &settings, 128).unwrap();
     let (pe, ps) = (
@@ -235,14 +231,7 @@ fn sparse_fit_on_2000_points_is_within_5_percent_of_exact() {
     let (re, rs) = (rmse(&pe), rmse(&ps));
     assert!(rs <= 1.05 * re, "sparse {rs} vs exact {re}");
     // And both see through the noise to the function (noise RMS 0.05/√3 ≈ 0.029).
-    let err = |p: &[f64]| {
-        (p.iter()
-            .zip(&noiseless)
-            .map(|(a, b)| (a - b).powi(2))
-            .sum::<f64>()
-            / 500.0)
-            .sqrt()
-    };
+    let err = |p: &[f64]| rms_difference(p, &noiseless);
     assert!(err(&ps) < 0.02, "{}", err(&ps));
     assert!(sparse.bound() <= exact.log_marginal_likelihood() + 1e-6);
 }

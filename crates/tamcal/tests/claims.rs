@@ -9,11 +9,25 @@
 
 mod common;
 
-use tamcal::calibrate::{magnitudes, Correction, HybridInputs, Method, Model, TrainingData};
+use tamcal::calibrate::{
+    magnitudes, Correction, Fitted, HybridInputs, Method, Model, TrainingData,
+};
 use tamcal::dataset::{Dataset, VectorColumns};
 use tamcal::ops::FitSpec;
 use tamcal::paper::{self, median, PaperOptions};
 use tamcal::simulate::{simulate, Field, Sensor};
+
+/// `spec` fitted on `readings` (and `reference`, where given).
+fn fitted(spec: &FitSpec, readings: &[[f64; 3]], reference: Option<&[f64]>) -> Fitted {
+    spec.fit(
+        &TrainingData {
+            readings,
+            reference,
+        },
+        &|_, _| {},
+    )
+    .unwrap()
+}
 
 fn rmse_of(m: &paper::MethodSummary) -> f64 {
     m.median_rmse
@@ -93,15 +107,7 @@ fn linear9_recovers_table_1_over_seeds() {
         let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
         let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
         let refs = vec![50_000.0; x.len()];
-        let f = FitSpec::with_method(Method::Linear9)
-            .fit(
-                &TrainingData {
-                    readings: &x,
-                    reference: Some(&refs),
-                },
-                &|_, _| {},
-            )
-            .unwrap();
+        let f = fitted(&FitSpec::with_method(Method::Linear9), &x, Some(&refs));
         let Model::Linear9(m) = f.model else { panic!() };
         let n = [
             m.nonorthogonality[0][1],
@@ -132,15 +138,7 @@ fn fit_real(name: &str, method: Method) -> (Dataset, Model) {
 /// As [`fit_real`], with the vector read from `columns`.
 fn fit_real_columns(name: &str, columns: &VectorColumns, method: Method) -> (Dataset, Model) {
     let ds = Dataset::load(&common::real(name), columns).unwrap();
-    let f = FitSpec::with_method(method)
-        .fit(
-            &TrainingData {
-                readings: &ds.readings,
-                reference: None,
-            },
-            &|_, _| {},
-        )
-        .unwrap();
+    let f = fitted(&FitSpec::with_method(method), &ds.readings, None);
     (ds, f.model)
 }
 
@@ -225,18 +223,7 @@ fn hybrid_on_real_data_holds_out_blocks() {
                 .map(|i| ds.readings[i])
                 .collect();
             let test = &ds.readings[lo..hi];
-            let fit = |m: Method| {
-                FitSpec::with_method(m)
-                    .fit(
-                        &TrainingData {
-                            readings: &train,
-                            reference: None,
-                        },
-                        &|_, _| {},
-                    )
-                    .unwrap()
-                    .model
-            };
+            let fit = |m: Method| fitted(&FitSpec::with_method(m), &train, None).model;
             let (e, h) = (fit(Method::Ellipsoid), fit(Method::Hybrid));
             let spread = |m: &Model| {
                 let v = m.correct(test).unwrap().magnitude;
@@ -271,15 +258,7 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
         let mut spec = FitSpec::with_method(method);
         spec.gp.restarts = Some(0);
         spec.gp.inducing = inducing;
-        let f = spec
-            .fit(
-                &TrainingData {
-                    readings: &x,
-                    reference: Some(&r),
-                },
-                &|_, _| {},
-            )
-            .unwrap();
+        let f = fitted(&spec, &x, Some(&r));
         let m = tamcal::metrics::Metrics::of(&f.model.correct(&xt).unwrap().magnitude, &rt);
         (m.rmse, f.model)
     };
@@ -317,15 +296,7 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     let fit = |method: Method, rows: &[tamcal::simulate::Sample]| {
         let x: Vec<[f64; 3]> = rows.iter().map(|s| s.measured).collect();
         let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
-        let f = FitSpec::with_method(method)
-            .fit(
-                &TrainingData {
-                    readings: &x,
-                    reference: Some(&r),
-                },
-                &|_, _| {},
-            )
-            .unwrap();
+        let f = fitted(&FitSpec::with_method(method), &x, Some(&r));
         let corrected = f.model.correct(&xt).unwrap().magnitude;
         let rmse = tamcal::metrics::Metrics::of(&corrected, &rt).rmse;
         (rmse, f.model, f.warnings)
