@@ -411,7 +411,8 @@ pub struct SparseSettings {
     /// inducing points' coordinates together (m·d more variables; the gradient with
     /// respect to Z costs O(n m d) per evaluation beside the O(n m²) of the rest, but
     /// the search takes many more evaluations). Never lowers the bound: the search starts
-    /// from the fixed-points optimum. Ignored when every training point is inducing.
+    /// from the fixed-points optimum. Ignored when every training point is inducing, and
+    /// when [`GpSettings::optimize`] is off (it moves the hyperparameters too).
     pub optimize_inducing: bool,
     /// Relative jitter on Kmm's diagonal ([`KMM_JITTER`]).
     pub jitter: f64,
@@ -625,7 +626,7 @@ impl SparseGp {
             }
         }
         let mut inducing_optimization = None;
-        if sparse.optimize_inducing && inducing < n {
+        if sparse.optimize_inducing && settings.optimize && inducing < n {
             let (t, moved, record) = move_inducing(&prep, settings, &theta, &z, jitter)?;
             theta = t;
             z = moved;
