@@ -168,35 +168,21 @@ fn moving_the_inducing_points_raises_the_bound_and_keeps_it_below_the_likelihood
         ..GpSettings::default()
     };
     let fixed = SparseGp::fit(&x, &y, &settings, 8).unwrap();
-    let moved = SparseGp::fit_sparse(
-        &x,
-        &y,
-        &settings,
-        &SparseSettings {
+    let moving = |settings: &GpSettings| {
+        let sparse = SparseSettings {
             optimize_inducing: true,
             ..SparseSettings::new(8)
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+        };
+        SparseGp::fit_sparse(&x, &y, settings, &sparse, &|_, _| {}).unwrap()
+    };
+    let moved = moving(&settings);
     let record = moved.inducing_optimization().unwrap();
     assert!(fixed.inducing_optimization().is_none());
     // Told not to optimise, the fit moves nothing, the points included.
-    let still = GpSettings {
+    let unmoved = moving(&GpSettings {
         optimize: false,
         ..settings.clone()
-    };
-    let unmoved = SparseGp::fit_sparse(
-        &x,
-        &y,
-        &still,
-        &SparseSettings {
-            optimize_inducing: true,
-            ..SparseSettings::new(8)
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    });
     assert!(unmoved.inducing_optimization().is_none());
     // The search starts where the fixed-points fit ended.
     assert!((record.bound_before - fixed.bound()).abs() < 1e-9 * fixed.bound().abs());

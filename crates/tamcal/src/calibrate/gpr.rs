@@ -50,6 +50,16 @@ pub struct GpOptions {
 }
 
 impl GpOptions {
+    /// The inducing points of the GP fitted on `rows` training rows, `None` for an exact
+    /// GP.
+    pub(crate) fn sparse_inducing(&self, rows: usize) -> Option<usize> {
+        match self.inducing {
+            Some(m) if m < rows => Some(m),
+            Some(_) => None,
+            None => (rows > EXACT_LIMIT).then_some(DEFAULT_INDUCING),
+        }
+    }
+
     /// What to tell the user when `--inducing` asks for no fewer inducing points than
     /// there are training rows: the fit is then exact, which is what a sparse GP with
     /// every row as an inducing point would equal.
@@ -61,11 +71,7 @@ impl GpOptions {
 
     /// What to tell the user when `--optimize-inducing` has no inducing points to move.
     pub(crate) fn optimize_inducing_note(&self, rows: usize) -> Option<String> {
-        let sparse = match self.inducing {
-            Some(m) => m < rows,
-            None => rows > EXACT_LIMIT,
-        };
-        (self.optimize_inducing && !sparse).then(|| {
+        (self.optimize_inducing && self.sparse_inducing(rows).is_none()).then(|| {
             format!("--optimize-inducing applies to a sparse GP, and {rows} training rows were fitted exactly (give --inducing M with M below {rows} for a sparse one)")
         })
     }
@@ -277,11 +283,7 @@ pub(crate) fn fit_gp(
         ..GpSettings::default()
     };
     let n = targets.len();
-    let inducing = match options.inducing {
-        Some(m) if m < n => Some(m),
-        Some(_) => None,
-        None => (n > EXACT_LIMIT).then_some(DEFAULT_INDUCING),
-    };
+    let inducing = options.sparse_inducing(n);
     let settings = GpSettings {
         restarts: options.restarts.unwrap_or(if inducing.is_some() {
             0
