@@ -341,7 +341,8 @@ fn apply_timings(
                     &in_path,
                     &out_file.display().to_string(),
                     &|_| {},
-                )?;
+                )?
+                .rows();
                 Ok(())
             })
         })?;

@@ -12,8 +12,8 @@ use crate::calibrate::{
 };
 use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
-use crate::linalg::Vec3;
-use crate::metrics::{significant, BeforeAfter, Metrics};
+use crate::linalg::{norm, Vec3};
+use crate::metrics::{significant, BeforeAfter, Metrics, RunningSpread};
 use crate::model_file::{ModelFile, TrainingSummary, FORMAT, VERSION};
 
 /// Everything that selects and configures a calibrator.
@@ -605,10 +605,48 @@ impl Drop for ReaderDone<'_> {
     }
 }
 
+/// What `apply` did to the magnitude of the rows it corrected. A file to be corrected
+/// usually has no reference, and then this is what shows whether the model belongs to
+/// the sensor that recorded it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ApplySummary {
+    /// |Bs| as read.
+    pub raw: RunningSpread,
+    /// The corrected magnitude.
+    pub corrected: RunningSpread,
+}
+
+impl ApplySummary {
+    /// Rows corrected.
+    pub fn rows(&self) -> usize {
+        self.corrected.count()
+    }
+
+    /// Why the corrected magnitude looks wrong, if it does. A model of this sensor takes
+    /// the sensor's share out of the spread of |Bs| and leaves the field's own variation
+    /// and the noise, which the raw readings hold too; so a corrected magnitude that
+    /// spreads more than the raw one comes from a model of another sensor, or of this
+    /// one before its offsets moved. The margins keep quiet a sensor with almost no
+    /// error, where a right model adds its estimation error: about √(1 + p/n) of the
+    /// spread for p parameters fitted on n rows (5 % for the ellipsoid on 80), against
+    /// the 10 % allowed; and in the training field the corrected magnitude spreads as
+    /// the training residual `training_rmse`, against the three times allowed.
+    pub fn warning(&self, data: &str, training_rmse: Option<f64>) -> Option<String> {
+        let (raw, corrected) = (self.raw.sd(), self.corrected.sd());
+        let beyond_training = training_rmse.is_none_or(|t| corrected > 3.0 * t);
+        (self.rows() >= 2 && corrected > 1.1 * raw && beyond_training).then(|| {
+            format!(
+                "{data}: the corrected magnitude spreads more than the raw one (standard deviation {} against {}): the model does not describe the sensor that recorded these rows (another sensor, or this one after its offsets moved); fit a model on readings of this session",
+                significant(corrected, 5),
+                significant(raw, 5),
+            )
+        })
+    }
+}
+
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
 /// unchanged, then the added columns. A second thread reads the next batch while this
 /// one checks, corrects and writes the last, so memory is constant and both cores work.
-/// Returns the number of rows.
 pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     model: &Model,
     reader: &mut crate::dataset::DataReader<R>,
@@ -616,7 +654,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     data_path: &str,
     out_path: &str,
     on_rows: &dyn Fn(usize),
-) -> Result<usize> {
+) -> Result<ApplySummary> {
     let method = model.method();
     let added = added_columns(method);
     let mut header: Vec<String> = reader.header().to_vec();
@@ -649,6 +687,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     let mut skipped = SkippedRows::default();
     let (mut vecs, mut kept) = (Vec::new(), Vec::new());
     let mut rows = 0usize;
+    let mut summary = ApplySummary::default();
     // The numbers apply adds are written as the file writes its own: with decimal
     // commas if the first readings that show a decimal separator have commas, and from
     // the batch that holds them on, since a spreadsheet reads a file in one locale.
@@ -673,6 +712,10 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                 check.check_batch(&mut batch, rows, &mut skipped, &mut vecs, &mut kept)?;
                 if !kept.is_empty() {
                     let c = model.correct(&vecs)?;
+                    for (v, &m) in vecs.iter().zip(&c.magnitude) {
+                        summary.raw.push(norm(v));
+                        summary.corrected.push(m);
+                    }
                     let recs = batch.records();
                     if decimal_comma.is_none() {
                         decimal_comma = kept
@@ -716,7 +759,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
         return Err(reader.no_rows_error());
     }
     flush(&mut out)?;
-    Ok(rows)
+    Ok(summary)
 }
 
 #[cfg(test)]
@@ -744,6 +787,29 @@ mod tests {
             text += "\n";
         }
         Dataset::from_reader(text.as_bytes(), path, &VectorColumns::default()).unwrap()
+    }
+
+    #[test]
+    fn apply_warns_only_where_the_correction_adds_spread_beyond_its_margins() {
+        let summary = |raw: &[f64], corrected: &[f64]| {
+            let mut s = ApplySummary::default();
+            for (&r, &c) in raw.iter().zip(corrected) {
+                s.raw.push(r);
+                s.corrected.push(c);
+            }
+            s
+        };
+        // sd 1 raw; corrected sd 1, 1.2, and 1.2 again but within three training residuals.
+        let raw = [49.0, 51.0];
+        let warned = |c: &[f64], t: Option<f64>| summary(&raw, c).warning("d.csv", t).is_some();
+        assert!(!warned(&[49.0, 51.0], None));
+        assert!(warned(&[48.8, 51.2], None));
+        assert!(warned(&[48.8, 51.2], Some(0.3)));
+        assert!(!warned(&[48.8, 51.2], Some(0.5)));
+        // One row has no spread to judge.
+        assert!(summary(&[50.0], &[90.0]).warning("d.csv", None).is_none());
+        let w = summary(&raw, &[48.0, 52.0]).warning("d.csv", None).unwrap();
+        assert!(w.starts_with("d.csv: the corrected magnitude spreads more than the raw one (standard deviation 2.0000 against 1.0000)"), "{w}");
     }
 
     #[test]

@@ -1308,3 +1308,43 @@ fn fit_says_how_many_repeated_readings_its_gp_counted_once() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("fitted hybrid on 96 rows ("));
     assert_eq!(read_json(d.join("m.json"))["params"]["repeated_rows"], 0);
 }
+
+#[test]
+fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
+    // The two SAP6 sessions were recorded with hard-iron centres 45 µT apart (their
+    // device calibrations: z −30.8 against +11.5), so one's model cannot correct the other.
+    let d = scratch("other_session");
+    ok(
+        &d,
+        &[
+            "fit",
+            &real("sap6-hc.csv"),
+            "--method",
+            "ellipsoid",
+            "-o",
+            "hc.json",
+        ],
+    );
+    let stderr = |args: &[&str]| {
+        let o = run(&d, args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let own = stderr(&["apply", "hc.json", &real("sap6-hc.csv"), "-o", "hc.csv"]);
+    let other = stderr(&["apply", "hc.json", &real("sap6-jg.csv"), "-o", "jg.csv"]);
+    assert!(!own.contains("warning"), "{own}");
+    // Its own session: the spread falls from 8.5 µT to the training residual.
+    assert!(own.contains("magnitude as read: mean 43.933263, standard deviation 8.5362"));
+    assert!(own.contains("corrected:         mean 44.603832, standard deviation 0.033726"));
+    assert!(
+        other.contains("the corrected magnitude spreads more than the raw one (standard deviation 26.012 against 20.436)"),
+        "{other}"
+    );
+    let own = stderr(&["evaluate", "hc.json", &real("sap6-hc.csv")]);
+    let other = stderr(&["evaluate", "hc.json", &real("sap6-jg.csv")]);
+    assert!(!own.contains("makes these rows worse"), "{own}");
+    assert!(
+        other.contains("the model makes these rows worse (RMSE 21.954 before, 29.846 after)"),
+        "{other}"
+    );
+}

@@ -286,25 +286,39 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     } else {
         a.output.display().to_string()
     };
-    let mut rows = 0usize;
+    let mut summary = ops::ApplySummary::default();
     let bar = log.spinner("correcting rows");
     let progress = |n: usize| bar.set_position(n as u64);
     if to_stdout {
         // A pipe cannot be written atomically: a reader downstream sees rows as they come.
         let mut out = std::io::BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
-        rows = ops::apply_stream(&model, &mut reader, &mut out, shown_data, &shown, &progress)?;
+        summary = ops::apply_stream(&model, &mut reader, &mut out, shown_data, &shown, &progress)?;
         std::io::Write::flush(&mut out).map_err(|e| Error::io(&shown, e))?;
     } else {
         write_atomically(&a.output, |w| {
-            rows = ops::apply_stream(&model, &mut reader, w, shown_data, &shown, &progress)?;
+            summary = ops::apply_stream(&model, &mut reader, w, shown_data, &shown, &progress)?;
             Ok(())
         })?;
     }
     bar.finish_and_clear();
     warn_skipped(log, shown_data, reader.skipped());
+    let training_rmse = file.training_metrics.map(|m| m.after.rmse);
+    if let Some(w) = summary.warning(shown_data, training_rmse) {
+        log.warn(&w);
+    }
+    let spread = |s: &tamcal::metrics::RunningSpread| {
+        format!(
+            "mean {}, standard deviation {}",
+            significant(s.mean(), 8),
+            significant(s.sd(), 5)
+        )
+    };
     log.info(&format!(
-        "corrected {rows} rows with the {} model; wrote {shown}",
+        "corrected {} rows with the {} model; wrote {shown}\n  magnitude as read: {}\n  corrected:         {}",
+        summary.rows(),
         file.method.name(),
+        spread(&summary.raw),
+        spread(&summary.corrected),
     ));
     Ok(())
 }
@@ -364,6 +378,14 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
         ));
     }
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
+    if e.after.rmse > e.before.rmse {
+        log.warn(&format!(
+            "{}: the model makes these rows worse (RMSE {} before, {} after): the usual causes are a model of another sensor, a sensor whose offsets moved since the fit, or a reference that is not these rows' field",
+            ds.path,
+            significant(e.before.rmse, 5),
+            significant(e.after.rmse, 5),
+        ));
+    }
     if a.json {
         print_json(&e)?;
     } else {
