@@ -1311,8 +1311,9 @@ fn fit_says_how_many_repeated_readings_its_gp_counted_once() {
 
 #[test]
 fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
-    // The two SAP6 sessions were recorded with hard-iron centres 45 µT apart (their
-    // device calibrations: z −30.8 against +11.5), so one's model cannot correct the other.
+    // The two SAP6 sessions were recorded with hard-iron centres 44 µT apart (z −11.5
+    // against +30.8 µT, as their device calibrations and ellipsoid fits agree), so one's
+    // model cannot correct the other.
     let d = scratch("other_session");
     ok(
         &d,
