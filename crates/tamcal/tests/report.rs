@@ -167,7 +167,7 @@ fn report_on_real_data_without_a_reference() {
     let magnitude = std::fs::read_to_string(d.join("rep/magnitude.svg")).unwrap();
     assert!(magnitude.contains("|B| (µT)"));
     // Without --unit the axes claim no unit.
-    ok(&d, &["report", "h.json", &data, "--out", "plain"]);
+    ok(&d, &["report", "h.json", &data, "-o", "plain"]);
     let magnitude = std::fs::read_to_string(d.join("plain/magnitude.svg")).unwrap();
     assert!(magnitude.contains("|B| (data units)"));
     assert!(!magnitude.contains("nT"));

@@ -395,7 +395,7 @@ pub struct TestFileArgs {
 #[derive(Args)]
 pub struct PaperArgs {
     /// Also write paper.json, report.html and the figures (SVG) to this directory.
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     pub out: Option<PathBuf>,
     /// Print every result as JSON instead of tables.
     #[arg(long)]
@@ -443,7 +443,7 @@ pub struct ReportArgs {
     /// Data file (CSV with a header, or see --header; `-`: standard input).
     pub data: String,
     /// Directory for report.html and the figures.
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     pub out: PathBuf,
     /// Rows of DATA to evaluate and plot, e.g. 80: or 70%:.
     #[arg(long, default_value = ":", allow_hyphen_values = true)]
