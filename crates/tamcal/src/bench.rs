@@ -9,7 +9,7 @@ use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVarianc
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{magnitudes, TrainingData};
-use crate::dataset::{DataReader, VectorColumns};
+use crate::dataset::{DataReader, ReferenceColumn, VectorColumns};
 use crate::error::{Error, Result};
 use crate::metrics::variance;
 use crate::ops::{apply_stream, FitSpec};
@@ -328,10 +328,12 @@ fn apply_timings(
             run += 1;
             let out_file = dir.join(format!("out_{}_{run}.csv", method.name()));
             let file = std::fs::File::open(input).map_err(|e| Error::io(&in_path, e))?;
-            let mut reader = DataReader::new(
+            // As `tamcal apply` reads: the reference column is passed through unread.
+            let mut reader = DataReader::with_reference_column(
                 std::io::BufReader::with_capacity(1 << 20, file),
                 &in_path,
                 &VectorColumns::default(),
+                ReferenceColumn::Unread,
             )?;
             crate::io::write_atomically(&out_file, |w| {
                 rows = apply_stream(

@@ -1349,3 +1349,39 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
         "{other}"
     );
 }
+
+#[test]
+fn apply_passes_a_reference_column_through_unread() {
+    // A scalar magnetometer that logs at a lower rate leaves gaps in `b_ref`; apply
+    // needs no reference, so they are neither errors nor rows to skip.
+    let d = scratch("unread_reference");
+    simulate_96(&d, 1, "sim.csv");
+    fit_ellipsoid(&d, "sim.csv", "m.json");
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let gappy: String = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .enumerate()
+        .map(|(i, l)| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            match i % 3 {
+                1 => f[3] = "",
+                2 => f[3] = "n/a",
+                _ => {}
+            }
+            f.join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(d.join("gappy.csv"), &gappy).unwrap();
+    ok(&d, &["apply", "m.json", "gappy.csv", "-o", "out.csv"]);
+    ok(&d, &["apply", "m.json", "sim.csv", "-o", "full.csv"]);
+    let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    let full = std::fs::read_to_string(d.join("full.csv")).unwrap();
+    assert_eq!(out.lines().count(), 97);
+    for ((o, f), g) in out.lines().zip(full.lines()).zip(gappy.lines()) {
+        let (o, f): (Vec<&str>, Vec<&str>) = (o.split(',').collect(), f.split(',').collect());
+        // The input fields as they were, gaps included; the same corrections.
+        assert_eq!(o[..7].join(","), g);
+        assert_eq!(o[7..], f[7..]);
+    }
+}

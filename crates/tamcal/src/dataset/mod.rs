@@ -22,6 +22,10 @@ pub enum ReferenceColumn<'a> {
     IfPresent(&'a str),
     /// This column, which the file must have: the user named it.
     Required(&'a str),
+    /// None, whatever the file has: for `apply`, which needs no reference and passes
+    /// a `b_ref` column through like any other, so that its gaps (a scalar magnetometer
+    /// that logs at a lower rate) are no errors.
+    Unread,
 }
 
 impl Default for ReferenceColumn<'_> {
@@ -665,6 +669,7 @@ impl<R: std::io::BufRead> DataReader<R> {
                 }
                 Err(_) => None,
             },
+            ReferenceColumn::Unread => None,
         };
         Ok(DataReader {
             inner,

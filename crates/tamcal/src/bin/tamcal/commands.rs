@@ -277,7 +277,7 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
             input,
             shown_data,
             a.columns.for_model(&file),
-            ReferenceColumn::default(),
+            ReferenceColumn::Unread,
         )
         .map_err(|e| ModelColumnsArgs::explain(&a.model, &file, e))?;
     let to_stdout = a.output.as_os_str() == "-";
