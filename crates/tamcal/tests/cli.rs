@@ -1351,9 +1351,10 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
 }
 
 #[test]
-fn apply_passes_a_reference_column_through_unread() {
-    // A scalar magnetometer that logs at a lower rate leaves gaps in `b_ref`; apply
-    // needs no reference, so they are neither errors nor rows to skip.
+fn a_reference_column_that_is_not_used_is_not_read() {
+    // A scalar magnetometer that logs at a lower rate leaves gaps in `b_ref`. apply
+    // needs no reference, and --field replaces it, so they are neither errors nor rows
+    // to skip.
     let d = scratch("unread_reference");
     simulate_96(&d, 1, "sim.csv");
     fit_ellipsoid(&d, "sim.csv", "m.json");
@@ -1384,4 +1385,19 @@ fn apply_passes_a_reference_column_through_unread() {
         assert_eq!(o[..7].join(","), g);
         assert_eq!(o[7..], f[7..]);
     }
+    let field = ["--field", "50000", "--json"];
+    assert_eq!(
+        json(
+            &d,
+            &[&["evaluate", "m.json", "gappy.csv"][..], &field].concat()
+        ),
+        json(
+            &d,
+            &[&["evaluate", "m.json", "sim.csv"][..], &field].concat()
+        )
+    );
+    // Without --field the gaps are errors again, at their line and column.
+    let o = run(&d, &["evaluate", "m.json", "gappy.csv"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("gappy.csv:2:4 (column `b_ref`)"));
 }

@@ -351,6 +351,13 @@ fn load_data(
     log: &Log,
 ) -> Result<Dataset> {
     let (input, shown) = open_data(path)?;
+    // --field replaces the file's reference (and excludes --reference-column), so the
+    // column is passed over unread: its gaps are then no errors.
+    let reference = if field_given {
+        ReferenceColumn::Unread
+    } else {
+        reference
+    };
     let ds = Dataset::from_data_reader(read.reader(input, shown, columns, reference)?)?;
     warn_skipped(log, shown, &ds.skipped);
     if let (None, false, ReferenceColumn::IfPresent(name)) = (&ds.b_ref, field_given, reference) {
