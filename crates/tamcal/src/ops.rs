@@ -359,10 +359,16 @@ pub struct CompareResult {
 impl CompareResult {
     /// `method kernel` as the comparison table shows it (`gpr rbf`, `ellipsoid`).
     pub fn label(&self) -> String {
-        match &self.kernel {
-            Some(k) => format!("{} {}", self.method.name(), k.replace("const*", "")),
-            None => self.method.name().to_string(),
-        }
+        fit_label(self.method, self.kernel.as_deref())
+    }
+}
+
+/// `method kernel` as tables show a fit (`gpr rbf`, `ellipsoid`): the constant factor
+/// every GP kernel has is left out.
+pub fn fit_label(method: Method, kernel: Option<&str>) -> String {
+    match kernel {
+        Some(k) => format!("{} {}", method.name(), k.replace("const*", "")),
+        None => method.name().to_string(),
     }
 }
 
@@ -372,6 +378,23 @@ pub struct Comparison {
     pub test_rows: usize,
     pub before: Metrics,
     pub results: Vec<CompareResult>,
+}
+
+impl Comparison {
+    /// Each warning of the fits once, with the labels of the fits that gave it, in the
+    /// order first given: six GP kernels warn alike.
+    pub fn warnings_by_text(&self) -> Vec<(&str, Vec<String>)> {
+        let mut warned: Vec<(&str, Vec<String>)> = Vec::new();
+        for r in &self.results {
+            for w in &r.warnings {
+                match warned.iter_mut().find(|(text, _)| text == w) {
+                    Some((_, labels)) => labels.push(r.label()),
+                    None => warned.push((w, vec![r.label()])),
+                }
+            }
+        }
+        warned
+    }
 }
 
 /// Kernels `compare` tries for the GP methods: the paper's four and the other Matérns

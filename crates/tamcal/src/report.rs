@@ -204,30 +204,40 @@ pub fn size_figure(rows: &[usize], series: &[(&str, Vec<f64>)], unit: &str) -> F
 
 /// Fig. 5: the error curves of every method and kernel on the same test rows, against
 /// `reference`. Curves worse than 10× the best would flatten every other curve, and the
-/// palette has eight colours: what is not drawn is in the table, and the caption names it.
+/// palette has eight colours: the fit labelled `first` (the reported model's method and
+/// kernel) has one, then the others from the lowest RMSE on while colours last; what is
+/// not drawn is in the table, and the caption names it. They are drawn from the highest
+/// RMSE to the lowest, so that no curve hides a smaller one, and `first` last, on top.
 pub fn comparison_figure(
     results: &[crate::ops::CompareResult],
     reference: &[f64],
     unit: &str,
+    first: Option<&str>,
 ) -> Figure {
     let best = results
         .iter()
         .map(|r| r.after.rmse)
         .fold(f64::INFINITY, f64::min);
-    let (on_scale, off_scale): (Vec<_>, Vec<_>) =
-        results.iter().partition(|r| r.after.rmse <= 10.0 * best);
+    let mut ordered: Vec<&crate::ops::CompareResult> = results.iter().collect();
+    let not_first = |r: &crate::ops::CompareResult| first != Some(r.label().as_str());
+    ordered.sort_by(|a, b| {
+        not_first(a)
+            .cmp(&not_first(b))
+            .then(a.after.rmse.total_cmp(&b.after.rmse))
+    });
+    let (on_scale, off_scale): (Vec<_>, Vec<_>) = ordered
+        .into_iter()
+        .partition(|r| r.after.rmse <= 10.0 * best);
     let names = |rs: &[&crate::ops::CompareResult]| {
-        rs.iter()
-            .map(|r| label(r.method, &r.kernel))
-            .collect::<Vec<_>>()
-            .join(", ")
+        rs.iter().map(|r| r.label()).collect::<Vec<_>>().join(", ")
     };
     let drawn = on_scale.len().min(PALETTE.len());
     let curves: Vec<(String, Vec<f64>)> = on_scale[..drawn]
         .iter()
+        .rev()
         .map(|r| {
             let error = r.corrected.iter().zip(reference).map(|(a, b)| a - b);
-            (label(r.method, &r.kernel), error.collect())
+            (r.label(), error.collect())
         })
         .collect();
     let mut caption =
@@ -485,10 +495,7 @@ pub fn write_report(dir: &std::path::Path, html: &str, figures: &[Figure]) -> cr
 }
 
 fn label(method: crate::calibrate::Method, kernel: &Option<String>) -> String {
-    match kernel {
-        Some(k) => format!("{} {}", method.name(), k.replace("const*", "")),
-        None => method.name().to_string(),
-    }
+    crate::ops::fit_label(method, kernel.as_deref())
 }
 
 /// Parameters of a vector model with their standard errors, as table rows.
@@ -607,7 +614,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         .iter()
         .map(|s| s.reference)
         .collect();
-    let f4 = comparison_figure(&first.results, &test_ref, "nT");
+    let f4 = comparison_figure(&first.results, &test_ref, "nT", None);
     let train: Vec<Vec3> = samples[..sim.train_rows]
         .iter()
         .map(|s| s.measured)
@@ -731,7 +738,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
     let frows: Vec<Vec<String>> = first
         .results
         .iter()
-        .map(|r| metrics_row(&label(r.method, &r.kernel), &r.after))
+        .map(|r| metrics_row(&r.label(), &r.after))
         .collect();
     sections.push(Section {
         heading: "§3.2 Kernels and methods (Table 3, Fig. 5)".into(),
@@ -901,7 +908,10 @@ pub fn model_report(
         let rows: Vec<Vec<String>> = cmp
             .results
             .iter()
-            .map(|x| metrics_row(&label(x.method, &x.kernel), &x.after))
+            .map(|x| {
+                let mark = if x.warnings.is_empty() { "" } else { " *" };
+                metrics_row(&format!("{}{mark}", x.label()), &x.after)
+            })
             .collect();
         let mut note = format!(
             "<p>Every method fitted on the {} training rows and scored on the evaluated rows.",
@@ -919,10 +929,34 @@ pub fn model_report(
             );
         }
         note += "</p>\n";
+        // A fit that warned may score best for the wrong reason (gpr learning a constant
+        // reference), so its warnings stand under the table that ranks it.
+        let mut warned = String::new();
+        let by_text = cmp.warnings_by_text();
+        if !by_text.is_empty() {
+            warned.push_str(
+                "<p>* The fit gave a warning; its scores may not mean what they seem:</p>\n<ul>\n",
+            );
+            for (text, labels) in by_text {
+                let _ = writeln!(
+                    warned,
+                    "<li>{}: {}</li>",
+                    escape(&labels.join(", ")),
+                    escape(text)
+                );
+            }
+            warned.push_str("</ul>\n");
+        }
+        let own = label(r.file.method, &r.file.kernel);
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
-            html: note + &table(&METRIC_HEADER, &rows),
-            figures: vec![comparison_figure(&cmp.results, r.eval_reference, r.unit)],
+            html: note + &table(&METRIC_HEADER, &rows) + &warned,
+            figures: vec![comparison_figure(
+                &cmp.results,
+                r.eval_reference,
+                r.unit,
+                Some(&own),
+            )],
         });
     }
     // Transfer: the error by reference field, when the evaluated rows span several.

@@ -174,3 +174,60 @@ fn report_on_real_data_without_a_reference() {
     let e = json(&d, &["evaluate", "h.json", &data, "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 0.2 * e["before"]["rmse"].as_f64().unwrap());
 }
+
+#[test]
+fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
+    // A non-linear sensor, so that the curves differ; eleven fits for eight colours.
+    let d = scratch("report_comparison");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "300",
+            "--seed",
+            "8",
+            "--nonlinear",
+            "0.003",
+            "-o",
+            "nl.csv",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit", "nl.csv", "--method", "hybrid", "--rows", ":200", "-o", "h.json",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "report", "h.json", "nl.csv", "--rows", "200:", "--train", ":200", "-o", "rep",
+        ],
+    );
+    // Legend entries in drawing order: the model's own is the last drawn, so on top.
+    let svg = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let legend: Vec<String> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text().map(|t| t.trim().to_string()))
+        .filter(|t| {
+            t.starts_with("gpr")
+                || t.starts_with("hybrid")
+                || t.starts_with("ellipsoid")
+                || t.starts_with("linear9")
+        })
+        .collect();
+    assert_eq!(
+        legend.last().map(String::as_str),
+        Some("hybrid rbf"),
+        "{legend:?}"
+    );
+    // The constant reference makes every gpr fit warn: its rows are marked and the
+    // warning stands under the table.
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    assert!(html.contains("<tr><td>gpr rbf *</td>"));
+    assert!(html.contains("<tr><td>hybrid rbf</td>"));
+    assert!(html.contains("the reference is constant over the training rows"));
+}

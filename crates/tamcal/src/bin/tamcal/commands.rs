@@ -463,18 +463,7 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
             spec.gp.kernel
         ));
     }
-    // Each warning once, with the fits that gave it: six GP kernels warn alike.
-    let mut warned: Vec<(&str, Vec<String>)> = Vec::new();
-    for r in &cmp.results {
-        let label = r.label();
-        for w in &r.warnings {
-            match warned.iter_mut().find(|(text, _)| text == w) {
-                Some((_, labels)) => labels.push(label.clone()),
-                None => warned.push((w, vec![label.clone()])),
-            }
-        }
-    }
-    for (text, labels) in warned {
+    for (text, labels) in cmp.warnings_by_text() {
         log.warn(&format!("{}: {text}", labels.join(", ")));
     }
     if a.json {
