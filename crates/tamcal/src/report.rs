@@ -313,48 +313,68 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
                 )
                 .margin(10)
                 .build_cartesian_2d(-r..r, -r..r)?;
-            // Cells: band edges are circles, sector edges are rays.
+            // Covered cells filled, each as its outline on the sphere projected (bands
+            // are equal steps of z, sectors equal steps of longitude, as `cell_of`
+            // counts them), and under the lines and the points.
+            let tau = std::f64::consts::TAU;
+            let on_sphere = |z: f64, lon: f64| {
+                let rho = (1.0 - z * z).max(0.0).sqrt();
+                [rho * lon.cos(), rho * lon.sin(), z]
+            };
+            for cell in 0..coverage.cells {
+                let (band, sector) = (cell / SECTORS, cell % SECTORS);
+                let (z0, z1) = (
+                    -1.0 + band as f64 * 2.0 / BANDS as f64,
+                    -1.0 + (band + 1) as f64 * 2.0 / BANDS as f64,
+                );
+                if ((z0 + z1) / 2.0 > 0.0) != upper
+                    || coverage.counts.get(cell).copied().unwrap_or(0) < need
+                {
+                    continue;
+                }
+                debug_assert_eq!(
+                    cell_of(&on_sphere(
+                        (z0 + z1) / 2.0,
+                        (sector as f64 + 0.5) / SECTORS as f64 * tau - std::f64::consts::PI
+                    )),
+                    cell
+                );
+                let lon = |t: usize| {
+                    (sector as f64 + t as f64 / 16.0) / SECTORS as f64 * tau - std::f64::consts::PI
+                };
+                let outline: Vec<(f64, f64)> = (0..=16)
+                    .map(|t| lambert(&on_sphere(z0, lon(t)), upper))
+                    .chain(
+                        (0..=16)
+                            .rev()
+                            .map(|t| lambert(&on_sphere(z1, lon(t)), upper)),
+                    )
+                    .collect();
+                chart.draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    RGBColor(190, 230, 215).filled(),
+                )))?;
+            }
+            // Cell edges: band edges are circles, sector edges are rays.
             let half_bands = BANDS / 2;
             for b in 0..=half_bands {
                 let z = b as f64 / half_bands as f64; // |z| of the band edge
                 let rad = (2.0 * (1.0 - z)).sqrt();
                 let circle: Vec<(f64, f64)> = (0..=96)
                     .map(|t| {
-                        let a = t as f64 / 96.0 * std::f64::consts::TAU;
+                        let a = t as f64 / 96.0 * tau;
                         (rad * a.cos(), rad * a.sin())
                     })
                     .collect();
                 chart.draw_series(std::iter::once(PathElement::new(circle, BLACK.mix(0.25))))?;
             }
             for s in 0..SECTORS {
-                let a = s as f64 / SECTORS as f64 * std::f64::consts::TAU - std::f64::consts::PI;
+                let a = s as f64 / SECTORS as f64 * tau - std::f64::consts::PI;
                 chart.draw_series(std::iter::once(PathElement::new(
                     vec![(0.0, 0.0), (2f64.sqrt() * a.cos(), 2f64.sqrt() * a.sin())],
                     BLACK.mix(0.25),
                 )))?;
             }
-            // Covered cells, shaded at their centres.
-            let mut centres = Vec::new();
-            for cell in 0..coverage.cells {
-                let (band, sector) = (cell / SECTORS, cell % SECTORS);
-                let z = -1.0 + (band as f64 + 0.5) * 2.0 / BANDS as f64;
-                if (z > 0.0) != upper {
-                    continue;
-                }
-                let lon = (sector as f64 + 0.5) / SECTORS as f64 * std::f64::consts::TAU
-                    - std::f64::consts::PI;
-                let rho = (1.0 - z * z).sqrt();
-                let u = [rho * lon.cos(), rho * lon.sin(), z];
-                debug_assert_eq!(cell_of(&u), cell);
-                if coverage.counts.get(cell).copied().unwrap_or(0) >= need {
-                    centres.push(lambert(&u, upper));
-                }
-            }
-            chart.draw_series(
-                centres
-                    .iter()
-                    .map(|&p| Circle::new(p, 14, RGBColor(190, 230, 215).filled())),
-            )?;
             let pts: Vec<(f64, f64)> = readings
                 .iter()
                 .filter_map(|x| {

@@ -230,4 +230,27 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     assert!(html.contains("<tr><td>gpr rbf *</td>"));
     assert!(html.contains("<tr><td>hybrid rbf</td>"));
     assert!(html.contains("the reference is constant over the training rows"));
+    // The coverage figure fills each covered cell, and only those.
+    let svg = std::fs::read_to_string(d.join("rep/coverage.svg")).unwrap();
+    let filled = roxmltree::Document::parse(&svg)
+        .unwrap()
+        .descendants()
+        .filter(|n| n.has_tag_name("polygon") && n.attribute("fill") == Some("#BEE6D7"))
+        .count();
+    let percent: f64 = svg
+        .split("Orientation coverage: ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(
+        filled,
+        (percent / 100.0 * 32.0).round() as usize,
+        "{percent} %"
+    );
+    assert!(
+        filled < 32,
+        "one cell of 200 rows' directions is empty on this seed"
+    );
 }
