@@ -251,6 +251,6 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     );
     assert!(
         filled < 32,
-        "one cell of 200 rows' directions is empty on this seed"
+        "on this seed one cell holds none of the 200 training directions"
     );
 }
