@@ -1,7 +1,7 @@
-//! What tamcal's second start costs in the n = 96 benchmark fit. `tamcal bench` fits with
-//! both of tamcal's starts (the data-driven one and the kernel's own values, which is
-//! scikit-learn's only start), in parallel on two cores; this times the same fit with the
-//! data-driven start switched off as well, so one start against one start can be read.
+//! What tamcal's data-driven start costs in the benchmark fits. `tamcal fit` starts from
+//! the data-driven values and from the kernel's own values, in parallel on two cores;
+//! `tamcal bench` makes only scikit-learn's start, the kernel's own values. This times the
+//! fit both ways, alternated, with the LML each reaches.
 //!
 //! `cargo run --release --example starts96 [-- N REPEATS]`
 

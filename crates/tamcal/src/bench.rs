@@ -52,6 +52,9 @@ pub struct FitTiming {
     pub kind: String,
     pub inducing: Option<usize>,
     pub restarts: usize,
+    /// Optimiser starts: the first and the restarts.
+    #[serde(default)]
+    pub starts: usize,
     /// Median over `repeats` identical fits (the first one in the process included).
     pub seconds: f64,
     pub repeats: usize,
@@ -83,6 +86,7 @@ impl FitTiming {
             kind: kind.into(),
             inducing,
             restarts,
+            starts: report.map_or(0, |r| r.starts),
             seconds,
             repeats: times.len(),
             seconds_min,
@@ -221,7 +225,15 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         progress(&format!("exact fit, n = {n}"));
         let (x, e) = fit_data(n);
         let inputs = Inputs::new(x.iter().flatten().copied().collect(), 3)?;
-        let settings = sklearn_like(o.restarts, variance(&e));
+        // scikit-learn's starts: its kernel's own values and the restarts. tamcal's fits
+        // add a data-driven start, which would be one start more than the peer makes; on
+        // these data it ends no higher (n = 96 and 1 000; 2.2e-4 higher in the LML at
+        // 2 000) and costs 1.5–1.8 × the wall time on this machine's two cores, which
+        // share their floating-point work (`cargo run --release --example starts96`).
+        let settings = GpSettings {
+            data_driven_start: false,
+            ..sklearn_like(o.restarts, variance(&e))
+        };
         let (times, g) = timed(fit_repeats(n), || {
             Ok(GaussianProcess::fit(&inputs, &e, &settings)?)
         })?;

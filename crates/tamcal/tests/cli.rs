@@ -1401,3 +1401,31 @@ fn a_reference_column_that_is_not_used_is_not_read() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("gappy.csv:2:4 (column `b_ref`)"));
 }
+
+#[test]
+fn bench_times_the_fit_scikit_learn_makes() {
+    let d = scratch("bench");
+    let b = json(
+        &d,
+        &[
+            "bench",
+            "--json",
+            "--exact",
+            "96",
+            "--sparse-n",
+            "0",
+            "--apply-rows",
+            "0",
+        ],
+    );
+    let f = &b["fits"][0];
+    assert_eq!(f["n"], 96);
+    assert_eq!(f["kind"], "exact");
+    // scikit-learn's one start (its kernel's own values), as `bench/run.sh` runs it.
+    assert_eq!(f["starts"], 1);
+    assert_eq!(f["repeats"], 15);
+    // scikit-learn 1.5.2 reached 308.0887462 on these rows (bench/sklearn_bench.py, every
+    // run alike); the two optima agree to a few 1e-6, the LML's rounding at this θ.
+    let lml = f["lml"].as_f64().unwrap();
+    assert!((lml - 308.088_746_2).abs() < 1e-5, "{lml}");
+}
