@@ -332,16 +332,10 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
                 {
                     continue;
                 }
-                debug_assert_eq!(
-                    cell_of(&on_sphere(
-                        (z0 + z1) / 2.0,
-                        (sector as f64 + 0.5) / SECTORS as f64 * tau - std::f64::consts::PI
-                    )),
-                    cell
-                );
                 let lon = |t: usize| {
                     (sector as f64 + t as f64 / 16.0) / SECTORS as f64 * tau - std::f64::consts::PI
                 };
+                debug_assert_eq!(cell_of(&on_sphere((z0 + z1) / 2.0, lon(8))), cell);
                 let outline: Vec<(f64, f64)> = (0..=16)
                     .map(|t| lambert(&on_sphere(z0, lon(t)), upper))
                     .chain(

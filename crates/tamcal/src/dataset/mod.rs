@@ -22,9 +22,9 @@ pub enum ReferenceColumn<'a> {
     IfPresent(&'a str),
     /// This column, which the file must have: the user named it.
     Required(&'a str),
-    /// None, whatever the file has: for `apply`, which needs no reference and passes
-    /// a `b_ref` column through like any other, so that its gaps (a scalar magnetometer
-    /// that logs at a lower rate) are no errors.
+    /// None, whatever the file has: for `apply`, which needs no reference, and where
+    /// `--field` replaces it. A `b_ref` column is then read like any other, so that its
+    /// gaps (a scalar magnetometer that logs at a lower rate) are no errors.
     Unread,
 }
 
