@@ -226,6 +226,13 @@ thread_local! {
     static BUFFERS: std::cell::RefCell<Vec<Vec<f64>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
+/// Set when a thread of the pool has kept a buffer since the pools were last emptied:
+/// [`release_buffers`] then has their pools to empty too. A fit that ran on the calling
+/// thread alone (n = 96, one start) leaves it unset, and waking the workers to empty
+/// nothing set them spinning on the other core after every such fit.
+static WORKERS_HOLD_BUFFERS: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
 /// A zeroed buffer of `len` numbers, reused from this thread's pool when possible.
 pub(crate) fn take_buffer(len: usize) -> Vec<f64> {
     match BUFFERS.with(|b| b.borrow_mut().pop()) {
@@ -255,7 +262,9 @@ pub(crate) fn take_scratch(len: usize) -> Vec<f64> {
 /// would otherwise leave up to four 200 MB buffers per thread held for nothing.
 pub(crate) fn release_buffers() {
     BUFFERS.with(|b| b.borrow_mut().clear());
-    rayon::broadcast(|_| BUFFERS.with(|b| b.borrow_mut().clear()));
+    if WORKERS_HOLD_BUFFERS.swap(false, std::sync::atomic::Ordering::Relaxed) {
+        rayon::broadcast(|_| BUFFERS.with(|b| b.borrow_mut().clear()));
+    }
 }
 
 /// Returns a buffer to this thread's pool (at most four are kept: K, ∂K, L, K⁻¹).
@@ -264,6 +273,9 @@ pub(crate) fn give_back(v: Vec<f64>) {
         let mut b = b.borrow_mut();
         if b.len() < 4 {
             b.push(v);
+            if rayon::current_thread_index().is_some() {
+                WORKERS_HOLD_BUFFERS.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
         }
     });
 }
@@ -606,10 +618,12 @@ impl<'a> Problem<'a> {
         let pairs = (PairBlock::numbers_per_pair(kernel, x.dim()) * n * (n + 1) / 2
             <= STORED_GRADIENT_LIMIT)
             .then(|| {
-                blocks
-                    .par_iter()
-                    .map(|c| PairBlock::lower(kernel, x, c.clone()))
-                    .collect()
+                let lower = |c: &Range<usize>| PairBlock::lower(kernel, x, c.clone());
+                if blocks.len() > 1 {
+                    blocks.par_iter().map(lower).collect()
+                } else {
+                    blocks.iter().map(lower).collect()
+                }
             });
         Problem {
             kernel,
@@ -936,16 +950,19 @@ pub(crate) fn search(
         }
         let total = starts.len();
         let done = std::sync::atomic::AtomicUsize::new(0);
-        let results: Vec<_> = starts
-            .par_iter()
-            .with_max_len(1)
-            .map(|s| {
-                let r = minimize(objective, s, &bounds, &settings.optimizer);
-                let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                on_start(k, total);
-                r
-            })
-            .collect();
+        let run = |s: &Vec<f64>| {
+            let r = minimize(objective, s, &bounds, &settings.optimizer);
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            on_start(k, total);
+            r
+        };
+        // One start stays on the calling thread: handed to the pool, it would run on a
+        // worker while this thread waits, for nothing.
+        let results: Vec<_> = if total > 1 {
+            starts.par_iter().with_max_len(1).map(run).collect()
+        } else {
+            starts.iter().map(run).collect()
+        };
         let start_lml: Vec<Option<f64>> = results
             .iter()
             .map(|r| r.as_ref().map(|m| -m.value))
