@@ -1315,17 +1315,7 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
     // against +30.8 µT, as their device calibrations and ellipsoid fits agree), so one's
     // model cannot correct the other.
     let d = scratch("other_session");
-    ok(
-        &d,
-        &[
-            "fit",
-            &real("sap6-hc.csv"),
-            "--method",
-            "ellipsoid",
-            "-o",
-            "hc.json",
-        ],
-    );
+    fit_ellipsoid(&d, &real("sap6-hc.csv"), "hc.json");
     let stderr = |args: &[&str]| {
         let o = run(&d, args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
