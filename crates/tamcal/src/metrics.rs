@@ -32,9 +32,9 @@ pub fn variance(v: &[f64]) -> f64 {
 
 /// Mean and standard deviation of a series seen one value at a time. The sums are of
 /// the values less the first one: magnitudes of 50 000 ± 1 nT summed as they are lose
-/// the spread to rounding over millions of rows, and so does Welford's update of the
-/// mean (1.2e-6 off after a million, in the test below), while their differences from
-/// a value among them are small and sum exactly.
+/// the spread to rounding over millions of rows, and Welford's update drifts in the
+/// mean (measured: 1.2e-6 off after the million values of the test below), while their
+/// differences from a value among them are small and sum exactly.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RunningSpread {
     count: usize,
