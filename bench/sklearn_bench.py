@@ -4,15 +4,21 @@ ConstantKernel() * RBF() + WhiteKernel(), normalize_y=True, the same restarts. I
 min-max scaled with the training minimum and maximum and the target is
 e = |Bs| - b_ref, as in tamcal's gpr.
 
-usage: python sklearn_bench.py DATA_DIR TAMCAL_JSON [--restarts N]
+usage: python sklearn_bench.py DATA_DIR TAMCAL_JSON [--restarts N] [--paired ROUNDS TAMCAL]
 Each fit is repeated as often as tamcal repeated it (its JSON says), and the medians
-are compared. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
+are compared. With --paired, the small fits (n <= 200) are also timed in ROUNDS
+alternating rounds: the TAMCAL binary's `bench` for that n, then the same number of
+scikit-learn fits, so that each ratio compares two timings taken within a second or two
+of each other. On this shared machine both libraries' times drift by up to 2x between
+runs minutes apart; a pair sees the same drift. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
 count its likelihood evaluations.
-Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios; and
+Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios;
 scikit-learn's LML at tamcal's optimum, so that both optima are also compared on one
-objective.
+objective; and that objective at both optima in extended precision (and, for n <= 100,
+with mpmath), where the double-precision values are too coarse to say which is higher.
 """
 import json
+import subprocess
 import sys
 import time
 
@@ -48,9 +54,95 @@ def counting_optimizer(counts):
     return optimizer
 
 
+def lml_extended(x, e, theta, alpha=1e-10):
+    """scikit-learn's objective for this kernel (normalize_y, its alpha on the diagonal)
+    at theta = ln(const, length, noise), computed in x87 extended precision (eps 1.1e-19
+    against double's 2.2e-16). At these optima K's condition number is ~1e8-1e10, and in
+    double the LML itself is only good to ~1e-5, more than the two optima differ by; in
+    extended precision it is good to ~1e-8 (at n = 96 it agrees with mpmath at 40 digits
+    within 3e-9, `mp_check`)."""
+    ld = np.longdouble
+    xl, el = x.astype(ld), e.astype(ld)
+    centred = el - el.mean()
+    y = centred / np.sqrt((centred ** 2).mean())
+    c, length, noise = (np.exp(ld(t)) for t in theta)
+    d2 = ((xl[:, None, :] - xl[None, :, :]) ** 2).sum(axis=2)
+    k = c * np.exp(-d2 / (2 * length * length))
+    n = len(y)
+    k[np.diag_indices(n)] += noise + ld(alpha)
+    low = np.zeros_like(k)
+    for j in range(n):
+        v = k[j:, j] - low[j:, :j] @ low[j, :j]
+        low[j, j] = np.sqrt(v[0])
+        low[j + 1:, j] = v[1:] / low[j, j]
+    z = y.copy()
+    for i in range(n):
+        z[i] = (z[i] - low[i, :i] @ z[:i]) / low[i, i]
+    return float(-0.5 * (z @ z) - np.log(np.diag(low)).sum() - 0.5 * n * np.log(2 * np.pi * ld(1)))
+
+
+def mp_check(x, e, theta, alpha=1e-10, digits=40):
+    """lml_extended's value again with mpmath at `digits` digits (seconds at n = 96)."""
+    import mpmath as mp
+    mp.mp.dps = digits
+    n = len(e)
+    ev = [mp.mpf(float(v)) for v in e]
+    mean = sum(ev) / n
+    sd = mp.sqrt(sum((v - mean) ** 2 for v in ev) / n)
+    y = [(v - mean) / sd for v in ev]
+    c, length, noise = (mp.exp(mp.mpf(float(t))) for t in theta)
+    pts = [[mp.mpf(float(v)) for v in row] for row in x]
+    k = mp.matrix(n, n)
+    for i in range(n):
+        for j in range(i + 1):
+            d2 = sum((pts[i][q] - pts[j][q]) ** 2 for q in range(len(pts[i])))
+            k[i, j] = k[j, i] = c * mp.exp(-d2 / (2 * length * length))
+        k[i, i] += noise + mp.mpf(alpha)
+    low = mp.cholesky(k)
+    z = [mp.mpf(0)] * n
+    for i in range(n):
+        z[i] = (y[i] - sum(low[i, q] * z[q] for q in range(i))) / low[i, i]
+    return float(-sum(v * v for v in z) / 2 - sum(mp.log(low[i, i]) for i in range(n))
+                 - n * mp.log(2 * mp.pi) / 2)
+
+
+def sklearn_fit_times(x, e, restarts, repeats):
+    """Seconds of each of `repeats` fits, the last fitted model, and its evaluations."""
+    times = []
+    for _ in range(repeats):
+        counts = []
+        kernel = ConstantKernel() * RBF() + WhiteKernel()
+        gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=restarts,
+                                       random_state=0, optimizer=counting_optimizer(counts))
+        t = time.perf_counter()
+        gpr.fit(x, e)
+        times.append(time.perf_counter() - t)
+    return times, gpr, counts
+
+
+def paired_rounds(tamcal, n, x, e, restarts, rounds):
+    """Alternates tamcal's timing of the n-point fit (its own median over its repeats)
+    with scikit-learn's (the median over as many fits)."""
+    out = []
+    for _ in range(rounds):
+        run = subprocess.run([tamcal, "bench", "--json", "--quiet", "--exact", str(n), "--sparse-n", "0",
+                              "--apply-rows", "0", "--restarts", str(restarts)],
+                             check=True, capture_output=True, text=True)
+        ours = json.loads(run.stdout)["fits"][0]
+        times, _, _ = sklearn_fit_times(x, e, restarts, ours["repeats"])
+        theirs = float(np.median(times))
+        out.append({"tamcal_seconds": ours["seconds"], "sklearn_seconds": theirs,
+                    "speedup": theirs / ours["seconds"]})
+    return out
+
+
 def main():
     data_dir, tamcal_json = sys.argv[1], sys.argv[2]
     restarts = int(sys.argv[sys.argv.index("--restarts") + 1]) if "--restarts" in sys.argv else 0
+    paired = None
+    if "--paired" in sys.argv:
+        i = sys.argv.index("--paired")
+        paired = (int(sys.argv[i + 1]), sys.argv[i + 2])
     ours = json.load(open(tamcal_json))
     out = {"restarts": restarts, "fits": []}
     for fit in ours["fits"]:
@@ -58,15 +150,7 @@ def main():
             continue
         n = fit["n"]
         x, e = load(f"{data_dir}/fit_{n}.csv")
-        times = []
-        for _ in range(fit.get("repeats", 1)):
-            counts = []
-            kernel = ConstantKernel() * RBF() + WhiteKernel()
-            gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=restarts,
-                                           random_state=0, optimizer=counting_optimizer(counts))
-            t = time.perf_counter()
-            gpr.fit(x, e)
-            times.append(time.perf_counter() - t)
+        times, gpr, counts = sklearn_fit_times(x, e, restarts, fit.get("repeats", 1))
         secs = float(np.median(times))
         lml = float(gpr.log_marginal_likelihood_value_)
         # tamcal's optimum scored by scikit-learn's own LML: where the two optima are
@@ -97,6 +181,24 @@ def main():
             "lml_disagreement_at_tamcal_optimum": fit["lml"] - lml_at_tamcal,
             "sklearn_kernel": str(gpr.kernel_),
         })
+        # Which optimum is higher, with the objective computed precisely enough to tell.
+        if n <= 2000:
+            ext_t, ext_s = lml_extended(x, e, theta), lml_extended(x, e, gpr.kernel_.theta)
+            out["fits"][-1]["lml_extended_precision"] = {
+                "tamcal": ext_t, "sklearn": ext_s, "difference": ext_t - ext_s}
+            if n <= 100:
+                mp_t, mp_s = mp_check(x, e, theta), mp_check(x, e, gpr.kernel_.theta)
+                out["fits"][-1]["lml_mpmath_40_digits"] = {
+                    "tamcal": mp_t, "sklearn": mp_s, "difference": mp_t - mp_s}
+        if paired and n <= 200:
+            rounds = paired_rounds(paired[1], n, x, e, restarts, paired[0])
+            ratios = sorted(r["speedup"] for r in rounds)
+            out["fits"][-1]["paired"] = {
+                "rounds": rounds,
+                "median_speedup": float(np.median(ratios)),
+                "min_speedup": ratios[0],
+                "max_speedup": ratios[-1],
+            }
     print(json.dumps(out, indent=2))
 
 

@@ -60,6 +60,19 @@ pub struct Minimum {
 const C1: f64 = 1e-4;
 const C2: f64 = 0.9;
 
+/// Hager and Zhang's approximate Wolfe conditions (CG_DESCENT, 2005), for where f is too
+/// coarse to show a decrease: the slope along the line has fallen to
+/// C2·f'(0) ≤ f'(α) ≤ (2δ − 1)·f'(0), δ = 0.1, as at the line's minimum, and f has risen
+/// by no more than 1e-6·|f| (their ε). A likelihood near its optimum, with K near singular,
+/// is such a function: at n = 1 000 its values scatter by 2e-4 where the last step gains
+/// 5e-5, while the gradient still points the way, and the Armijo test alone rejects every
+/// step there.
+fn approximately_wolfe(f0: f64, slope0: f64, f: f64, slope: f64) -> bool {
+    const DELTA: f64 = 0.1;
+    const EPSILON: f64 = 1e-6;
+    f <= f0 + EPSILON * f0.abs() && C2 * slope0 <= slope && slope <= (2.0 * DELTA - 1.0) * slope0
+}
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -311,6 +324,9 @@ fn line_search(
             );
         };
         let d = slope_of(&p);
+        if p.f > f0 + C1 * alpha * slope0 && approximately_wolfe(f0, slope0, p.f, d) {
+            return Some(p);
+        }
         if p.f > f0 + C1 * alpha * slope0 || (i > 0 && p.f >= lo.1) {
             return zoom(
                 phi,
@@ -386,6 +402,9 @@ fn zoom(
             None => hi = (alpha, f64::INFINITY, 0.0),
             Some(p) => {
                 let d = dot(&p.g, direction);
+                if p.f > f0 + C1 * alpha * slope0 && approximately_wolfe(f0, slope0, p.f, d) {
+                    return Some(p);
+                }
                 if p.f > f0 + C1 * alpha * slope0 || p.f >= f_lo {
                     hi = (alpha, p.f, d);
                 } else {
@@ -504,6 +523,37 @@ mod tests {
             "{} evaluations pinned against {} alone",
             pinned.evaluations,
             alone.evaluations
+        );
+    }
+
+    #[test]
+    fn converges_where_rounding_hides_the_last_decreases() {
+        // A quadratic whose values carry a deterministic scatter of ±1e-6 (relative 1e-8
+        // at f ≈ 100, as a likelihood near its optimum with K near singular) and whose
+        // gradient is exact. Near the minimum the true decrease of a step falls below the
+        // scatter, so the Armijo test rejects steps at random; the gradient still shows
+        // the way. The minimum is at (1, −2); the gradient tolerance asks for it to 1e-7.
+        let scatter = |x: &[f64]| {
+            let h = (x[0] * 12.9898 + x[1] * 78.233).sin() * 43_758.545;
+            (h - h.floor() - 0.5) * 2e-6
+        };
+        let f = |x: &[f64]| {
+            let (u, v) = (x[0] - 1.0, x[1] + 2.0);
+            Some((
+                100.0 + u * u + 10.0 * v * v + u * v + scatter(x),
+                vec![2.0 * u + v, 20.0 * v + u],
+            ))
+        };
+        let settings = LbfgsbSettings {
+            gradient_tolerance: 1e-7,
+            relative_tolerance: 0.0,
+            ..Default::default()
+        };
+        let m = minimize(f, &[4.0, 3.0], &[(-10.0, 10.0); 2], &settings).unwrap();
+        assert_eq!(m.termination, Termination::GradientSmall, "{m:?}");
+        assert!(
+            (m.x[0] - 1.0).abs() < 1e-7 && (m.x[1] + 2.0).abs() < 1e-7,
+            "{m:?}"
         );
     }
 
