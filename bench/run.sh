@@ -18,9 +18,9 @@ cargo build --release -q
 tamcal=target/release/tamcal
 "$tamcal" bench --json --restarts "$restarts" --data-dir "$out/data" \
     --sparse-n 0 --apply-rows 0 > "$out/tamcal.json"
-# Then n = 96 again in seven alternating rounds (tamcal, scikit-learn, tamcal, ...): the
-# machine's speed drifts by up to 2x over minutes, and a ratio of two timings taken
-# seconds apart sees the same drift on both sides.
+# scikit-learn on the same data; then n = 96 again in seven alternating rounds (tamcal,
+# scikit-learn, tamcal, ...): the machine's speed drifts by up to 2x over minutes, and a
+# ratio of two timings taken seconds apart sees the same drift on both sides.
 target/bench-venv/bin/python bench/sklearn_bench.py "$out/data" "$out/tamcal.json" --restarts "$restarts" \
     --paired 7 "$tamcal" > "$out/sklearn.json"
 "$tamcal" bench --json --exact 0 > "$out/tamcal-sparse-apply.json"

@@ -6,12 +6,13 @@ e = |Bs| - b_ref, as in tamcal's gpr.
 
 usage: python sklearn_bench.py DATA_DIR TAMCAL_JSON [--restarts N] [--paired ROUNDS TAMCAL]
 Each fit is repeated as often as tamcal repeated it (its JSON says), and the medians
-are compared. With --paired, the small fits (n <= 200) are also timed in ROUNDS
-alternating rounds: the TAMCAL binary's `bench` for that n, then the same number of
-scikit-learn fits, so that each ratio compares two timings taken within a second or two
-of each other. On this shared machine both libraries' times drift by up to 2x between
-runs minutes apart; a pair sees the same drift. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
+are compared. The optimiser is scikit-learn's own (scipy's L-BFGS-B), wrapped only to
 count its likelihood evaluations.
+With --paired, the small fits (n <= 200) are also timed in ROUNDS alternating rounds:
+the TAMCAL binary's `bench` for that n, then the same number of scikit-learn fits, so
+that each ratio compares two timings taken within a second or two of each other. On a
+shared machine both libraries' times drift by up to 2x between runs minutes apart; a
+pair sees the same drift.
 Prints JSON: per n, scikit-learn's fit seconds and LML, tamcal's, and the ratios;
 scikit-learn's LML at tamcal's optimum, so that both optima are also compared on one
 objective; and that objective at both optima in extended precision (and, for n <= 100,

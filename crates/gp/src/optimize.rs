@@ -4,7 +4,9 @@
 //! (a Cholesky each), so the method spends its effort on few evaluations: a quasi-Newton
 //! direction restricted to the variables not held at a bound, and a line search that
 //! brackets and interpolates rather than backtracking blindly. A variable reaches its
-//! bound when the step to the box's edge already satisfies the Armijo condition.
+//! bound when the step to the box's edge already satisfies the Armijo condition. Where
+//! rounding hides the last decreases, the line search goes by the slope instead
+//! (approximate Wolfe conditions).
 
 use serde::{Deserialize, Serialize};
 
