@@ -82,6 +82,24 @@ def lml_extended(x, e, theta, alpha=1e-10):
     return float(-0.5 * (z @ z) - np.log(np.diag(low)).sum() - 0.5 * n * np.log(2 * np.pi * ld(1)))
 
 
+def extended_difference(x, e, theta_tamcal, theta_sklearn, samples):
+    """lml_extended at both optima, each the mean over `samples` evaluations at theta
+    moved in its 14th digit: that moves the LML by ~1e-10, and samples the rounding, whose
+    scatter (3e-8 at n = 1 000) is of the order of the difference there. Returns the
+    means, their difference and its standard error (0 for one sample)."""
+    rng = np.random.default_rng(0)
+
+    def mean_and_var(theta):
+        theta = np.asarray(theta)
+        v = [lml_extended(x, e, theta * (1 + (rng.uniform(-1, 1, theta.shape) * 1e-14 if k else 0)))
+             for k in range(samples)]
+        return float(np.mean(v)), float(np.var(v, ddof=1)) / samples if samples > 1 else 0.0
+
+    (mt, vt), (ms, vs) = mean_and_var(theta_tamcal), mean_and_var(theta_sklearn)
+    return {"tamcal": mt, "sklearn": ms, "difference": mt - ms, "standard_error": float(np.sqrt(vt + vs)),
+            "samples": samples}
+
+
 def mp_check(x, e, theta, alpha=1e-10, digits=40):
     """lml_extended's value again with mpmath at `digits` digits (seconds at n = 96)."""
     import mpmath as mp
@@ -184,9 +202,8 @@ def main():
         })
         # Which optimum is higher, with the objective computed precisely enough to tell.
         if n <= 2000:
-            ext_t, ext_s = lml_extended(x, e, theta), lml_extended(x, e, gpr.kernel_.theta)
-            out["fits"][-1]["lml_extended_precision"] = {
-                "tamcal": ext_t, "sklearn": ext_s, "difference": ext_t - ext_s}
+            out["fits"][-1]["lml_extended_precision"] = extended_difference(
+                x, e, theta, gpr.kernel_.theta, 5 if n <= 1000 else 1)
             if n <= 100:
                 mp_t, mp_s = mp_check(x, e, theta), mp_check(x, e, gpr.kernel_.theta)
                 out["fits"][-1]["lml_mpmath_40_digits"] = {
