@@ -58,10 +58,10 @@ def counting_optimizer(counts):
 def lml_extended(x, e, theta, alpha=1e-10):
     """scikit-learn's objective for this kernel (normalize_y, its alpha on the diagonal)
     at theta = ln(const, length, noise), computed in x87 extended precision (eps 1.1e-19
-    against double's 2.2e-16). At these optima K's condition number is ~1e8-1e10, and in
-    double the LML itself is only good to ~1e-5, more than the two optima differ by; in
-    extended precision it is good to ~1e-8 (at n = 96 it agrees with mpmath at 40 digits
-    within 3e-9, `mp_check`)."""
+    against double's 2.2e-16). At these optima K's condition number is ~1e8-1e10: in
+    double the LML scatters by ~1e-5 at n = 96 and 2e-4 at n = 1 000, more than the two
+    optima differ by; in extended precision by ~1e-9 and 3e-8 (at n = 96 it agrees with
+    mpmath at 40 digits within 3e-9, `mp_check`)."""
     ld = np.longdouble
     xl, el = x.astype(ld), e.astype(ld)
     centred = el - el.mean()
