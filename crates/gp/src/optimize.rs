@@ -326,10 +326,11 @@ fn line_search(
             );
         };
         let d = slope_of(&p);
-        if p.f > f0 + C1 * alpha * slope0 && approximately_wolfe(f0, slope0, p.f, d) {
+        let armijo_fails = p.f > f0 + C1 * alpha * slope0;
+        if armijo_fails && approximately_wolfe(f0, slope0, p.f, d) {
             return Some(p);
         }
-        if p.f > f0 + C1 * alpha * slope0 || (i > 0 && p.f >= lo.1) {
+        if armijo_fails || (i > 0 && p.f >= lo.1) {
             return zoom(
                 phi,
                 direction,
@@ -404,10 +405,11 @@ fn zoom(
             None => hi = (alpha, f64::INFINITY, 0.0),
             Some(p) => {
                 let d = dot(&p.g, direction);
-                if p.f > f0 + C1 * alpha * slope0 && approximately_wolfe(f0, slope0, p.f, d) {
+                let armijo_fails = p.f > f0 + C1 * alpha * slope0;
+                if armijo_fails && approximately_wolfe(f0, slope0, p.f, d) {
                     return Some(p);
                 }
-                if p.f > f0 + C1 * alpha * slope0 || p.f >= f_lo {
+                if armijo_fails || p.f >= f_lo {
                     hi = (alpha, p.f, d);
                 } else {
                     if d.abs() <= -C2 * slope0 {
