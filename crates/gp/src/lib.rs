@@ -39,7 +39,7 @@ mod sparse;
 pub use kernel::{Hyperparameter, Kernel, MaternNu};
 pub use model::{
     median_pairwise_distance, GaussianProcess, GpSettings, NoiseVariance, OptimizationReport,
-    Prediction,
+    Prediction, SmootherResidual,
 };
 pub use optimize::{LbfgsbSettings, Termination};
 pub use scaling::{InputScaler, InputScaling};

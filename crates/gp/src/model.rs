@@ -97,6 +97,16 @@ pub struct Prediction {
     pub variance: Option<Vec<f64>>,
 }
 
+/// A fit's residual at its own training points, and the degrees of freedom it leaves
+/// ([`GaussianProcess::smoother_residual`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmootherResidual {
+    /// Σ (yᵢ − ŷᵢ)², in target units squared.
+    pub sum_of_squares: f64,
+    /// n − tr S: n for a fit that explains nothing, 0 for one that interpolates.
+    pub degrees_of_freedom: f64,
+}
+
 /// A fitted exact Gaussian process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(try_from = "StoredModel", into = "StoredModel")]
@@ -1229,6 +1239,32 @@ impl GaussianProcess {
         Prediction {
             mean,
             variance: Some(variance),
+        }
+    }
+
+    /// The fit at its own training points read as a linear smoother: the fitted values are
+    /// ŷ = S y with S = K_f (K_f + δI)⁻¹, K_f the kernel matrix and δ the noise variance
+    /// (with any jitter). Then y − ŷ = δα and n − tr S = δ tr (K_f + δI)⁻¹, so the sum of
+    /// squared residuals over those degrees of freedom estimates the noise variance the
+    /// way it is done for smoothing splines (Wahba 1983, JRSS B 45, 133–150), without the
+    /// fitted σn²'s downward bias where the smoother has taken some noise for signal.
+    /// Costs one inverse of K, O(n³).
+    ///
+    /// On normalised targets the mean the targets were normalised by is a further
+    /// parameter that this does not count.
+    pub fn smoother_residual(&self) -> SmootherResidual {
+        let n = self.n_train();
+        let delta = self.noise_variance + self.jitter;
+        let w = self.factor.inverse_lower();
+        let trace: f64 = (0..n).map(|i| w[i * n + i]).sum();
+        give_back(w);
+        let s2 = self.target_scale * self.target_scale;
+        SmootherResidual {
+            sum_of_squares: delta
+                * delta
+                * s2
+                * self.factor.alpha.iter().map(|a| a * a).sum::<f64>(),
+            degrees_of_freedom: delta * trace,
         }
     }
 

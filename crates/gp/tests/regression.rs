@@ -413,3 +413,49 @@ fn leave_one_out_matches_refitting_without_each_point() {
         );
     }
 }
+
+#[test]
+fn smoother_residual_matches_the_fitted_values_and_the_kernel_eigenvalues() {
+    // Two routes the closed forms do not take: the residual sum of squares from predict at
+    // the training points, and n − tr S from the eigenvalues λ of the kernel matrix,
+    // tr S = Σ λ/(λ + δ). Targets are shifted and scaled, as in the leave-one-out test,
+    // so that the sum comes back in target units.
+    let mut rng = StdRng::seed_from_u64(11);
+    let rows: Vec<[f64; 2]> = (0..40)
+        .map(|_| [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)])
+        .collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| -70.0 + 25.0 * (r[0] * r[1]).cos() + 3.0 * rng.sample::<f64, _>(StandardNormal))
+        .collect();
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    let std = (y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64).sqrt();
+    let noise = 0.08;
+    let kernel = Kernel::constant(0.9).times(Kernel::rbf(0.7));
+    let mut settings = fixed(kernel.clone(), noise * std * std);
+    settings.normalize_targets = true;
+    let x = Inputs::from_rows(&rows);
+    let model = GaussianProcess::fit(&x, &y, &settings).unwrap();
+    let r = model.smoother_residual();
+
+    let fitted = model.predict(&x, false).unwrap().mean;
+    let rss: f64 = fitted.iter().zip(&y).map(|(f, t)| (t - f).powi(2)).sum();
+    let lambda = kernel
+        .matrix(&x)
+        .self_adjoint_eigenvalues(faer::Side::Lower)
+        .unwrap();
+    let dof = rows.len() as f64 - lambda.iter().map(|l| l / (l + noise)).sum::<f64>();
+    // Both routes are exact up to rounding in a system of condition ~ (λmax + δ)/δ ≈ 500.
+    assert!(
+        (r.sum_of_squares - rss).abs() < 1e-9 * rss,
+        "{} vs {rss}",
+        r.sum_of_squares
+    );
+    assert!(
+        (r.degrees_of_freedom - dof).abs() < 1e-9 * dof,
+        "{} vs {dof}",
+        r.degrees_of_freedom
+    );
+    // The smoother has taken a part of the rows for signal, and left some to the noise.
+    assert!(dof > 5.0 && dof < 35.0, "{dof}");
+}

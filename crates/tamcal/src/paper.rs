@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibrate::{magnitudes, Correction, Method, Model, TrainingData};
+use crate::calibrate::{magnitudes, Correction, Method, Model, SensorNoiseSource, TrainingData};
 use crate::error::Result;
 use crate::linalg::{inverse, mul_vec, norm, sub, Vec3};
 use crate::metrics::Metrics;
@@ -91,6 +91,8 @@ pub struct Simulation {
     pub lml_bounded: f64,
     pub lml_unconstrained: f64,
     pub sensor_noise_bound: Option<f64>,
+    /// Where the bound came from.
+    pub sensor_noise_source: Option<SensorNoiseSource>,
 }
 
 /// One method over the seeds: medians, and at other field strengths.
@@ -299,9 +301,9 @@ pub fn run(
         if simulation.is_none() {
             let bounded = &models[0];
             let c = bounded.correct(&x)?;
-            let noise = match bounded {
-                Model::Gpr(m) => m.sensor_noise.sigma,
-                _ => None,
+            let (noise, noise_source) = match bounded {
+                Model::Gpr(m) => (m.sensor_noise.sigma, Some(m.sensor_noise.source)),
+                _ => (None, None),
             };
             simulation = Some(Simulation {
                 seed,
@@ -319,6 +321,7 @@ pub fn run(
                 lml_bounded: lmls[0],
                 lml_unconstrained: lmls[1],
                 sensor_noise_bound: noise,
+                sensor_noise_source: noise_source,
             });
         }
         tick("protocol and transfer");

@@ -569,6 +569,12 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
                 rows.push(vec![k.clone(), num(*v)]);
             }
             rows.push(vec!["noise σ".into(), num(m.noise_std)]);
+            if let Some(bound) = m.sensor_noise.sigma {
+                rows.push(vec![
+                    format!("noise bound σ ({})", m.sensor_noise.source.describe()),
+                    num(bound),
+                ]);
+            }
         }
         Model::Hybrid(m) => {
             for (k, v) in &m.hyperparameters {

@@ -109,8 +109,9 @@ pub fn paper(p: &PaperResults) -> String {
     );
     let _ = writeln!(
         s,
-        "noise bound σ = {} nT (ellipsoid residual); unconstrained fit: held-out RMSE {:.3} nT, LML {:.2} vs bounded {:.2}",
+        "noise bound σ = {} nT ({}); unconstrained fit: held-out RMSE {:.3} nT, LML {:.2} vs bounded {:.2}",
         sim.sensor_noise_bound.map_or("-".into(), |v| format!("{v:.3}")),
+        sim.sensor_noise_source.map_or("none", |s| s.describe()),
         sim.test_after_unconstrained.rmse,
         sim.lml_unconstrained,
         sim.lml_bounded

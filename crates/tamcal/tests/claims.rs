@@ -308,20 +308,25 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     let (hybrid, model, _) = fit(Method::Hybrid, &train);
     assert_eq!(inputs(&model), HybridInputs::VectorOverField);
     let (ellipsoid, _, _) = fit(Method::Ellipsoid, &train);
-    let (gpr, _, warnings) = fit(Method::Gpr, &train);
-    // gpr says why, and not that it learnt the reference, which varies.
-    let said = |what: &str| warnings.iter().any(|w| w.contains(what));
-    assert!(
-        said("mostly error the ellipsoid cannot describe"),
-        "{warnings:?}"
+    let (gpr, model, warnings) = fit(Method::Gpr, &train);
+    // With a reference that varies, gpr's target is no function of its input, so the trap
+    // is closed, and with its noise bounded by the sensor's noise rather than by the
+    // ellipsoid's residual (189 nT on such rows, mostly the cubic error) it follows the
+    // error too, without a warning.
+    let Model::Gpr(g) = &model else {
+        unreachable!()
+    };
+    assert_eq!(
+        g.sensor_noise.source,
+        tamcal::calibrate::SensorNoiseSource::ResidualByDirection
     );
-    assert!(!said("learnt the training reference"), "{warnings:?}");
-    // Measured: hybrid 1.77 nT (noise σ = 1 nT), gpr 18.1 nT (its noise bound, the
-    // ellipsoid's residual, takes most of the error for noise), ellipsoid 194 nT; the
-    // hybrid on the direction alone, 76.4 nT.
-    assert!(hybrid < 2.5, "hybrid {hybrid}");
+    assert!(warnings.is_empty(), "{warnings:?}");
+    // Measured: hybrid 1.77 nT (noise σ = 1 nT), gpr 1.36 nT (18.1 nT when its bound was
+    // the ellipsoid's residual), ellipsoid 194 nT; the hybrid on the direction alone,
+    // 76.4 nT.
+    assert!(hybrid < 2.5 && gpr < 2.5, "hybrid {hybrid}, gpr {gpr}");
     assert!(
-        hybrid < 0.2 * gpr && hybrid < 0.02 * ellipsoid,
+        hybrid < 0.02 * ellipsoid && gpr < 0.02 * ellipsoid,
         "hybrid {hybrid}, gpr {gpr}, ellipsoid {ellipsoid}"
     );
     // The same attitudes in one field: the reference is constant, and the direction it
@@ -398,8 +403,8 @@ fn repeated_readings_count_once_in_a_gp_fit() {
     }
     let fit = |x: &[[f64; 3]], r: &[f64], method: Method| {
         let mut spec = FitSpec::with_method(method);
-        // The noise bound gpr estimates comes from an ellipsoid fit of every row,
-        // repeats included; a given one keeps the two fits comparable.
+        // The noise bound gpr estimates comes from fits of every row, repeats
+        // included; a given one keeps the two fits comparable.
         spec.gp.sensor_noise = Some(1.0);
         let data = TrainingData {
             readings: x,
@@ -423,4 +428,45 @@ fn repeated_readings_count_once_in_a_gp_fit() {
     // The same reading with another reference is another observation.
     rr[60] += 1.0;
     assert_eq!(fit(&xr, &rr, Method::Gpr).2, 10);
+}
+
+#[test]
+fn gpr_bounds_its_noise_by_the_sensor_noise_also_where_the_sensor_is_non_linear() {
+    // σ = 1 nT. The ellipsoid's residual holds the noise and the cubic error the ellipsoid
+    // cannot describe: 8.5 nT at K3 = 1e-3, 42 nT at 5e-3 (medians over seeds 1–30). gpr's
+    // default takes the part of it that varies by direction out first. One seed's estimate
+    // scatters by about 1/√(2·dof), 8–14 % with 25–70 residual degrees of freedom, so
+    // the median of ten by about 5 %; measured over 30 seeds: 0.97, 1.06, 1.10 (`cargo
+    // run --release --example noise_estimate`), so [0.85, 1.2] leaves 2.5 such widths.
+    for (k3, ellipsoid_at_least) in [(0.0, 0.9), (1e-3, 5.0), (5e-3, 25.0)] {
+        let sensor = Sensor {
+            k3,
+            ..Sensor::default()
+        };
+        let (mut estimates, mut residuals) = (Vec::new(), Vec::new());
+        for seed in 1..=10 {
+            let s = simulate(&sensor, Field::Constant(50_000.0), 80, seed);
+            let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+            let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+            let f = fitted(&FitSpec::with_method(Method::Gpr), &x, Some(&r));
+            let Model::Gpr(m) = &f.model else {
+                unreachable!()
+            };
+            assert_eq!(
+                m.sensor_noise.source,
+                tamcal::calibrate::SensorNoiseSource::ResidualByDirection
+            );
+            estimates.push(m.sensor_noise.sigma.unwrap());
+            residuals.push(m.sensor_noise.ellipsoid_residual.unwrap());
+        }
+        let (estimate, residual) = (median(&estimates), median(&residuals));
+        assert!(
+            (0.85..=1.2).contains(&estimate),
+            "K3 = {k3}: estimate {estimate}"
+        );
+        assert!(
+            residual >= ellipsoid_at_least,
+            "K3 = {k3}: ellipsoid residual {residual}"
+        );
+    }
 }

@@ -1249,10 +1249,16 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
     assert_eq!(p["sensor_noise"]["active"], true);
     let noise = p["noise_std"].as_f64().unwrap();
     assert!((noise - 2.0).abs() < 1e-6, "{noise}");
-    // The estimate from the ellipsoid's residual is kept beside it: ≈ σ = 1 of the
-    // simulation.
+    // The default estimate is kept beside it, ≈ σ = 1 of the simulation, and so is the
+    // ellipsoid's residual, which on this linear sensor is near it too.
     let estimate = p["sensor_noise"]["estimate"].as_f64().unwrap();
     assert!((0.8..1.3).contains(&estimate), "{estimate}");
+    assert_eq!(
+        p["sensor_noise"]["estimate_source"],
+        "residual-by-direction"
+    );
+    let residual = p["sensor_noise"]["ellipsoid_residual"].as_f64().unwrap();
+    assert!((0.8..1.3).contains(&residual), "{residual}");
     // 0 removes the bound: this fit then falls into the trap of the tool's issue, a GP
     // noise far below the sensor's.
     let (p, stderr) = fit("0", "none.json");

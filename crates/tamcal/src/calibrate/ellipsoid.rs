@@ -50,6 +50,15 @@ impl EllipsoidModel {
     pub fn apply(&self, r: &Vec3) -> Vec3 {
         mul_vec(&self.matrix, &sub(r, &self.offset))
     }
+
+    /// The parameters fitted: A's six entries and b, or for a sphere b and one gain (or,
+    /// without a reference, the field strength in its place).
+    pub fn parameter_count(&self) -> usize {
+        match self.mode {
+            EllipsoidMode::Sphere => 4,
+            EllipsoidMode::Reference | EllipsoidMode::UnknownField => 9,
+        }
+    }
 }
 
 impl Correction for EllipsoidModel {

@@ -5,7 +5,8 @@
 //! With a constant reference, e is an exact function of the input, and a GP whose noise
 //! may go to zero learns it and "corrects" every reading to the training field, whatever
 //! field it is later read in. The noise standard deviation is therefore bounded below by
-//! the sensor's noise, by default estimated from the residual of an ellipsoid fit.
+//! the sensor's noise, by default estimated from the residual of an ellipsoid fit, less
+//! the part of it that varies smoothly with direction ([`SensorNoiseSource`]).
 
 use std::collections::BTreeMap;
 
@@ -16,6 +17,7 @@ use gp::{
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
+use super::hybrid::HybridCalibrator;
 use super::{
     check_training, constant_value, magnitudes, Calibrator, Corrected, Correction, Fitted, Method,
     Model, TrainingData,
@@ -38,7 +40,8 @@ pub struct GpOptions {
     pub restarts: Option<usize>,
     pub seed: u64,
     /// Lower bound of the noise standard deviation in the data's units: `None` to estimate
-    /// it from an ellipsoid fit, `Some(0.0)` for no bound (the unconstrained fit).
+    /// it from the training rows (see `residual_by_direction`), `Some(0.0)` for no bound
+    /// (the unconstrained fit).
     pub sensor_noise: Option<f64>,
     pub robust: bool,
     /// Inducing points of a sparse GP: `None` for exact up to [`EXACT_LIMIT`] training
@@ -190,10 +193,33 @@ impl FittedGp {
 pub enum SensorNoiseSource {
     /// Given with `--sensor-noise`.
     User,
-    /// RMS residual of an ellipsoid fit on the training rows.
+    /// What an ellipsoid fit leaves once a GP over direction has taken the part of it that
+    /// varies smoothly with direction (how: `residual_by_direction`, in this module).
+    ResidualByDirection,
+    /// RMS residual of an ellipsoid fit on the training rows: the estimate of model files
+    /// written before [`SensorNoiseSource::ResidualByDirection`], and the fallback where
+    /// that cannot be had.
     EllipsoidResidual,
     /// No bound (`--sensor-noise 0`, or the estimate was impossible).
     None,
+}
+
+impl SensorNoiseSource {
+    /// How tables and reports name the source.
+    pub fn describe(self) -> &'static str {
+        match self {
+            SensorNoiseSource::User => "given",
+            SensorNoiseSource::ResidualByDirection => {
+                "ellipsoid residual less its part by direction"
+            }
+            SensorNoiseSource::EllipsoidResidual => "ellipsoid residual",
+            SensorNoiseSource::None => "none",
+        }
+    }
+}
+
+fn ellipsoid_residual_source() -> SensorNoiseSource {
+    SensorNoiseSource::EllipsoidResidual
 }
 
 /// The lower bound put on the GP's noise, and whether the fit ended on it.
@@ -204,8 +230,17 @@ pub struct SensorNoise {
     pub source: SensorNoiseSource,
     /// The fitted noise is at the bound.
     pub active: bool,
-    /// The ellipsoid-residual estimate, kept for the record even when not used as bound.
+    /// The default estimate, kept for the record even when not used as bound.
     pub estimate: Option<f64>,
+    /// Where `estimate` comes from (files written before this field: the ellipsoid
+    /// residual).
+    #[serde(default = "ellipsoid_residual_source")]
+    pub estimate_source: SensorNoiseSource,
+    /// The ellipsoid fit's RMS residual: the noise, and whatever of the sensor's error the
+    /// ellipsoid cannot describe (absent in files written before this field, where it is
+    /// `estimate`).
+    #[serde(default)]
+    pub ellipsoid_residual: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -319,8 +354,8 @@ pub(crate) fn hyperparameters(k: &Kernel, noise_variance: f64) -> BTreeMap<Strin
 }
 
 /// What to say when the in-sample error after calibration, `rmse`, is far below the
-/// noise: a correction cannot remove noise. `estimate` is the ellipsoid fit's residual;
-/// `sigma` and `source` the noise bound the GP had.
+/// noise: a correction cannot remove noise. `estimate` is the default estimate of the
+/// sensor noise; `sigma` and `source` the noise bound the GP had.
 fn in_sample_warning(
     rmse: f64,
     refs: &[f64],
@@ -352,6 +387,73 @@ fn in_sample_warning(
     }
 }
 
+/// At most this many training rows, evenly spaced, go into [`residual_by_direction`]:
+/// enough for σ within about 3 % (1/√(2·500)), and an exact GP of this size fits in a
+/// fraction of a second, where one on every row would cost as much as the fit itself.
+pub const NOISE_ESTIMATE_ROWS: usize = 500;
+
+/// Below this share of the rows, the degrees of freedom the hybrid leaves are too few for
+/// an estimate of the noise: its GP has taken nearly every row for signal.
+const MIN_RESIDUAL_DOF_SHARE: f64 = 0.1;
+
+/// The sensor's noise σ in the data's units, estimated from the training rows with
+/// `hybrid`'s fit: an ellipsoid, then a GP over direction of the relative magnitude
+/// residual. The GP's residual sum of squares over the degrees of freedom the two leave,
+/// n − tr S − p (S the GP's smoother, p the ellipsoid's parameters), estimates the
+/// relative noise variance ([`gp::GaussianProcess::smoother_residual`]); times the mean
+/// |Bs| it is the noise of |Bs|.
+///
+/// Why this and not the ellipsoid's residual: that residual holds the noise and every
+/// error of the sensor the ellipsoid cannot describe, such as a non-linearity. Those vary
+/// smoothly with direction, and the GP takes them. The noise it cannot take, for a
+/// reading's direction does not tell its noise, as its vector does to gpr's own GP (the
+/// trap). The GP's fitted noise alone is biased low, because it takes some noise for
+/// signal; the degrees of freedom correct that. Measured with σ = 1 nT, medians over seeds
+/// 1–30 at 80 rows (`cargo run --release --example noise_estimate`): K3 = 0, 2e-4, 1e-3,
+/// 5e-3 give 0.97, 1.03, 1.06, 1.10 nT, where the ellipsoid residual gives 1.02, 1.92,
+/// 8.46 and 42.4 nT, and the GP's fitted noise 0.89–0.93 nT.
+///
+/// The GP takes its two default starts and no random restarts: with gpr's two restarts
+/// added, every one of those medians came out the same to the digits above.
+///
+/// `None` where the hybrid cannot be fitted (too few rows, low coverage) or leaves too
+/// few degrees of freedom.
+fn residual_by_direction(readings: &[Vec3], reference: &[f64], options: &GpOptions) -> Option<f64> {
+    let stride = readings.len().div_ceil(NOISE_ESTIMATE_ROWS).max(1);
+    let readings: Vec<Vec3> = readings.iter().step_by(stride).copied().collect();
+    let reference: Vec<f64> = reference.iter().step_by(stride).copied().collect();
+    let hybrid = HybridCalibrator {
+        base: Method::Ellipsoid,
+        gp: GpOptions {
+            kernel: "rbf".into(),
+            restarts: Some(0),
+            sensor_noise: Some(0.0),
+            inducing: None,
+            optimize_inducing: false,
+            ..options.clone()
+        },
+        allow_low_coverage: false,
+    };
+    let data = TrainingData {
+        readings: &readings,
+        reference: Some(&reference),
+    };
+    let Model::Hybrid(h) = hybrid.fit(&data).ok()?.model else {
+        return None;
+    };
+    let FittedGp::Exact(g) = &h.gp else {
+        return None;
+    };
+    let residual = g.smoother_residual();
+    let dof = residual.degrees_of_freedom - h.base_parameter_count()? as f64;
+    if !(dof >= MIN_RESIDUAL_DOF_SHARE * g.n_train() as f64) {
+        return None;
+    }
+    let mean_magnitude = magnitudes(&readings).iter().sum::<f64>() / readings.len() as f64;
+    Some((residual.sum_of_squares / dof).sqrt() * mean_magnitude)
+        .filter(|s| s.is_finite() && *s > 0.0)
+}
+
 impl GprCalibrator {
     pub fn fit_observed(
         &self,
@@ -364,14 +466,19 @@ impl GprCalibrator {
         let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
         let o = &self.options;
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
-        // bounds the sensor noise from above: a conservative floor.
-        let estimate = if data.readings.len() >= 12 {
+        // overstates the noise of a non-linear sensor; it stays the estimate only where the
+        // part of it that varies by direction cannot be taken out.
+        let ellipsoid_residual = if data.readings.len() >= 12 {
             fit_ellipsoid(data.readings, Some(reference), false, o.robust)
                 .ok()
                 .map(|f| f.model.residual_rms)
                 .filter(|s| s.is_finite() && *s > 0.0)
         } else {
             None
+        };
+        let (estimate, estimate_source) = match residual_by_direction(data.readings, reference, o) {
+            Some(s) => (Some(s), SensorNoiseSource::ResidualByDirection),
+            None => (ellipsoid_residual, SensorNoiseSource::EllipsoidResidual),
         };
         let mut rejected_rows = Vec::new();
         let mut keep: Vec<usize> = (0..data.readings.len()).collect();
@@ -388,7 +495,7 @@ impl GprCalibrator {
             Some(s) if s > 0.0 => (Some(s), SensorNoiseSource::User),
             Some(_) => (None, SensorNoiseSource::None),
             None => match estimate {
-                Some(s) => (Some(s), SensorNoiseSource::EllipsoidResidual),
+                Some(s) => (Some(s), estimate_source),
                 None => {
                     warnings.push("could not estimate the sensor noise from an ellipsoid fit (too few or degenerate rows): the GP noise is unbounded; give --sensor-noise σ".into());
                     (None, SensorNoiseSource::None)
@@ -445,6 +552,8 @@ impl GprCalibrator {
                 source,
                 active,
                 estimate,
+                estimate_source,
+                ellipsoid_residual,
             },
             at_bounds,
             jitter: gp.jitter(),

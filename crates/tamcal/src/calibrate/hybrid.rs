@@ -88,6 +88,15 @@ pub struct HybridModel {
 }
 
 impl HybridModel {
+    /// The parameters of the base model.
+    pub fn base_parameter_count(&self) -> Option<usize> {
+        match self.base_model().ok()? {
+            Model::Ellipsoid(m) => Some(m.parameter_count()),
+            Model::Linear9(_) => Some(9),
+            _ => None,
+        }
+    }
+
     /// The field strength of the base model.
     pub fn base_field(&self) -> Option<f64> {
         field_of(&self.base_model().ok()?)
