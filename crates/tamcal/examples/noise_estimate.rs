@@ -4,7 +4,8 @@
 //! of three estimates of σ: the default (the ellipsoid's residual less its part by
 //! direction), the ellipsoid's residual (the default before), and the noise the hybrid's
 //! GP fits on the same rows. Then the median held-out RMSE of `gpr` bounded by each of:
-//! the default, the ellipsoid's residual, and the true σ.
+//! the default, the ellipsoid's residual, and the true σ; and beside them `hybrid`'s,
+//! and both models' on the same attitudes of the same sensor in a field of 45 000 nT.
 //!
 //! `cargo run --release --example noise_estimate [-- ROWS SEEDS]` (default 96 30)
 
@@ -24,26 +25,41 @@ fn main() -> Result<(), tamcal::Error> {
         rows - train
     );
     println!(
-        "{:>6} | {:>8} {:>10} {:>8} | {:>13} {:>15} {:>11}",
-        "K3", "default", "ellipsoid", "GP's σ", "gpr, default", "gpr, ellipsoid", "gpr, true σ"
+        "{:>6} | {:>8} {:>10} {:>8} | {:>13} {:>15} {:>11} {:>7} | {:>9} {:>9}",
+        "K3",
+        "default",
+        "ellipsoid",
+        "GP's σ",
+        "gpr, default",
+        "gpr, ellipsoid",
+        "gpr, true σ",
+        "hybrid",
+        "gpr 45k",
+        "hybrid 45k"
     );
     for k3 in [0.0, 2e-4, 1e-3, 5e-3] {
         let sensor = Sensor {
             k3,
             ..Sensor::default()
         };
-        let mut columns: [Vec<f64>; 6] = Default::default();
+        let mut columns: [Vec<f64>; 9] = Default::default();
         let mut fallbacks = 0;
         for seed in 1..=seeds {
             let s = simulate(&sensor, Field::Constant(50_000.0), rows, seed);
             let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
             let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+            let elsewhere = simulate(&sensor, Field::Constant(45_000.0), rows, seed);
+            let x45: Vec<[f64; 3]> = elsewhere.iter().map(|p| p.measured).collect();
+            let r45: Vec<f64> = elsewhere.iter().map(|p| p.reference).collect();
             let data = TrainingData {
                 readings: &x[..train],
                 reference: Some(&r[..train]),
             };
             let held_out = |m: &Model| -> Result<f64, tamcal::Error> {
                 Ok(Metrics::of(&m.correct(&x[train..])?.magnitude, &r[train..]).rmse)
+            };
+            let at_45k = |m: &Model| -> Result<f64, tamcal::Error> {
+                Ok(Metrics::of(&m.correct(&x45[train..])?.magnitude, &r45[train..]).rmse)
             };
             let mut gpr = FitSpec::with_method(Method::Gpr);
             gpr.gp.seed = seed;
@@ -59,10 +75,14 @@ fn main() -> Result<(), tamcal::Error> {
             columns[0].push(noise.estimate.unwrap_or(f64::NAN));
             columns[1].push(ellipsoid);
             columns[3].push(held_out(&model)?);
+            columns[7].push(at_45k(&model)?);
 
             let mut hybrid = FitSpec::with_method(Method::Hybrid);
             hybrid.gp.seed = seed;
-            if let Model::Hybrid(h) = hybrid.fit(&data, &|_, _| {})?.model {
+            let model = hybrid.fit(&data, &|_, _| {})?.model;
+            columns[6].push(held_out(&model)?);
+            columns[8].push(at_45k(&model)?);
+            if let Model::Hybrid(h) = &model {
                 let mags = magnitudes(&x[..train]);
                 columns[2].push(h.noise_std * mags.iter().sum::<f64>() / mags.len() as f64);
             }
@@ -71,9 +91,9 @@ fn main() -> Result<(), tamcal::Error> {
                 columns[column].push(held_out(&gpr.fit(&data, &|_, _| {})?.model)?);
             }
         }
-        let [a, b, c, d, e, f] = columns.map(|c| median(&c));
+        let [a, b, c, d, e, f, g, h, i] = columns.map(|c| median(&c));
         println!(
-            "{k3:>6} | {a:>8.3} {b:>10.3} {c:>8.3} | {d:>13.3} {e:>15.3} {f:>11.3}{}",
+            "{k3:>6} | {a:>8.3} {b:>10.3} {c:>8.3} | {d:>13.3} {e:>15.3} {f:>11.3} {g:>7.3} | {h:>9.3} {i:>9.3}{}",
             if fallbacks > 0 {
                 format!("  ({fallbacks} seeds fell back to the ellipsoid residual)")
             } else {

@@ -1243,7 +1243,13 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
             .unwrap()
     };
     // σ = 2 nT, twice what the simulated sensor has: the fitted noise sits on the bound.
-    let (p, _) = fit("2", "two.json");
+    let (p, stderr) = fit("2", "two.json");
+    assert!(
+        stderr.contains(
+            "GP noise σ 2.000, bounded below by the sensor noise 2.000 (given), which it reached"
+        ),
+        "{stderr}"
+    );
     assert_eq!(p["sensor_noise"]["sigma"], 2.0);
     assert_eq!(p["sensor_noise"]["source"], "user");
     assert_eq!(p["sensor_noise"]["active"], true);
@@ -1262,6 +1268,7 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
     // 0 removes the bound: this fit then falls into the trap of the tool's issue, a GP
     // noise far below the sensor's.
     let (p, stderr) = fit("0", "none.json");
+    assert!(stderr.contains(", unbounded"), "{stderr}");
     assert_eq!(p["sensor_noise"]["source"], "none");
     assert!(p["sensor_noise"]["sigma"].is_null());
     assert!(p["noise_std"].as_f64().unwrap() < 0.1, "{p}");

@@ -233,6 +233,25 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         )),
         None => log.info(&format!("fitted {} on {rows}; wrote {shown}", file.method.name())),
     }
+    if let tamcal::calibrate::Model::Gpr(g) = &model {
+        let bound = match g.sensor_noise.sigma {
+            Some(s) => format!(
+                "bounded below by the sensor noise {} ({}){}",
+                significant(s, 4),
+                g.sensor_noise.source.describe(),
+                if g.sensor_noise.active {
+                    ", which it reached"
+                } else {
+                    ""
+                }
+            ),
+            None => "unbounded".into(),
+        };
+        log.info(&format!(
+            "GP noise σ {}, {bound}",
+            significant(g.noise_std, 4)
+        ));
+    }
     if let Some((m, o)) = model.inducing_optimization() {
         log.info(&format!(
             "moved the {m} inducing points: bound {} → {} in {} evaluations",
