@@ -311,7 +311,7 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     let (gpr, model, warnings) = fit(Method::Gpr, &train);
     // With a reference that varies, gpr's target is no function of its input, so the trap
     // is closed, and with its noise bounded by the sensor's noise rather than by the
-    // ellipsoid's residual (189 nT on such rows, mostly the cubic error) it follows the
+    // ellipsoid's residual (about 190 nT on such rows, mostly the cubic error) it follows the
     // error too, without a warning.
     let Model::Gpr(g) = &model else {
         unreachable!()

@@ -197,8 +197,8 @@ pub enum SensorNoiseSource {
     /// varies smoothly with direction (how: `residual_by_direction`, in this module).
     ResidualByDirection,
     /// RMS residual of an ellipsoid fit on the training rows: the estimate of model files
-    /// written before [`SensorNoiseSource::ResidualByDirection`], and the fallback where
-    /// that cannot be had.
+    /// written before [`SensorNoiseSource::ResidualByDirection`] (in the reference's
+    /// units), and the fallback where that cannot be had (in those of |Bs|).
     EllipsoidResidual,
     /// No bound (`--sensor-noise 0`, or the estimate was impossible).
     None,
@@ -236,9 +236,10 @@ pub struct SensorNoise {
     /// residual).
     #[serde(default = "ellipsoid_residual_source")]
     pub estimate_source: SensorNoiseSource,
-    /// The ellipsoid fit's RMS residual: the noise, and whatever of the sensor's error the
-    /// ellipsoid cannot describe (absent in files written before this field, where it is
-    /// `estimate`).
+    /// The ellipsoid fit's RMS residual, in the units of |Bs| (the reference's times the
+    /// sensor's gain): the noise, and whatever of the sensor's error the ellipsoid cannot
+    /// describe (absent in files written before this field, where `estimate` is it, in
+    /// the reference's units).
     #[serde(default)]
     pub ellipsoid_residual: Option<f64>,
 }
@@ -410,8 +411,8 @@ const MIN_RESIDUAL_DOF_SHARE: f64 = 0.1;
 /// trap). The GP's fitted noise alone is biased low, because it takes some noise for
 /// signal; the degrees of freedom correct that. Measured with σ = 1 nT, medians over seeds
 /// 1–30 at 80 rows (`cargo run --release --example noise_estimate`): K3 = 0, 2e-4, 1e-3,
-/// 5e-3 give 0.97, 1.03, 1.06, 1.10 nT, where the ellipsoid residual gives 1.02, 1.92,
-/// 8.46 and 42.4 nT, and the GP's fitted noise 0.89–0.93 nT.
+/// 5e-3 give 0.97, 1.03, 1.06, 1.10 nT, where the ellipsoid residual gives 1.02, 1.93,
+/// 8.48 and 42.6 nT, and the GP's fitted noise 0.89–0.93 nT.
 ///
 /// The GP takes its two default starts and no random restarts: with gpr's two restarts
 /// added, every one of those medians came out the same to the digits above.
@@ -467,11 +468,16 @@ impl GprCalibrator {
         let o = &self.options;
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
         // overstates the noise of a non-linear sensor; it stays the estimate only where the
-        // part of it that varies by direction cannot be taken out.
+        // part of it that varies by direction cannot be taken out. It is in the units of
+        // the corrected magnitude, the reference's; the GP's target moves with |Bs|, whose
+        // noise is larger by the sensor's gain, |Bs| over b_ref (1.23 for the raw counts
+        // of ellipsoid-fit-python-counts.csv, 1.005 for Table 1).
         let ellipsoid_residual = if data.readings.len() >= 12 {
+            let gain =
+                magnitudes(data.readings).iter().sum::<f64>() / reference.iter().sum::<f64>();
             fit_ellipsoid(data.readings, Some(reference), false, o.robust)
                 .ok()
-                .map(|f| f.model.residual_rms)
+                .map(|f| f.model.residual_rms * gain)
                 .filter(|s| s.is_finite() && *s > 0.0)
         } else {
             None
