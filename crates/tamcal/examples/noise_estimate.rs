@@ -1,19 +1,47 @@
 //! How well `gpr` estimates the sensor noise it bounds its GP's noise by, and what the
 //! bound does held out. For each cubic error K3 and seeds 1–N (the Table 1 sensor, σ =
-//! 1 nT, the first 5/6 of the rows train and the rest are held out), it prints the median
-//! of three estimates of σ: the default (the ellipsoid's residual less its part by
-//! direction), the ellipsoid's residual (the default before), and the noise the hybrid's
-//! GP fits on the same rows. Then the median held-out RMSE of `gpr` bounded by each of:
-//! the default, the ellipsoid's residual, and the true σ; and beside them `hybrid`'s,
-//! and both models' on the same attitudes of the same sensor in a field of 45 000 nT.
+//! 1 nT, the first 5/6 of the rows train and the rest are held out), it prints medians:
+//!
+//! - three estimates of σ: the default (the ellipsoid's residual less its part by
+//!   direction), the ellipsoid's residual (the default before), and the noise the
+//!   hybrid's GP fits on the same rows;
+//! - the held-out RMSE of `gpr` bounded by the default, by the ellipsoid's residual and
+//!   by the true σ, and that of `hybrid`;
+//! - how much of each held-out row's noise the default `gpr` and `hybrid` leave in their
+//!   error: the slope of the error on the reading's radial noise, pooled over the seeds.
+//!   A real correction cannot remove noise and keeps about 1; a model in the trap of the
+//!   paper's formulation, which maps every reading to the training field, keeps about 0;
+//! - both models' RMSE on the same attitudes of the same sensor in a field of 45 000 nT.
 //!
 //! `cargo run --release --example noise_estimate [-- ROWS SEEDS]` (default 96 30)
 
 use tamcal::calibrate::{magnitudes, Correction, Method, Model, SensorNoiseSource, TrainingData};
+use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
-use tamcal::simulate::{simulate, Field, Sensor};
+use tamcal::simulate::{simulate, Field, Sample, Sensor};
+
+/// The rows' readings and references.
+fn split(rows: &[Sample]) -> (Vec<[f64; 3]>, Vec<f64>) {
+    rows.iter().map(|p| (p.measured, p.reference)).unzip()
+}
+
+/// Σ error · noise and Σ noise², for the slope of the error on the radial noise.
+#[derive(Default)]
+struct Kept(f64, f64);
+
+impl Kept {
+    fn add(&mut self, errors: &[f64], noise: &[f64]) {
+        for (e, n) in errors.iter().zip(noise) {
+            self.0 += e * n;
+            self.1 += n * n;
+        }
+    }
+    fn slope(&self) -> f64 {
+        self.0 / self.1
+    }
+}
 
 fn main() -> Result<(), tamcal::Error> {
     let mut args = std::env::args().skip(1);
@@ -21,39 +49,69 @@ fn main() -> Result<(), tamcal::Error> {
     let seeds: u64 = args.next().map_or(30, |s| s.parse().expect("SEEDS"));
     let train = rows * 5 / 6;
     println!(
-        "{train} training rows, {} held out, seeds 1–{seeds}, σ = 1 nT; medians",
+        "{train} training rows, {} held out, seeds 1–{seeds}, σ = 1 nT; medians, but for the noise kept",
         rows - train
     );
     println!(
-        "{:>6} | {:>8} {:>10} {:>8} | {:>13} {:>15} {:>11} {:>7} | {:>9} {:>9}",
+        "{:>6} | {:>7} {:>9} {:>6} | {:>7} {:>9} {:>6} {:>6} | {:>10} {:>11} | {:>7} {:>10}",
+        "",
+        "σ: gpr",
+        "ellipsoid",
+        "GP's",
+        "RMSE:",
+        "gpr bound",
+        "gpr,",
+        "",
+        "noise kept",
+        "noise kept",
+        "45 000:",
+        "",
+    );
+    println!(
+        "{:>6} | {:>7} {:>9} {:>6} | {:>7} {:>9} {:>6} {:>6} | {:>10} {:>11} | {:>7} {:>10}",
         "K3",
         "default",
+        "residual",
+        "σ",
+        "gpr",
         "ellipsoid",
-        "GP's σ",
-        "gpr, default",
-        "gpr, ellipsoid",
-        "gpr, true σ",
+        "true σ",
         "hybrid",
-        "gpr 45k",
-        "hybrid 45k"
+        "by gpr",
+        "by hybrid",
+        "gpr",
+        "hybrid",
     );
     for k3 in [0.0, 2e-4, 1e-3, 5e-3] {
         let sensor = Sensor {
             k3,
             ..Sensor::default()
         };
+        // The same attitudes without noise: what each reading's noise did to |Bs|.
+        let quiet = Sensor {
+            noise: 0.0,
+            ..sensor.clone()
+        };
         let mut columns: [Vec<f64>; 9] = Default::default();
+        let (mut kept_gpr, mut kept_hybrid) = (Kept::default(), Kept::default());
         let mut fallbacks = 0;
         for seed in 1..=seeds {
-            let s = simulate(&sensor, Field::Constant(50_000.0), rows, seed);
-            let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
-            let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
-            let elsewhere = simulate(&sensor, Field::Constant(45_000.0), rows, seed);
-            let x45: Vec<[f64; 3]> = elsewhere.iter().map(|p| p.measured).collect();
-            let r45: Vec<f64> = elsewhere.iter().map(|p| p.reference).collect();
+            let rows_here = simulate(&sensor, Field::Constant(50_000.0), rows, seed);
+            let (x, r) = split(&rows_here);
+            let (x45, r45) = split(&simulate(&sensor, Field::Constant(45_000.0), rows, seed));
+            let clean = simulate(&quiet, Field::Constant(50_000.0), rows, seed);
+            let radial_noise: Vec<f64> = rows_here[train..]
+                .iter()
+                .zip(&clean[train..])
+                .map(|(noisy, quiet)| norm(&noisy.measured) - norm(&quiet.measured))
+                .collect();
             let data = TrainingData {
                 readings: &x[..train],
                 reference: Some(&r[..train]),
+            };
+            let errors = |m: &Model| -> Result<Vec<f64>, tamcal::Error> {
+                let c = m.correct(&x[train..])?.magnitude;
+                Ok(c.iter().zip(&r[train..]).map(|(c, r)| c - r).collect())
             };
             let held_out = |m: &Model| -> Result<f64, tamcal::Error> {
                 Ok(Metrics::of(&m.correct(&x[train..])?.magnitude, &r[train..]).rmse)
@@ -61,6 +119,7 @@ fn main() -> Result<(), tamcal::Error> {
             let at_45k = |m: &Model| -> Result<f64, tamcal::Error> {
                 Ok(Metrics::of(&m.correct(&x45[train..])?.magnitude, &r45[train..]).rmse)
             };
+
             let mut gpr = FitSpec::with_method(Method::Gpr);
             gpr.gp.seed = seed;
             let model = gpr.fit(&data, &|_, _| {})?.model;
@@ -76,16 +135,19 @@ fn main() -> Result<(), tamcal::Error> {
             columns[1].push(ellipsoid);
             columns[3].push(held_out(&model)?);
             columns[7].push(at_45k(&model)?);
+            kept_gpr.add(&errors(&model)?, &radial_noise);
 
             let mut hybrid = FitSpec::with_method(Method::Hybrid);
             hybrid.gp.seed = seed;
             let model = hybrid.fit(&data, &|_, _| {})?.model;
             columns[6].push(held_out(&model)?);
             columns[8].push(at_45k(&model)?);
+            kept_hybrid.add(&errors(&model)?, &radial_noise);
             if let Model::Hybrid(h) = &model {
                 let mags = magnitudes(&x[..train]);
                 columns[2].push(h.noise_std * mags.iter().sum::<f64>() / mags.len() as f64);
             }
+
             for (column, sigma) in [(4, ellipsoid), (5, 1.0)] {
                 gpr.gp.sensor_noise = Some(sigma);
                 columns[column].push(held_out(&gpr.fit(&data, &|_, _| {})?.model)?);
@@ -93,7 +155,9 @@ fn main() -> Result<(), tamcal::Error> {
         }
         let [a, b, c, d, e, f, g, h, i] = columns.map(|c| median(&c));
         println!(
-            "{k3:>6} | {a:>8.3} {b:>10.3} {c:>8.3} | {d:>13.3} {e:>15.3} {f:>11.3} {g:>7.3} | {h:>9.3} {i:>9.3}{}",
+            "{k3:>6} | {a:>7.3} {b:>9.3} {c:>6.3} | {d:>7.3} {e:>9.3} {f:>6.3} {g:>6.3} | {:>10.2} {:>11.2} | {h:>7.2} {i:>10.2}{}",
+            kept_gpr.slope(),
+            kept_hybrid.slope(),
             if fallbacks > 0 {
                 format!("  ({fallbacks} seeds fell back to the ellipsoid residual)")
             } else {
