@@ -107,6 +107,10 @@ pub struct MethodSummary {
     pub rmse_by_seed: Vec<f64>,
     /// Median log marginal likelihood (GP methods).
     pub median_lml: Option<f64>,
+    /// The share of each held-out row's noise left in its error, over all seeds
+    /// ([`noise_kept`]): about 1 for a real correction, about 0 in the trap.
+    #[serde(default)]
+    pub noise_kept: f64,
     /// Median after-RMSE on the same held-out attitudes of the same sensor simulated in
     /// each of [`TRANSFER_FIELDS`].
     pub transfer_rmse: Vec<(f64, f64)>,
@@ -133,6 +137,11 @@ pub struct SizeRow {
     /// Bounded gpr, unconstrained gpr, hybrid on the same 60 held-out rows.
     pub gpr: Metrics,
     pub gpr_unconstrained: Metrics,
+    /// [`noise_kept`] of the two gpr fits.
+    #[serde(default)]
+    pub gpr_noise_kept: f64,
+    #[serde(default)]
+    pub gpr_unconstrained_noise_kept: f64,
     pub hybrid: Metrics,
 }
 
@@ -182,8 +191,53 @@ pub struct PaperResults {
     pub survey: Survey,
 }
 
-/// Per method, over seeds: held-out metrics, likelihoods, RMSE in each transfer field.
-type PerMethod = (Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>);
+/// Per method, over seeds: held-out metrics, likelihoods, RMSE in each transfer field,
+/// and Σ error·noise and Σ noise² over the held-out rows ([`noise_kept`]).
+type PerMethod = (Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>, (f64, f64));
+
+/// What each reading's noise did to its magnitude: |Bs| less the |Bs| of the same
+/// attitude without noise (the simulation draws the same attitudes and noise whatever
+/// the noise's size).
+fn radial_noise(
+    sensor: &Sensor,
+    samples: &[Sample],
+    seed: u64,
+    rows: std::ops::Range<usize>,
+) -> Vec<f64> {
+    let quiet = Sensor {
+        noise: 0.0,
+        ..sensor.clone()
+    };
+    let clean = simulate(&quiet, Field::Constant(FIELD), samples.len(), seed);
+    rows.map(|i| norm(&samples[i].measured) - norm(&clean[i].measured))
+        .collect()
+}
+
+/// Σ error·noise and Σ noise² of a corrected magnitude's errors against the rows' noise.
+fn noise_sums(
+    model: &dyn Correction,
+    readings: &[Vec3],
+    reference: &[f64],
+    noise: &[f64],
+) -> Result<(f64, f64)> {
+    let corrected = model.correct(readings)?.magnitude;
+    Ok(corrected
+        .iter()
+        .zip(reference)
+        .zip(noise)
+        .fold((0.0, 0.0), |(en, nn), ((c, r), n)| {
+            (en + (c - r) * n, nn + n * n)
+        }))
+}
+
+/// The slope of a correction's errors on its rows' radial noise, from [`noise_sums`]. A
+/// correction cannot remove noise, so a real one leaves about all of it (1); a model in
+/// the trap of the paper's formulation maps every reading to the training field, noise
+/// and all, and leaves about none (0). Unlike the transfer table this needs no second
+/// field, only the simulation's noise-free readings.
+pub fn noise_kept((en, nn): (f64, f64)) -> f64 {
+    en / nn
+}
 
 pub fn median(v: &[f64]) -> f64 {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
@@ -245,6 +299,7 @@ pub fn run(
                 Vec::new(),
                 Vec::new(),
                 vec![Vec::new(); TRANSFER_FIELDS.len()],
+                (0.0, 0.0),
             )
         })
         .collect();
@@ -259,6 +314,7 @@ pub fn run(
         let all = simulate(&sensor, Field::Constant(FIELD), 96, seed);
         let (x, r) = split(&all);
         let (xtr, rtr, xte, rte) = (&x[..80], &r[..80], &x[80..], &r[80..]);
+        let noise = radial_noise(&sensor, &all, seed, 80..96);
         before_p2p.push(Metrics::of(&magnitudes(xte), rte).p2p);
         before_rmse.push(Metrics::of(&magnitudes(xte), rte).rmse);
         let perfect: Vec<f64> = xte
@@ -284,6 +340,9 @@ pub fn run(
             let model = fit_on(&spec, xtr, rtr)?;
             let m = score(&model, xte, rte)?;
             per_method[k].0.push(m);
+            let (en, nn) = noise_sums(&model, xte, rte, &noise)?;
+            per_method[k].3 .0 += en;
+            per_method[k].3 .1 += nn;
             if let Some(l) = model.lml() {
                 per_method[k].1.push(l);
                 if k < 2 {
@@ -335,13 +394,14 @@ pub fn run(
         methods: labels
             .iter()
             .zip(&per_method)
-            .map(|((label, _), (m, l, t))| MethodSummary {
+            .map(|((label, _), (m, l, t, kept))| MethodSummary {
                 method: label.to_string(),
                 median_rmse: median(&m.iter().map(|m| m.rmse).collect::<Vec<_>>()),
                 median_p2p: median(&m.iter().map(|m| m.p2p).collect::<Vec<_>>()),
                 median_mae: median(&m.iter().map(|m| m.mae).collect::<Vec<_>>()),
                 rmse_by_seed: m.iter().map(|m| m.rmse).collect(),
                 median_lml: (!l.is_empty()).then(|| median(l)),
+                noise_kept: noise_kept(*kept),
                 transfer_rmse: TRANSFER_FIELDS
                     .iter()
                     .zip(t)
@@ -356,13 +416,18 @@ pub fn run(
     let all = simulate(&sensor, Field::Constant(FIELD), 600, options.seed);
     let (x, r) = split(&all);
     let (xte, rte) = (&x[540..], &r[540..]);
+    let noise = radial_noise(&sensor, &all, options.seed, 540..600);
     let mut rows = Vec::new();
     for n in (20..=300).step_by(40) {
         let s = methods(options.restarts, options.seed);
+        let bounded = fit_on(&s[0].1, &x[..n], &r[..n])?;
+        let unconstrained = fit_on(&s[1].1, &x[..n], &r[..n])?;
         rows.push(SizeRow {
             train_rows: n,
-            gpr: score(&fit_on(&s[0].1, &x[..n], &r[..n])?, xte, rte)?,
-            gpr_unconstrained: score(&fit_on(&s[1].1, &x[..n], &r[..n])?, xte, rte)?,
+            gpr: score(&bounded, xte, rte)?,
+            gpr_unconstrained: score(&unconstrained, xte, rte)?,
+            gpr_noise_kept: noise_kept(noise_sums(&bounded, xte, rte, &noise)?),
+            gpr_unconstrained_noise_kept: noise_kept(noise_sums(&unconstrained, xte, rte, &noise)?),
             hybrid: score(&fit_on(&s[4].1, &x[..n], &r[..n])?, xte, rte)?,
         });
     }
@@ -486,4 +551,53 @@ pub fn run(
         kernels,
         survey,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibrate::{Corrected, EllipsoidMode, Linear9Model};
+
+    /// A model that answers a fixed magnitude for every reading, as one in the trap does
+    /// for the field it was trained in.
+    struct Constant(f64);
+
+    impl Correction for Constant {
+        fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+            Ok(Corrected {
+                magnitude: vec![self.0; readings.len()],
+                std: None,
+                vector: None,
+            })
+        }
+    }
+
+    #[test]
+    fn noise_kept_is_one_for_the_sensors_own_inverse_and_zero_in_the_trap() {
+        let sensor = Sensor::default();
+        let rows = simulate(&sensor, Field::Constant(FIELD), 600, 5);
+        let (x, r) = split(&rows);
+        let noise = radial_noise(&sensor, &rows, 5, 0..600);
+        // What the simulation added, σ = 1 nT along each axis: its radial part is about
+        // N(0, 1), whose RMS over 600 rows has a standard error of 1/√1200 ≈ 0.029;
+        // 1 ± 0.09 is three of them.
+        let rms = (noise.iter().map(|n| n * n).sum::<f64>() / 600.0).sqrt();
+        assert!((0.91..1.09).contains(&rms), "{rms}");
+        let [xy, xz, yz] = sensor.nonorthogonality;
+        let perfect = Linear9Model {
+            offset: sensor.offset,
+            scale: sensor.scale,
+            nonorthogonality: [[1.0, xy, xz], [0.0, 1.0, yz], [0.0, 0.0, 1.0]],
+            stderr: None,
+            mode: EllipsoidMode::Reference,
+            field: FIELD,
+            residual_rms: 0.0,
+        };
+        // The sensor's own inverse leaves each row's noise, divided by a gain within
+        // 0.5 % of 1 (Table 1's scale factors): a slope within 1 % of 1.
+        let kept = noise_kept(noise_sums(&perfect, &x, &r, &noise).unwrap());
+        assert!((0.99..1.01).contains(&kept), "{kept}");
+        let trapped = noise_kept(noise_sums(&Constant(FIELD), &x, &r, &noise).unwrap());
+        assert_eq!(trapped, 0.0);
+    }
 }

@@ -676,6 +676,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         "".into(),
         num(pr.median_noise_floor_p2p),
         "".into(),
+        "".into(),
     ]];
     for m in &pr.methods {
         prow.push(vec![
@@ -684,6 +685,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
             num(m.median_mae),
             num(m.median_p2p),
             m.median_lml.map_or("–".into(), num),
+            format!("{:.2}", m.noise_kept),
         ]);
     }
     let mut trows = Vec::new();
@@ -702,12 +704,12 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
     sections.push(Section {
         heading: "Protocol over seeds, and transfer to other fields".into(),
         html: format!(
-            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has the higher likelihood on {} of {} seeds.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
+            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has the higher likelihood on {} of {} seeds. Noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
             pr.seeds.first().unwrap_or(&0),
             pr.seeds.last().unwrap_or(&0),
             pr.unconstrained_higher_lml,
             pr.seeds.len(),
-            table(&["method", "RMSE", "MAE", "p2p", "LML"], &prow),
+            table(&["method", "RMSE", "MAE", "p2p", "LML", "noise kept"], &prow),
             table(&theader, &trows)
         ),
         figures: vec![],
@@ -721,7 +723,9 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
                 num(r.gpr.mae),
                 num(r.gpr.rmse),
                 num(r.gpr.mape),
+                format!("{:.2}", r.gpr_noise_kept),
                 num(r.gpr_unconstrained.rmse),
+                format!("{:.2}", r.gpr_unconstrained_noise_kept),
                 num(r.hybrid.rmse),
             ]
         })
@@ -732,7 +736,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
             "<p>{} samples; the same last {} held out. Paper: MAE, RMSE and MAPE below 1 from 60 samples, stable from about 100.</p>\n{}",
             ts.samples,
             ts.test_rows,
-            table(&["training rows", "gpr MAE", "gpr RMSE", "gpr MAPE %", "unconstrained RMSE", "hybrid RMSE"], &srows)
+            table(&["training rows", "gpr MAE", "gpr RMSE", "gpr MAPE %", "gpr noise kept", "unconstrained RMSE", "unconstrained noise kept", "hybrid RMSE"], &srows)
         ),
         figures: vec![f3],
     });

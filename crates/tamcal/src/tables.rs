@@ -132,20 +132,25 @@ pub fn paper(p: &PaperResults) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<20} {:>10} {:>10} {:>10} {:>10}",
-        "method", "RMSE", "MAE", "p2p", "LML"
+        "{:<20} {:>10} {:>10} {:>10} {:>10} {:>11}",
+        "method", "RMSE", "MAE", "p2p", "LML", "noise kept"
     );
     for m in &pr.methods {
         let _ = writeln!(
             s,
-            "{:<20} {:>10.3} {:>10.3} {:>10.3} {:>10}",
+            "{:<20} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>11.2}",
             m.method,
             m.median_rmse,
             m.median_mae,
             m.median_p2p,
-            m.median_lml.map_or("-".into(), |l| format!("{l:.1}"))
+            m.median_lml.map_or("-".into(), |l| format!("{l:.1}")),
+            m.noise_kept
         );
     }
+    let _ = writeln!(
+        s,
+        "noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0"
+    );
     let _ = writeln!(
         s,
         "the unconstrained gpr fit has the higher likelihood on {} of {} seeds",
@@ -173,19 +178,21 @@ pub fn paper(p: &PaperResults) -> String {
     );
     let _ = writeln!(
         s,
-        "{:>6} {:>10} {:>10} {:>10} {:>10} {:>14} {:>10}",
-        "train", "gpr MAE", "RMSE", "MAPE %", "p2p", "unconstr. RMSE", "hybrid"
+        "{:>6} {:>10} {:>10} {:>10} {:>10} {:>6} {:>14} {:>6} {:>10}",
+        "train", "gpr MAE", "RMSE", "MAPE %", "p2p", "kept", "unconstr. RMSE", "kept", "hybrid"
     );
     for r in &ts.rows {
         let _ = writeln!(
             s,
-            "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>14} {:>10.3}",
+            "{:>6} {:>10.3} {:>10.3} {:>10.5} {:>10.3} {:>6.2} {:>14} {:>6.2} {:>10.3}",
             r.train_rows,
             r.gpr.mae,
             r.gpr.rmse,
             r.gpr.mape,
             r.gpr.p2p,
+            r.gpr_noise_kept,
             short(r.gpr_unconstrained.rmse),
+            r.gpr_unconstrained_noise_kept,
             r.hybrid.rmse
         );
     }

@@ -64,6 +64,37 @@ fn paper_protocol_transfer_and_survey() {
         "gpr median p2p {gp2p} vs floor {floor_p2p}"
     );
 
+    // Every method at 80 rows is a real correction: its held-out errors keep each row's
+    // noise. The slope over 160 rows has a standard error of the rest of the error
+    // (0.35–0.7 nT) over √160 σ, at most 0.06; measured 0.98–1.06.
+    for m in &p.methods {
+        assert!(
+            (0.8..1.25).contains(&m.noise_kept),
+            "{}: noise kept {}",
+            m.method,
+            m.noise_kept
+        );
+    }
+    // So is the bounded fit at every training size (60 held-out rows: a standard error
+    // up to 0.2 at 20 training rows, measured 0.98–1.18). An unconstrained fit that
+    // scores far below the noise has learnt the reference and keeps none of it.
+    for row in &r.training_size.rows {
+        assert!(
+            row.gpr_noise_kept > 0.6,
+            "{} rows: {}",
+            row.train_rows,
+            row.gpr_noise_kept
+        );
+        if row.gpr_unconstrained.rmse < 0.1 {
+            assert!(
+                row.gpr_unconstrained_noise_kept.abs() < 0.1,
+                "{} rows: {}",
+                row.train_rows,
+                row.gpr_unconstrained_noise_kept
+            );
+        }
+    }
+
     // Transfer: the vector methods keep their error in other fields; gpr does not.
     for m in ["ellipsoid", "linear9", "hybrid"] {
         let s = get(m);
