@@ -232,8 +232,8 @@ fn noise_sums(
 
 /// The slope of a correction's errors on its rows' radial noise, from [`noise_sums`]. A
 /// correction cannot remove noise, so a real one leaves about all of it (1); a model in
-/// the trap of the paper's formulation maps every reading to the training field, noise
-/// and all, and leaves about none (0). Unlike the transfer table this needs no second
+/// the trap of the paper's formulation maps every reading to the training field, its
+/// noise included, and leaves about none (0). Unlike the transfer table this needs no second
 /// field, only the simulation's noise-free readings.
 pub fn noise_kept((en, nn): (f64, f64)) -> f64 {
     en / nn
