@@ -639,6 +639,16 @@ fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
     let (err, moved) = fit(&["--optimize-inducing"], "moved.json");
     assert!(err.contains("moved the 16 inducing points: bound"), "{err}");
     let record = &moved["inducing_optimization"];
+    // fit says when the search stopped at its limit, and only then.
+    let capped = matches!(
+        record["termination"].as_str(),
+        Some("max_iterations" | "max_evaluations")
+    );
+    assert_eq!(
+        err.contains("the search's limit stopped it"),
+        capped,
+        "{err}"
+    );
     let (before, after) = (
         record["bound_before"].as_f64().unwrap(),
         moved["bound"].as_f64().unwrap(),
@@ -652,8 +662,8 @@ fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
     assert!(after > before, "{after} vs {before}");
     // Sixteen points where k-means++ puts them leave the GP next to nothing of this
     // sensor's cubic error to learn (held-out RMSE 176 nT, in fields the training rows
-    // did not have exactly); moved, they carry most of it (55 nT). Training on
-    // simulation seeds 7 and 9 instead gave 173 → 38 and 180 → 59 nT.
+    // did not have exactly); moved, they carry most of it (29 nT). Training on
+    // simulation seeds 7 and 9 instead gave 173 → 30 and 176 → 34 nT.
     let rmse = |model: &str| {
         let out = ok(&d, &["evaluate", model, "test.csv", "--json"]);
         let v: serde_json::Value = serde_json::from_str(&out).unwrap();

@@ -253,8 +253,18 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         ));
     }
     if let Some((m, o)) = model.inducing_optimization() {
+        // At the cap the bound may still be rising, if slowly: on 5 000 rows with 64
+        // points, 200 iterations reached 3553.0 of the 3554.0 that 861 did, with the same
+        // held-out RMSE to four digits.
+        let stopped = match o.termination {
+            gp::Termination::MaxIterations | gp::Termination::MaxEvaluations => format!(
+                ", where the search's limit stopped it after {} iterations, the bound perhaps still rising",
+                o.iterations
+            ),
+            _ => String::new(),
+        };
         log.info(&format!(
-            "moved the {m} inducing points: bound {} → {} in {} evaluations",
+            "moved the {m} inducing points: bound {} → {} in {} evaluations{stopped}",
             significant(o.bound_before, 8),
             significant(model.lml().unwrap_or(f64::NAN), 8),
             o.evaluations
