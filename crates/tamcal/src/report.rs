@@ -704,11 +704,12 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
     sections.push(Section {
         heading: "Protocol over seeds, and transfer to other fields".into(),
         html: format!(
-            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has the higher likelihood on {} of {} seeds. Noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
+            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has the higher likelihood on {} of {} seeds. {}.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
             pr.seeds.first().unwrap_or(&0),
             pr.seeds.last().unwrap_or(&0),
             pr.unconstrained_higher_lml,
             pr.seeds.len(),
+            upper_first(crate::paper::NOISE_KEPT_MEANING),
             table(&["method", "RMSE", "MAE", "p2p", "LML", "noise kept"], &prow),
             table(&theader, &trows)
         ),
@@ -1030,4 +1031,12 @@ pub fn model_report(
         figures,
         eval,
     ))
+}
+
+/// `text` with its first letter in upper case, to open a sentence.
+fn upper_first(text: &str) -> String {
+    let mut c = text.chars();
+    c.next()
+        .map(|f| f.to_uppercase().chain(c).collect())
+        .unwrap_or_default()
 }

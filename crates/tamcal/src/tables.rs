@@ -147,10 +147,7 @@ pub fn paper(p: &PaperResults) -> String {
             m.noise_kept
         );
     }
-    let _ = writeln!(
-        s,
-        "noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0"
-    );
+    let _ = writeln!(s, "{}", crate::paper::NOISE_KEPT_MEANING);
     let _ = writeln!(
         s,
         "the unconstrained gpr fit has the higher likelihood on {} of {} seeds",

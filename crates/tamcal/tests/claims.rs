@@ -342,8 +342,8 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     let (gpr, model, warnings) = fit(Method::Gpr, &train);
     // With a reference that varies, gpr's target is no function of its input, so the trap
     // is closed, and with its noise bounded by the sensor's noise rather than by the
-    // ellipsoid's residual (about 190 nT on such rows, mostly the cubic error) it follows the
-    // error too, without a warning.
+    // ellipsoid's residual (about 190 nT on such rows, mostly the cubic error) it follows
+    // the error too, without a warning.
     let Model::Gpr(g) = &model else {
         unreachable!()
     };
@@ -468,7 +468,7 @@ fn gpr_bounds_its_noise_by_the_sensor_noise_also_where_the_sensor_is_non_linear(
     // default takes the part of it that varies by direction out first. One seed's estimate
     // scatters by about 1/√(2·dof), 8–14 % with 25–70 residual degrees of freedom, so
     // the median of ten by about 5 %; measured over 30 seeds: 0.97, 1.06, 1.10 (`cargo
-    // run --release --example noise_estimate`), so [0.85, 1.2] leaves 2.5 such widths.
+    // run --release --example noise_estimate`), so [0.85, 1.2] leaves two such widths.
     for (k3, ellipsoid_at_least) in [(0.0, 0.9), (1e-3, 5.0), (5e-3, 25.0)] {
         let sensor = Sensor {
             k3,
