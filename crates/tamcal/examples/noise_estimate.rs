@@ -16,10 +16,9 @@
 //! `cargo run --release --example noise_estimate [-- ROWS SEEDS]` (default 96 30)
 
 use tamcal::calibrate::{magnitudes, Correction, Method, Model, SensorNoiseSource, TrainingData};
-use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
-use tamcal::paper::median;
+use tamcal::paper::{median, noise_kept, noise_sums, radial_noise, FIELD};
 use tamcal::simulate::{simulate, Field, Sample, Sensor};
 
 /// The rows' readings and references.
@@ -27,20 +26,10 @@ fn split(rows: &[Sample]) -> (Vec<[f64; 3]>, Vec<f64>) {
     rows.iter().map(|p| (p.measured, p.reference)).unzip()
 }
 
-/// Σ error · noise and Σ noise², for the slope of the error on the radial noise.
-#[derive(Default)]
-struct Kept(f64, f64);
-
-impl Kept {
-    fn add(&mut self, errors: &[f64], noise: &[f64]) {
-        for (e, n) in errors.iter().zip(noise) {
-            self.0 += e * n;
-            self.1 += n * n;
-        }
-    }
-    fn slope(&self) -> f64 {
-        self.0 / self.1
-    }
+/// Adds a set of rows' [`noise_sums`] to the pooled ones.
+fn pool(total: &mut (f64, f64), (en, nn): (f64, f64)) {
+    total.0 += en;
+    total.1 += nn;
 }
 
 fn main() -> Result<(), tamcal::Error> {
@@ -87,31 +76,17 @@ fn main() -> Result<(), tamcal::Error> {
             k3,
             ..Sensor::default()
         };
-        // The same attitudes without noise: what each reading's noise did to |Bs|.
-        let quiet = Sensor {
-            noise: 0.0,
-            ..sensor.clone()
-        };
         let mut columns: [Vec<f64>; 9] = Default::default();
-        let (mut kept_gpr, mut kept_hybrid) = (Kept::default(), Kept::default());
+        let (mut kept_gpr, mut kept_hybrid) = ((0.0, 0.0), (0.0, 0.0));
         let mut fallbacks = 0;
         for seed in 1..=seeds {
-            let rows_here = simulate(&sensor, Field::Constant(50_000.0), rows, seed);
+            let rows_here = simulate(&sensor, Field::Constant(FIELD), rows, seed);
             let (x, r) = split(&rows_here);
             let (x45, r45) = split(&simulate(&sensor, Field::Constant(45_000.0), rows, seed));
-            let clean = simulate(&quiet, Field::Constant(50_000.0), rows, seed);
-            let radial_noise: Vec<f64> = rows_here[train..]
-                .iter()
-                .zip(&clean[train..])
-                .map(|(noisy, quiet)| norm(&noisy.measured) - norm(&quiet.measured))
-                .collect();
+            let held_out_noise = radial_noise(&sensor, &rows_here, seed, train..rows);
             let data = TrainingData {
                 readings: &x[..train],
                 reference: Some(&r[..train]),
-            };
-            let errors = |m: &Model| -> Result<Vec<f64>, tamcal::Error> {
-                let c = m.correct(&x[train..])?.magnitude;
-                Ok(c.iter().zip(&r[train..]).map(|(c, r)| c - r).collect())
             };
             let held_out = |m: &Model| -> Result<f64, tamcal::Error> {
                 Ok(Metrics::of(&m.correct(&x[train..])?.magnitude, &r[train..]).rmse)
@@ -135,14 +110,20 @@ fn main() -> Result<(), tamcal::Error> {
             columns[1].push(ellipsoid);
             columns[3].push(held_out(&model)?);
             columns[7].push(at_45k(&model)?);
-            kept_gpr.add(&errors(&model)?, &radial_noise);
+            pool(
+                &mut kept_gpr,
+                noise_sums(&model, &x[train..], &r[train..], &held_out_noise)?,
+            );
 
             let mut hybrid = FitSpec::with_method(Method::Hybrid);
             hybrid.gp.seed = seed;
             let model = hybrid.fit(&data, &|_, _| {})?.model;
             columns[6].push(held_out(&model)?);
             columns[8].push(at_45k(&model)?);
-            kept_hybrid.add(&errors(&model)?, &radial_noise);
+            pool(
+                &mut kept_hybrid,
+                noise_sums(&model, &x[train..], &r[train..], &held_out_noise)?,
+            );
             if let Model::Hybrid(h) = &model {
                 let mags = magnitudes(&x[..train]);
                 columns[2].push(h.noise_std * mags.iter().sum::<f64>() / mags.len() as f64);
@@ -156,8 +137,8 @@ fn main() -> Result<(), tamcal::Error> {
         let [a, b, c, d, e, f, g, h, i] = columns.map(|c| median(&c));
         println!(
             "{k3:>6} | {a:>7.3} {b:>9.3} {c:>6.3} | {d:>7.3} {e:>9.3} {f:>6.3} {g:>6.3} | {:>10.2} {:>11.2} | {h:>7.2} {i:>10.2}{}",
-            kept_gpr.slope(),
-            kept_hybrid.slope(),
+            noise_kept(kept_gpr),
+            noise_kept(kept_hybrid),
             if fallbacks > 0 {
                 format!("  ({fallbacks} seeds fell back to the ellipsoid residual)")
             } else {

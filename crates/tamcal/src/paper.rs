@@ -195,10 +195,11 @@ pub struct PaperResults {
 /// and Σ error·noise and Σ noise² over the held-out rows ([`noise_kept`]).
 type PerMethod = (Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>, (f64, f64));
 
-/// What each reading's noise did to its magnitude: |Bs| less the |Bs| of the same
-/// attitude without noise (the simulation draws the same attitudes and noise whatever
-/// the noise's size).
-fn radial_noise(
+/// What each reading's noise did to its magnitude, for `rows` of `samples`, which
+/// `simulate(sensor, Field::Constant(FIELD), samples.len(), seed)` made: |Bs| less the
+/// |Bs| of the same attitude without noise (the simulation draws the same attitudes and
+/// noise whatever the noise's size).
+pub fn radial_noise(
     sensor: &Sensor,
     samples: &[Sample],
     seed: u64,
@@ -213,8 +214,9 @@ fn radial_noise(
         .collect()
 }
 
-/// Σ error·noise and Σ noise² of a corrected magnitude's errors against the rows' noise.
-fn noise_sums(
+/// Σ error·noise and Σ noise² of a corrected magnitude's errors against the rows' noise;
+/// sums over several sets of rows add up to their pooled [`noise_kept`].
+pub fn noise_sums(
     model: &dyn Correction,
     readings: &[Vec3],
     reference: &[f64],
