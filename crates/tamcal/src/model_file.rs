@@ -26,6 +26,20 @@ pub struct TrainingSummary {
     pub reference_column: Option<String>,
     pub reference_min: Option<f64>,
     pub reference_max: Option<f64>,
+    /// The smallest and largest |Bs| of the training rows as read, which `apply`,
+    /// `evaluate` and `report` hold new readings against (absent in files written before
+    /// they did).
+    #[serde(default)]
+    pub magnitude_min: Option<f64>,
+    #[serde(default)]
+    pub magnitude_max: Option<f64>,
+}
+
+impl TrainingSummary {
+    /// `(magnitude_min, magnitude_max)`, where the file records them.
+    pub fn magnitude_range(&self) -> Option<(f64, f64)> {
+        Some((self.magnitude_min?, self.magnitude_max?))
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

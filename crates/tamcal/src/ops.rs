@@ -143,6 +143,7 @@ pub fn fit_dataset(
             }
         }
     };
+    let training_magnitudes = magnitude_range(&train.readings);
     let reference_desc = match (field, &ds.reference_column) {
         (Some(f), _) => format!("constant {f}"),
         (None, Some(name)) => format!("column {name}"),
@@ -172,6 +173,8 @@ pub fn fit_dataset(
             reference_max: reference
                 .as_ref()
                 .map(|r| r.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+            magnitude_min: training_magnitudes.map(|r| r.0),
+            magnitude_max: training_magnitudes.map(|r| r.1),
         },
         coverage: fitted.coverage.clone(),
         training_metrics,
@@ -667,6 +670,45 @@ impl ApplySummary {
     }
 }
 
+/// The smallest and largest |Bs| of `readings`, `None` for none.
+pub fn magnitude_range(readings: &[Vec3]) -> Option<(f64, f64)> {
+    let m = magnitudes(readings);
+    let lo = m.iter().copied().reduce(f64::min)?;
+    let hi = m.iter().copied().reduce(f64::max)?;
+    Some((lo, hi))
+}
+
+/// The mean |Bs| of `readings`, `None` for none.
+pub fn mean_magnitude(readings: &[Vec3]) -> Option<f64> {
+    let m = magnitudes(readings);
+    (!m.is_empty()).then(|| m.iter().sum::<f64>() / m.len() as f64)
+}
+
+/// Readings whose |Bs| averages more than this factor above the training rows' largest,
+/// or below their smallest by it, are taken for readings in other units or of another
+/// sensor. Units differ by a factor of 10 (mG and µT) or more, and a sensor's gain
+/// settings often by more than 3 (the HMC5883L's span 230–1370 LSB/G), where the Earth's
+/// field spans 22–67 µT over the globe: a model carried anywhere on Earth stays about
+/// within it.
+pub const MAGNITUDE_MISMATCH_FACTOR: f64 = 3.0;
+
+/// Why rows whose |Bs| averages `mean` do not look like readings of the model's sensor in
+/// the model's units, if they do not; `training` is the smallest and largest |Bs| the
+/// model was fitted on. So far from its training rows a model answers anything: `gpr`
+/// returns its prior mean there, and its corrected magnitude can come out negative.
+pub fn magnitude_mismatch(data: &str, mean: f64, training: (f64, f64)) -> Option<String> {
+    let (lo, hi) = training;
+    let f = MAGNITUDE_MISMATCH_FACTOR;
+    (mean > f * hi || mean < lo / f).then(|| {
+        format!(
+            "{data}: the readings' magnitude |Bs| averages {}, where the training readings' ran from {} to {}: more than a factor of {f} apart, which no change of the Earth's field explains (22–67 µT over the globe); are these rows in other units (nT, µT, gauss, counts), or from another sensor or gain setting? Fit a model on readings in these rows' units",
+            significant(mean, 5),
+            significant(lo, 5),
+            significant(hi, 5),
+        )
+    })
+}
+
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
 /// unchanged, then the added columns. A second thread reads the next batch while this
 /// one checks, corrects and writes the last, so memory is constant and both cores work.
@@ -833,6 +875,24 @@ mod tests {
         assert!(summary(&[50.0], &[90.0]).warning("d.csv", None).is_none());
         let w = summary(&raw, &[48.0, 52.0]).warning("d.csv", None).unwrap();
         assert!(w.starts_with("d.csv: the corrected magnitude spreads more than the raw one (standard deviation 2.0000 against 1.0000)"), "{w}");
+    }
+
+    #[test]
+    fn readings_a_factor_of_three_beyond_the_training_magnitudes_are_taken_for_other_units() {
+        let warned = |mean| magnitude_mismatch("d.csv", mean, (100.0, 110.0)).is_some();
+        // Inside, and up to three times the largest or a third of the smallest.
+        for mean in [105.0, 330.0, 100.0 / 3.0 + 1e-9] {
+            assert!(!warned(mean), "{mean}");
+        }
+        for mean in [330.1, 33.3, 0.105, 1.05e5] {
+            assert!(warned(mean), "{mean}");
+        }
+        let w = magnitude_mismatch("d.csv", 0.105, (100.0, 110.0)).unwrap();
+        assert!(w.starts_with("d.csv: the readings' magnitude |Bs| averages 0.10500, where the training readings' ran from 100.00 to 110.00: more than a factor of 3 apart"), "{w}");
+        let rows = [[3.0, 4.0, 0.0], [0.0, 0.0, 10.0]];
+        assert_eq!(magnitude_range(&rows), Some((5.0, 10.0)));
+        assert_eq!(mean_magnitude(&rows), Some(7.5));
+        assert_eq!((magnitude_range(&[]), mean_magnitude(&[])), (None, None));
     }
 
     #[test]

@@ -1364,6 +1364,72 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
 }
 
 #[test]
+fn readings_in_other_units_than_the_model_s_are_named_as_such() {
+    // The same simulated readings in nT and in µT: a model of the nT rows reads the µT
+    // ones a thousand times below anything it was fitted on.
+    let d = scratch("other_units");
+    simulate_96(&d, 4, "nt.csv");
+    let text = std::fs::read_to_string(d.join("nt.csv")).unwrap();
+    let mut micro = String::new();
+    for line in text.lines() {
+        if line.starts_with('#') || line.starts_with("bx") {
+            micro += line;
+        } else {
+            let v: Vec<String> = line
+                .split(',')
+                .map(|f| (f.parse::<f64>().unwrap() / 1000.0).to_string())
+                .collect();
+            micro += &v.join(",");
+        }
+        micro += "\n";
+    }
+    std::fs::write(d.join("ut.csv"), micro).unwrap();
+    let stderr = |args: &[&str]| {
+        let o = run(&d, args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let units = "more than a factor of 3 apart";
+    for method in ["gpr", "ellipsoid"] {
+        let model = format!("{method}.json");
+        stderr(&[
+            "fit", "nt.csv", "--method", method, "--rows", ":80", "-o", &model,
+        ]);
+        let own = stderr(&["apply", &model, "nt.csv", "-o", "own.csv"]);
+        assert!(!own.contains("warning"), "{own}");
+        let other = stderr(&["apply", &model, "ut.csv", "-o", "other.csv"]);
+        assert!(
+            other.contains("ut.csv: the readings' magnitude |Bs| averages 50.1"),
+            "{other}"
+        );
+        assert!(other.contains(units), "{other}");
+        // Only the units are named: the spread they also make is their consequence.
+        assert!(!other.contains("spreads more"), "{other}");
+        assert!(!stderr(&["evaluate", &model, "nt.csv", "--rows", "80:"]).contains(units));
+        assert!(stderr(&["evaluate", &model, "ut.csv"]).contains(units));
+    }
+    // compare holds a test file against the training rows.
+    let o = run(
+        &d,
+        &["compare", "nt.csv", "--test-file", "ut.csv", "--json"],
+    );
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains(units));
+    let o = run(
+        &d,
+        &["compare", "nt.csv", "--test-file", "nt.csv", "--json"],
+    );
+    assert!(!String::from_utf8_lossy(&o.stderr).contains(units));
+    // A model file written before the training magnitudes were recorded checks nothing.
+    let mut old = read_json(d.join("ellipsoid.json"));
+    let training = old["training"].as_object_mut().unwrap();
+    training.remove("magnitude_min");
+    training.remove("magnitude_max");
+    std::fs::write(d.join("old.json"), old.to_string()).unwrap();
+    assert!(!stderr(&["apply", "old.json", "ut.csv", "-o", "old.csv"]).contains(units));
+}
+
+#[test]
 fn a_reference_column_that_is_not_used_is_not_read() {
     // A scalar magnetometer that logs at a lower rate leaves gaps in `b_ref`. apply
     // needs no reference, and --field replaces it, so they are neither errors nor rows

@@ -331,9 +331,15 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     }
     bar.finish_and_clear();
     warn_skipped(log, shown_data, reader.skipped());
+    let mismatch = file
+        .training
+        .magnitude_range()
+        .and_then(|r| ops::magnitude_mismatch(shown_data, summary.raw.mean(), r));
     let training_rmse = file.training_metrics.map(|m| m.after.rmse);
-    if let Some(w) = summary.warning(shown_data, training_rmse) {
-        log.warn(&w);
+    // Readings in other units make the spread warning too; the units are what to fix.
+    match mismatch.or_else(|| summary.warning(shown_data, training_rmse)) {
+        Some(w) if summary.rows() > 0 => log.warn(&w),
+        _ => {}
     }
     let spread = |s: &tamcal::metrics::RunningSpread| {
         format!(
@@ -400,6 +406,18 @@ fn load_data(
     Ok(ds)
 }
 
+/// Warns where the rows `ds` are far from the magnitudes the model was fitted on.
+fn warn_magnitude_mismatch(log: &Log, ds: &Dataset, file: &ModelFile) {
+    if let (Some(range), Some(mean)) = (
+        file.training.magnitude_range(),
+        ops::mean_magnitude(&ds.readings),
+    ) {
+        if let Some(w) = ops::magnitude_mismatch(&ds.path, mean, range) {
+            log.warn(&w);
+        }
+    }
+}
+
 pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
     let ds = a
@@ -413,6 +431,7 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
             significant(f, 8)
         ));
     }
+    warn_magnitude_mismatch(log, &ds, &file);
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
     if e.after.rmse > e.before.rmse {
         log.warn(&format!(
@@ -468,6 +487,14 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         ops::comparison_references(&train, field, &test, test_field, other.test_file.is_some())?;
     if let Some(assumed) = &references.assumed {
         log.warn(&assumed.warning(&a.data, &test.path));
+    }
+    if other.test_file.is_some() {
+        let range = ops::magnitude_range(&train.readings);
+        if let (Some(range), Some(mean)) = (range, ops::mean_magnitude(&test.readings)) {
+            if let Some(w) = ops::magnitude_mismatch(&test.path, mean, range) {
+                log.warn(&w);
+            }
+        }
     }
     let mut base = FitSpec::default();
     base.gp.restarts = a.search.restarts;
@@ -540,6 +567,7 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
         .columns
         .load(&a.data, &a.model, &file, &a.reference, log)?;
     let eval = ds.rows(a.rows)?;
+    warn_magnitude_mismatch(log, &eval, &file);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let train_range = a.train.or_else(|| {
