@@ -13,6 +13,7 @@ use tamcal::calibrate::{
     magnitudes, Correction, Fitted, HybridInputs, Method, Model, TrainingData,
 };
 use tamcal::dataset::{Dataset, VectorColumns};
+use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::{self, median, PaperOptions};
 use tamcal::simulate::{simulate, Field, Sensor};
@@ -129,6 +130,45 @@ fn paper_protocol_transfer_and_survey() {
         .windows(2)
         .all(|w| w[0].median_rmse <= w[1].median_rmse));
     assert!(ranked.iter().all(|k| k.median_rmse.is_finite()));
+}
+
+#[test]
+fn the_issue_s_targets_hold_on_rows_whose_noise_floor_is_the_issue_s() {
+    // The issue's "floor ≈ 0.97 nT" is that of another random stream than tamcal's, whose
+    // seeds 1–10 have a floor of 1.148 nT. numpy's default_rng gives 0.966 on its seeds
+    // 1–10: these rows, written by `bench/sklearn_numpy_streams.py 1 10 --write-rows`
+    // from the same Table 1 sensor (where scikit-learn scores 1.085 nT, p2p 3.81 nT).
+    // There tamcal's gpr, as `fit` runs it, has to meet the issue's numbers themselves.
+    let text = include_str!("data/numpy-default-rng-seeds-1-10.csv");
+    let ds = Dataset::from_reader(text.as_bytes(), "numpy.csv", &VectorColumns::default()).unwrap();
+    assert_eq!(ds.len(), 960);
+    let reference = ds.b_ref.as_ref().unwrap();
+    let sensor = Sensor::default();
+    let gain_inverse = tamcal::linalg::inverse(&sensor.gain()).unwrap();
+    let (mut rmse, mut p2p, mut before_p2p, mut floor) = (vec![], vec![], vec![], vec![]);
+    for seed in 0..10 {
+        let rows = seed * 96..(seed + 1) * 96;
+        let (x, r) = (&ds.readings[rows.clone()], &reference[rows]);
+        let f = fitted(&FitSpec::default(), &x[..80], Some(&r[..80]));
+        let after = Metrics::of(&f.model.correct(&x[80..]).unwrap().magnitude, &r[80..]);
+        rmse.push(after.rmse);
+        p2p.push(after.p2p);
+        before_p2p.push(Metrics::of(&magnitudes(&x[80..]), &r[80..]).p2p);
+        let perfect: Vec<f64> = x[80..]
+            .iter()
+            .map(|v| {
+                let t = tamcal::linalg::mul_vec(&gain_inverse, v);
+                tamcal::linalg::norm(&tamcal::linalg::sub(&t, &sensor.offset))
+            })
+            .collect();
+        floor.push(Metrics::of(&perfect, &r[80..]).rmse);
+    }
+    let floor = median(&floor);
+    assert!((floor - 0.966).abs() < 0.001, "floor {floor}");
+    let (rmse, p2p) = (median(&rmse), median(&p2p));
+    assert!(rmse <= 1.10, "gpr median RMSE {rmse}");
+    assert!(p2p <= 3.9, "gpr median p2p {p2p}");
+    assert!(median(&before_p2p) >= 800.0);
 }
 
 #[test]
