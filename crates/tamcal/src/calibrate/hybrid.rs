@@ -92,7 +92,7 @@ impl HybridModel {
     pub fn base_parameter_count(&self) -> Option<usize> {
         match self.base_model().ok()? {
             Model::Ellipsoid(m) => Some(m.parameter_count()),
-            Model::Linear9(_) => Some(9),
+            Model::Linear9(m) => Some(m.parameter_count()),
             _ => None,
         }
     }

@@ -37,6 +37,9 @@ pub struct Linear9Model {
     pub residual_rms: f64,
 }
 
+/// z (3), S's diagonal (3), N above its diagonal (3).
+const PARAMETERS: usize = 9;
+
 fn n_matrix(p: &[f64]) -> Mat3 {
     [[1.0, p[0], p[1]], [0.0, 1.0, p[2]], [0.0, 0.0, 1.0]]
 }
@@ -50,6 +53,12 @@ fn inverse_gain(s: &[f64], n: &[f64]) -> Mat3 {
 }
 
 impl Linear9Model {
+    /// The parameters fitted: the offset, S's diagonal and N's three entries above it
+    /// (with an unknown field, F comes from an ellipsoid fit beforehand).
+    pub fn parameter_count(&self) -> usize {
+        PARAMETERS
+    }
+
     pub fn apply(&self, r: &Vec3) -> Vec3 {
         let n = &self.nonorthogonality;
         let t = inverse_gain(&self.scale, &[n[0][1], n[0][2], n[1][2]]);
@@ -139,7 +148,7 @@ pub(crate) fn fit_linear9(
             EllipsoidMode::UnknownField
         },
         field,
-        residual_rms: (rss / used.saturating_sub(9).max(1) as f64).sqrt(),
+        residual_rms: (rss / used.saturating_sub(PARAMETERS).max(1) as f64).sqrt(),
     };
     Ok((model, rejected(&lsq)))
 }
