@@ -88,6 +88,16 @@ pub enum Kernel {
     Linear {
         sigma0_sq: Hyperparameter,
     },
+    /// k = (x·x')^degree, the homogeneous polynomial kernel: Bayesian regression on
+    /// the monomials of the inputs of that degree. On the unit sphere it spans the
+    /// spherical harmonics of degree `degree`, `degree − 2`, …, and nothing finer. It
+    /// has no hyperparameter of its own (its amplitude is its `const` factor's); the
+    /// inhomogeneous (σ0² + x·x')^d is a sum of these and lower degrees, each with its
+    /// own amplitude, e.g. `poly3+poly2+linear`. (Fitted with a σ0² of its own, the
+    /// hybrid's poly4 took the lowest value allowed on every fit measured.)
+    Polynomial {
+        degree: u32,
+    },
     /// k = σ² where the two points are the same training point, else 0.
     White {
         noise: Hyperparameter,
@@ -229,6 +239,9 @@ impl Kernel {
             sigma0_sq: Hyperparameter::new(sigma0_sq, VARIANCE_BOUNDS),
         }
     }
+    pub fn polynomial(degree: u32) -> Self {
+        Kernel::Polynomial { degree }
+    }
     pub fn white(noise: f64) -> Self {
         Kernel::White {
             noise: Hyperparameter::new(noise, (1e-10, 1e5)),
@@ -243,7 +256,8 @@ impl Kernel {
 
     /// Parses a kernel description: terms joined by `+`, factors by `*`, from
     /// `rbf`, `rbf-ard`, `matern12` (or `exponential`), `matern32`, `matern52`, `rq`,
-    /// `gamma-exp` (or `power-exp`), `linear`, `const`, `white`. A term that has no
+    /// `gamma-exp` (or `power-exp`), `linear`, `poly2` … `poly9` (the homogeneous
+    /// polynomial kernel of that degree), `const`, `white`. A term that has no
     /// `const` factor gets one, so that every term has its own amplitude: `rbf` means
     /// `const*rbf`. Whitespace is ignored.
     pub fn from_spec(spec: &str) -> Result<Kernel, GpError> {
@@ -292,12 +306,15 @@ impl Kernel {
             "linear" | "dot" => Kernel::linear(1.0),
             "const" | "constant" => Kernel::constant(1.0),
             "white" => Kernel::white(1e-2),
-            _ => {
-                return Err(GpError::UnknownKernel {
-                    name: name.to_string(),
-                    spec: whole.to_string(),
-                })
-            }
+            other => match other.strip_prefix("poly").and_then(|d| d.parse().ok()) {
+                Some(degree @ 2..=9) => Kernel::polynomial(degree),
+                _ => {
+                    return Err(GpError::UnknownKernel {
+                        name: name.to_string(),
+                        spec: whole.to_string(),
+                    })
+                }
+            },
         })
     }
 
@@ -315,6 +332,7 @@ impl Kernel {
             Kernel::RationalQuadratic { .. } => "rq".into(),
             Kernel::GammaExponential { .. } => "gamma-exp".into(),
             Kernel::Linear { .. } => "linear".into(),
+            Kernel::Polynomial { degree, .. } => format!("poly{degree}"),
             Kernel::White { .. } => "white".into(),
             Kernel::Sum(a, b) => format!("{}+{}", a.spec(), b.spec()),
             Kernel::Product(a, b) => {
@@ -353,10 +371,38 @@ impl Kernel {
         }
     }
 
+    /// Every hyperparameter with its name. The terms of a sum are named one by one, and
+    /// a term with a name an earlier term has too (`rbf+linear`: both have a
+    /// `const.value`) gets its number in front (`term2.const.value`), so that a name
+    /// identifies one hyperparameter.
     fn params(&self) -> Vec<(String, &Hyperparameter)> {
         let mut out = Vec::new();
-        self.collect_params("", &mut out);
+        for (i, term) in self.terms().into_iter().enumerate() {
+            let start = out.len();
+            term.collect_params("", &mut out);
+            let (earlier, this) = out.split_at(start);
+            if this
+                .iter()
+                .any(|(n, _)| earlier.iter().any(|(m, _)| m == n))
+            {
+                for (name, _) in &mut out[start..] {
+                    *name = format!("term{}.{name}", i + 1);
+                }
+            }
+        }
         out
+    }
+
+    /// The terms of a sum, left to right (the kernel itself if it is none).
+    fn terms(&self) -> Vec<&Kernel> {
+        match self {
+            Kernel::Sum(a, b) => {
+                let mut v = a.terms();
+                v.extend(b.terms());
+                v
+            }
+            other => vec![other],
+        }
     }
 
     fn collect_params<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a Hyperparameter)>) {
@@ -381,6 +427,7 @@ impl Kernel {
                 push("gamma-exp.gamma", gamma);
             }
             Kernel::Linear { sigma0_sq } => push("linear.sigma0_sq", sigma0_sq),
+            Kernel::Polynomial { .. } => {}
             Kernel::White { noise } => push("white.noise", noise),
             Kernel::Sum(a, b) | Kernel::Product(a, b) => {
                 a.collect_params(prefix, out);
@@ -397,6 +444,7 @@ impl Kernel {
             Kernel::RationalQuadratic { length, alpha } => vec![length, alpha],
             Kernel::GammaExponential { length, gamma } => vec![length, gamma],
             Kernel::Linear { sigma0_sq } => vec![sigma0_sq],
+            Kernel::Polynomial { .. } => Vec::new(),
             Kernel::White { noise } => vec![noise],
             Kernel::Sum(a, b) | Kernel::Product(a, b) => {
                 let mut v = a.params_mut();
@@ -414,6 +462,7 @@ impl Kernel {
             | Kernel::Matern { .. }
             | Kernel::Linear { .. }
             | Kernel::White { .. } => 1,
+            Kernel::Polynomial { .. } => 0,
             Kernel::RbfArd { lengths } => lengths.len(),
             Kernel::RationalQuadratic { .. } | Kernel::GammaExponential { .. } => 2,
             Kernel::Sum(a, b) | Kernel::Product(a, b) => a.n_params() + b.n_params(),
@@ -539,6 +588,12 @@ impl Kernel {
             Kernel::Linear { sigma0_sq } => {
                 sigma0_sq.value + a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
             }
+            Kernel::Polynomial { degree } => a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
+                .powi(*degree as i32),
             Kernel::White { noise } => {
                 if same {
                     noise.value
@@ -610,6 +665,7 @@ impl Kernel {
                 grad[0] = sigma0_sq.value;
                 sigma0_sq.value + a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
             }
+            Kernel::Polynomial { .. } => self.eval(a, b, same),
             Kernel::White { noise } => {
                 let k = if same { noise.value } else { 0.0 };
                 grad[0] = k;

@@ -62,7 +62,7 @@ pub enum GpError {
         "the kernel matrix is not positive definite even with jitter {jitter:e} on its diagonal"
     )]
     NotPositiveDefinite { jitter: f64 },
-    #[error("unknown kernel `{name}` in `{spec}`: use rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, const, white, joined by + and *")]
+    #[error("unknown kernel `{name}` in `{spec}`: use rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, poly2 … poly9, const, white, joined by + and *")]
     UnknownKernel { name: String, spec: String },
     #[error("every one of the {starts} optimiser starts failed to evaluate the likelihood")]
     OptimisationFailed { starts: usize },

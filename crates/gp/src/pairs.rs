@@ -39,7 +39,7 @@ fn needs(kernel: &Kernel) -> Needs {
             diff_sq: true,
             dot: false,
         },
-        Kernel::Linear { .. } => Needs {
+        Kernel::Linear { .. } | Kernel::Polynomial { .. } => Needs {
             diff_sq: false,
             dot: true,
         },
@@ -319,6 +319,11 @@ impl Kernel {
                     g.fill(s0);
                 }
             }
+            Kernel::Polynomial { degree } => {
+                for (kv, &t) in k.iter_mut().zip(&block.dot) {
+                    *kv = t.powi(*degree as i32);
+                }
+            }
             Kernel::White { noise } => {
                 k.fill(0.0);
                 for &t in &block.same {
@@ -573,6 +578,16 @@ impl Kernel {
                 d.diff_sq.fill(0.0);
                 d.dot.fill(1.0);
             }
+            Kernel::Polynomial { degree } => {
+                let n = *degree as i32;
+                for ((kv, dv), &t) in k.iter_mut().zip(&mut d.dot).zip(&block.dot) {
+                    let below = t.powi(n - 1);
+                    *kv = below * t;
+                    *dv = f64::from(n) * below;
+                }
+                d.sq_dist.fill(0.0);
+                d.diff_sq.fill(0.0);
+            }
             Kernel::Sum(a, b) => {
                 a.eval_block_pair_gradient(block, k, d);
                 let mut kb = vec![0.0; m];
@@ -634,9 +649,11 @@ mod tests {
             "rq",
             "gamma-exp",
             "linear",
+            "poly3",
             "white",
             "rbf+white",
             "rbf*linear+matern32",
+            "rbf+poly4",
         ];
         // A product of a sum, which the text form cannot write.
         let nested = Kernel::rational_quadratic(1.0, 1.0)

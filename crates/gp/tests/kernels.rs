@@ -14,8 +14,11 @@ const SPECS: &[&str] = &[
     "rq",
     "gamma-exp",
     "linear",
+    "poly2",
+    "poly4",
     "white",
     "rbf+linear",
+    "rbf+poly4",
     "matern32*linear",
     "rbf*rq+white",
     "rbf-ard+matern52*gamma-exp",
@@ -106,6 +109,26 @@ fn specs_round_trip_and_serialise() {
         assert_eq!(k, back);
     }
     assert!(Kernel::from_spec("rbf+banana").is_err());
+    // Names identify hyperparameters: a term's that an earlier term has too carry its
+    // number.
+    let k = Kernel::from_spec("rbf+linear+poly3+rbf").unwrap();
+    assert_eq!(
+        k.param_names(),
+        [
+            "const.value",
+            "rbf.length",
+            "term2.const.value",
+            "term2.linear.sigma0_sq",
+            "term3.const.value",
+            "term4.const.value",
+            "term4.rbf.length"
+        ]
+    );
+    // Degrees 2–9 only: poly1 is `linear`, and higher ones overflow the range of a
+    // kernel whose inputs reach a few units.
+    for bad in ["poly", "poly1", "poly10", "poly-2", "polyx"] {
+        assert!(Kernel::from_spec(bad).is_err(), "{bad}");
+    }
 }
 
 #[test]
@@ -126,4 +149,26 @@ fn closed_forms_at_known_distances() {
     assert!((ge.eval(&a, &b, false) - (-0.5f64).exp()).abs() < 1e-15);
     let lin = Kernel::linear(0.5);
     assert!((lin.eval(&[2.0, 3.0], &[4.0, -1.0], false) - 5.5).abs() < 1e-15);
+    // (2·4 − 3·1)³ = 125.
+    let cubic = Kernel::polynomial(3);
+    assert_eq!(cubic.eval(&[2.0, 3.0], &[4.0, -1.0], false), 125.0);
+    assert_eq!(cubic.n_params(), 0);
+    // A product of linear kernels with σ0² → 0 is the polynomial kernel written out.
+    let mut squared = Kernel::from_spec("linear*linear").unwrap();
+    squared.set_theta(&[0.0, -40.0, -40.0]).unwrap();
+    let poly2 = Kernel::polynomial(2);
+    let (p, q) = ([0.3, -1.2, 0.7], [1.1, 0.4, -0.9]);
+    assert!((squared.eval(&p, &q, false) - poly2.eval(&p, &q, false)).abs() < 1e-15);
+    // On the unit sphere, (u·u')⁴ is the zonal kernel of the harmonics of degree 4, 2
+    // and 0: at u·u' = cos θ it equals their Legendre polynomials in the weights of
+    // cos⁴θ = (8 P₄ + 20 P₂ + 7 P₀) / 35.
+    let quartic = Kernel::polynomial(4);
+    for c in [-0.9f64, -0.2, 0.0, 0.4, 1.0] {
+        let (s, u) = (1.0 - c * c, [0.0, 0.0, 1.0]);
+        let v = [s.sqrt(), 0.0, c];
+        let p2 = (3.0 * c * c - 1.0) / 2.0;
+        let p4 = (35.0 * c.powi(4) - 30.0 * c * c + 3.0) / 8.0;
+        let want = (8.0 * p4 + 20.0 * p2 + 7.0) / 35.0;
+        assert!((quartic.eval(&u, &v, false) - want).abs() < 1e-15, "{c}");
+    }
 }

@@ -411,7 +411,9 @@ pub const GPR_KERNELS: &[&str] = &[
     "gamma-exp",
     "linear",
 ];
-pub const HYBRID_KERNELS: &[&str] = &["rbf", "matern52"];
+/// The hybrid's kernels in `compare`: its default, and with the polynomial terms that a
+/// sensor's non-linearity calls for (`cargo run --release --example hybrid_kernels`).
+pub const HYBRID_KERNELS: &[&str] = &["rbf", "rbf+poly3+poly4"];
 
 /// Every method × kernel of `compare`.
 pub fn comparison_specs(base: &FitSpec) -> Vec<FitSpec> {

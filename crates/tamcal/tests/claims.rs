@@ -172,6 +172,46 @@ fn the_issue_s_targets_hold_on_rows_whose_noise_floor_is_the_issue_s() {
 }
 
 #[test]
+fn polynomial_terms_let_the_hybrid_follow_a_cubic_sensor_from_80_rows() {
+    // A cubic error per axis changes the magnitude by a polynomial of degree 4 in the
+    // direction, which the ellipsoid cannot take (8.7 nT left at K3 = 1e-3). An rbf alone
+    // builds it from too few rows poorly; poly3 and poly4 span it. Judged against the
+    // floor: the RMS of each held-out row's own radial noise, which no correction removes.
+    let sensor = Sensor {
+        k3: 1e-3,
+        ..Sensor::default()
+    };
+    let (mut floor, mut rbf, mut poly, mut gpr) = (vec![], vec![], vec![], vec![]);
+    for seed in 1..=10 {
+        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
+        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+        let noise = paper::radial_noise(&sensor, &s, seed, 80..96);
+        floor.push((noise.iter().map(|e| e * e).sum::<f64>() / 16.0).sqrt());
+        let score = |spec: FitSpec| {
+            let m = fitted(&spec, &x[..80], Some(&r[..80])).model;
+            Metrics::of(&m.correct(&x[80..]).unwrap().magnitude, &r[80..]).rmse
+        };
+        let hybrid = |k: &str| FitSpec::with_method(Method::Hybrid).with_kernel(k);
+        rbf.push(score(hybrid("rbf")));
+        poly.push(score(hybrid("rbf+poly3+poly4")));
+        gpr.push(score(FitSpec::with_method(Method::Gpr)));
+    }
+    let (floor, rbf, poly, gpr) = (median(&floor), median(&rbf), median(&poly), median(&gpr));
+    // Measured: floor 1.153, with the poly terms 1.165, rbf alone 1.919, gpr 1.429 nT. A
+    // model of 25 coefficients fitted on 80 rows would be expected at √(1 + 25/80) ≈ 1.15
+    // times the floor at most.
+    assert!(
+        poly <= 1.15 * floor,
+        "hybrid rbf+poly3+poly4 {poly}, floor {floor}"
+    );
+    assert!(
+        poly < 0.85 * rbf && poly < gpr,
+        "poly {poly}, rbf {rbf}, gpr {gpr}"
+    );
+}
+
+#[test]
 fn linear9_recovers_table_1_over_seeds() {
     let sensor = Sensor::default();
     for seed in 1..=5 {

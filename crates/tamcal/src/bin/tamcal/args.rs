@@ -272,7 +272,7 @@ pub struct FitArgs {
     /// Calibration method.
     #[arg(long, value_enum, default_value = "gpr")]
     pub method: Method,
-    /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, joined by + or *.
+    /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, poly2 … poly9, joined by + or *.
     #[arg(long, default_value = "rbf")]
     pub kernel: String,
     /// Training rows START:END (0-based, END exclusive), e.g. :80; a bound may count from

@@ -1,0 +1,98 @@
+//! The hybrid's kernel against kinds of sensor non-linearity the simulator does not
+//! have. Each reading is the Table 1 sensor's, with σ = 1 nT, plus the distortion
+//! `kind` of strength `a` applied to the true field before the sensor's gain (u = Bg/F,
+//! F = 50 000 nT): `cubic` adds a·F·uᵢ³ per axis (the simulator's K3), `quad` a·F·uᵢ²,
+//! `cross` a·F·uⱼuₖ (the other two axes), `tanh` saturates each axis as
+//! s·tanh(Bgᵢ/s) with s = F/√a, `quint` adds a·F·uᵢ⁵, and `bump` a·F·exp(−d²/0.18) along
+//! the field, d its distance from one direction. For seeds 1–30: N training rows, max(16,
+//! N/5) held out; median held-out RMSE of `ellipsoid`, `gpr` and `hybrid` with each
+//! kernel given.
+//!
+//! `cargo run --release --example hybrid_kernels -- KIND A N KERNEL...`, e.g.
+//! `-- cubic 1e-3 80 rbf rbf+poly3+poly4`
+
+use tamcal::calibrate::{Correction, Method, TrainingData};
+use tamcal::linalg::mul_vec;
+use tamcal::metrics::Metrics;
+use tamcal::ops::FitSpec;
+use tamcal::paper::median;
+use tamcal::simulate::{simulate, Field, Sensor};
+
+const F: f64 = 50_000.0;
+
+fn distort(kind: &str, a: f64, b: &[f64; 3]) -> [f64; 3] {
+    let u = b.map(|c| c / F);
+    match kind {
+        "cubic" => std::array::from_fn(|i| b[i] + a * F * u[i].powi(3)),
+        "quad" => std::array::from_fn(|i| b[i] + a * F * u[i] * u[i]),
+        "cross" => [
+            b[0] + a * F * u[1] * u[2],
+            b[1] + a * F * u[0] * u[2],
+            b[2] + a * F * u[0] * u[1],
+        ],
+        "tanh" => {
+            let s = F / a.sqrt();
+            b.map(|c| s * (c / s).tanh())
+        }
+        "quint" => std::array::from_fn(|i| b[i] + a * F * u[i].powi(5)),
+        "bump" => {
+            let d = (u[0] - 0.6).powi(2) + u[1].powi(2) + (u[2] - 0.8).powi(2);
+            let g = a * F * (-d / 0.18).exp();
+            std::array::from_fn(|i| b[i] + g * u[i])
+        }
+        other => panic!("unknown kind {other}: cubic, quad, cross, tanh, quint or bump"),
+    }
+}
+
+fn main() -> Result<(), tamcal::Error> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.len() < 3 {
+        panic!("usage: hybrid_kernels KIND A N KERNEL...");
+    }
+    let (kind, a, n) = (
+        args[0].as_str(),
+        args[1].parse::<f64>().expect("A"),
+        args[2].parse::<usize>().expect("N"),
+    );
+    let kernels = &args[3..];
+    let sensor = Sensor::default();
+    let gain = sensor.gain();
+    let held_out = 16.max(n / 5);
+    let mut scores = vec![Vec::new(); kernels.len() + 2];
+    for seed in 1..=30 {
+        let rows = simulate(&sensor, Field::Constant(F), n + held_out, seed);
+        let x: Vec<[f64; 3]> = rows
+            .iter()
+            .map(|p| {
+                let h = distort(kind, a, &p.truth);
+                let extra = mul_vec(&gain, &std::array::from_fn(|i| h[i] - p.truth[i]));
+                std::array::from_fn(|i| p.measured[i] + extra[i])
+            })
+            .collect();
+        let r: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+        let train = TrainingData {
+            readings: &x[..n],
+            reference: Some(&r[..n]),
+        };
+        let score = |mut spec: FitSpec| -> Result<f64, tamcal::Error> {
+            spec.gp.seed = seed;
+            let model = spec.fit(&train, &|_, _| {})?.model;
+            Ok(Metrics::of(&model.correct(&x[n..])?.magnitude, &r[n..]).rmse)
+        };
+        scores[0].push(score(FitSpec::with_method(Method::Ellipsoid))?);
+        scores[1].push(score(FitSpec::with_method(Method::Gpr))?);
+        for (i, k) in kernels.iter().enumerate() {
+            scores[i + 2].push(score(FitSpec::with_method(Method::Hybrid).with_kernel(k))?);
+        }
+    }
+    let mut line = format!(
+        "{kind} {a:e}, {n} rows: ellipsoid {:.3}, gpr {:.3}",
+        median(&scores[0]),
+        median(&scores[1])
+    );
+    for (k, s) in kernels.iter().zip(&scores[2..]) {
+        line += &format!(", hybrid {k} {:.3}", median(s));
+    }
+    println!("{line}");
+    Ok(())
+}
