@@ -4,7 +4,9 @@
 //! GP's in-sample / leave-one-out residual ratio: how many fits fall below the 10 % at
 //! which `fit` warns, and the range of the others.
 //!
-//! `cargo run --release --example hybrid_noise [-- SEEDS]`
+//! `cargo run --release --example hybrid_noise [-- SEEDS [KERNEL]]` (KERNEL: the hybrid's,
+//! `auto` by default, which is rbf+poly3+poly4 on these rows; `rbf` for the one it had
+//! before)
 
 use tamcal::calibrate::{Correction, Method, Model, TrainingData};
 use tamcal::metrics::Metrics;
@@ -16,6 +18,9 @@ fn main() -> Result<(), tamcal::Error> {
     let seeds: u64 = std::env::args()
         .nth(1)
         .map_or(100, |s| s.parse().expect("SEEDS"));
+    let kernel = std::env::args()
+        .nth(2)
+        .unwrap_or(tamcal::calibrate::HYBRID_AUTO_KERNEL.into());
     for k3 in [0.0, 2e-4, 1e-3] {
         let sensor = Sensor {
             k3,
@@ -34,7 +39,11 @@ fn main() -> Result<(), tamcal::Error> {
                 (Method::Ellipsoid, &mut ellipsoid),
                 (Method::Hybrid, &mut hybrid),
             ] {
-                let fitted = FitSpec::with_method(method).fit(&train, &|_, _| {})?;
+                let mut spec = FitSpec::with_method(method);
+                if method == Method::Hybrid {
+                    spec = spec.with_kernel(&kernel);
+                }
+                let fitted = spec.fit(&train, &|_, _| {})?;
                 out.push(Metrics::of(&fitted.model.correct(&x[80..])?.magnitude, &r[80..]).rmse);
                 if let Model::Hybrid(h) = &fitted.model {
                     ratios.extend(h.in_sample_over_leave_one_out);

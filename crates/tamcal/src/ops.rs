@@ -40,11 +40,16 @@ impl Default for FitSpec {
 }
 
 impl FitSpec {
+    /// `method` with its own default kernel.
     pub fn with_method(method: Method) -> Self {
-        FitSpec {
+        let mut spec = FitSpec {
             method,
             ..FitSpec::default()
+        };
+        if let Some(k) = method.default_kernel() {
+            spec.gp.kernel = k.into();
         }
+        spec
     }
     pub fn with_kernel(mut self, kernel: &str) -> Self {
         self.gp.kernel = kernel.to_string();
@@ -411,9 +416,12 @@ pub const GPR_KERNELS: &[&str] = &[
     "gamma-exp",
     "linear",
 ];
-/// The hybrid's kernels in `compare`: its default, and with the polynomial terms that a
-/// sensor's non-linearity calls for (`cargo run --release --example hybrid_kernels`).
-pub const HYBRID_KERNELS: &[&str] = &["rbf", "rbf+poly3+poly4"];
+/// The hybrid's kernels in `compare`: both that its default chooses between, named, for
+/// `compare` scores against an assumed field where the data have no reference.
+pub const HYBRID_KERNELS: &[&str] = &[
+    crate::calibrate::HYBRID_KERNEL_WITH_REFERENCE,
+    crate::calibrate::HYBRID_KERNEL_WITHOUT_REFERENCE,
+];
 
 /// Every method × kernel of `compare`.
 pub fn comparison_specs(base: &FitSpec) -> Vec<FitSpec> {

@@ -432,9 +432,9 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
         tamcal::calibrate::SensorNoiseSource::ResidualByDirection
     );
     assert!(warnings.is_empty(), "{warnings:?}");
-    // Measured: hybrid 1.77 nT (noise σ = 1 nT), gpr 1.36 nT (18.1 nT when its bound was
-    // the ellipsoid's residual), ellipsoid 194 nT; the hybrid on the direction alone,
-    // 76.4 nT.
+    // Measured: hybrid 1.33 nT (noise σ = 1 nT; 1.77 with the rbf kernel alone), gpr
+    // 1.36 nT (18.1 nT when its bound was the ellipsoid's residual), ellipsoid 194 nT;
+    // the hybrid on the direction alone, 76.4 nT.
     assert!(hybrid < 2.5 && gpr < 2.5, "hybrid {hybrid}, gpr {gpr}");
     assert!(
         hybrid < 0.02 * ellipsoid && gpr < 0.02 * ellipsoid,
@@ -454,8 +454,9 @@ fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
     // on most seeds (59 of 100); bounded at hybrid::MIN_LENGTH it takes the noise for
     // noise. With a cubic error of K3 = 1e-3 there is a smooth function to learn, and it
     // learns it without a warning. The in-sample / leave-one-out check still catches a
-    // fit that threads its rows, as on seed 49 at K3 = 2e-4 (the one of 100 there).
-    let fit = |k3: f64, seed: u64| {
+    // fit that threads its rows, as the rbf kernel alone does on seed 49 at K3 = 2e-4
+    // (the one of 100 there).
+    let fit_with = |kernel: &str, k3: f64, seed: u64| {
         let sensor = Sensor {
             k3,
             ..Sensor::default()
@@ -468,6 +469,7 @@ fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
             reference: Some(&r),
         };
         let fitted = FitSpec::with_method(Method::Hybrid)
+            .with_kernel(kernel)
             .fit(&data, &|_, _| {})
             .unwrap();
         let warned = fitted.warnings.iter().any(|w| w.contains("leave-one-out"));
@@ -475,6 +477,7 @@ fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
         let in_sample = tamcal::metrics::Metrics::of(&c, &r).rmse;
         (warned, in_sample / sensor.noise)
     };
+    let fit = |k3, seed| fit_with(tamcal::calibrate::HYBRID_AUTO_KERNEL, k3, seed);
     for seed in 1..=6 {
         let (warned, in_sample) = fit(0.0, seed);
         assert!(!warned, "linear sensor, seed {seed}: warned");
@@ -488,13 +491,17 @@ fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
             "K3 = 1e-3, seed {seed}: a smooth fit was called noise"
         );
     }
-    let (warned, in_sample) = fit(2e-4, 49);
+    let (warned, in_sample) = fit_with("rbf", 2e-4, 49);
     assert!(
         warned,
         "K3 = 2e-4, seed 49: {in_sample} σ in sample, not warned"
     );
     // Not a false alarm: no real correction reproduces its rows below the noise.
     assert!(in_sample < 0.5, "K3 = 2e-4, seed 49: {in_sample} σ");
+    // The default kernel's polynomial terms describe the cubic error as it is, and the
+    // same rows are then fitted, not threaded.
+    let (warned, in_sample) = fit(2e-4, 49);
+    assert!(!warned && in_sample > 0.7, "default kernel: {in_sample} σ");
 }
 
 #[test]

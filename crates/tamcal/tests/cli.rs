@@ -1430,6 +1430,52 @@ fn readings_in_other_units_than_the_model_s_are_named_as_such() {
 }
 
 #[test]
+fn the_hybrid_s_default_kernel_has_polynomial_terms_where_the_rows_have_a_reference() {
+    let d = scratch("hybrid_kernel");
+    simulate_96(&d, 2, "s.csv");
+    let stderr = |args: &[&str]| {
+        let o = run(&d, args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let kernel = |m: &str| read_json(d.join(m))["kernel"].as_str().unwrap().to_string();
+    let with = stderr(&["fit", "s.csv", "--method", "hybrid", "-o", "with.json"]);
+    assert!(
+        with.contains(
+            "GP kernel rbf+poly3+poly4, the hybrid's where the training rows have a reference"
+        ),
+        "{with}"
+    );
+    assert_eq!(kernel("with.json"), "const*rbf+const*poly3+const*poly4");
+    let without = stderr(&[
+        "fit",
+        &real("sap6-hc.csv"),
+        "--method",
+        "hybrid",
+        "-o",
+        "without.json",
+    ]);
+    assert!(
+        without.contains("GP kernel rbf, the hybrid's where the training rows have none"),
+        "{without}"
+    );
+    assert_eq!(kernel("without.json"), "const*rbf");
+    // Asked for, a kernel is taken as it is, and nothing is said of it.
+    let given = stderr(&[
+        "fit",
+        "s.csv",
+        "--method",
+        "hybrid",
+        "--kernel",
+        "rbf",
+        "-o",
+        "given.json",
+    ]);
+    assert!(!given.contains("GP kernel"), "{given}");
+    assert_eq!(kernel("given.json"), "const*rbf");
+}
+
+#[test]
 fn a_reference_column_that_is_not_used_is_not_read() {
     // A scalar magnetometer that logs at a lower rate leaves gaps in `b_ref`. apply
     // needs no reference, and --field replaces it, so they are neither errors nor rows

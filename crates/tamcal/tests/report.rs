@@ -221,7 +221,7 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
         .collect();
     assert_eq!(
         legend.last().map(String::as_str),
-        Some("hybrid rbf"),
+        Some("hybrid rbf+poly3+poly4"),
         "{legend:?}"
     );
     // The constant reference makes every gpr fit warn: its rows are marked and the

@@ -158,10 +158,12 @@ impl Correction for HybridModel {
 
 /// Below this in-sample / leave-one-out residual ratio the hybrid's GP is said to have
 /// fitted the training noise. Measured on 80 simulated rows, seeds 1–100 (`cargo run
-/// --release --example hybrid_noise`): with a real non-linearity (K3 = 1e-3) every fit
-/// scores 0.22–0.50; at K3 = 2e-4, 99 score 0.27–0.67 and one 0.066; on the linear
-/// sensor 0.41–1, there being nothing to learn. Before [`MIN_LENGTH`], 59 of the linear
-/// sensor's fits and 4 at K3 = 2e-4 interpolated (below 0.1).
+/// --release --example hybrid_noise -- 100 rbf`), with the rbf kernel: with a real
+/// non-linearity (K3 = 1e-3) every fit scores 0.22–0.50; at K3 = 2e-4, 99 score
+/// 0.27–0.67 and one 0.066; on the linear sensor 0.41–1, there being nothing to learn.
+/// Before [`MIN_LENGTH`], 59 of the linear sensor's fits and 4 at K3 = 2e-4 interpolated
+/// (below 0.1). With [`KERNEL_WITH_REFERENCE`] none does: 0.63–0.80, 0.31–0.83 and
+/// 0.41–1.
 const OVERFIT_RATIO: f64 = 0.1;
 
 /// The shortest length scale of the hybrid's kernel, in radians of direction (its inputs
@@ -177,6 +179,40 @@ const OVERFIT_RATIO: f64 = 0.1;
 /// 2 % of the ellipsoid (`real_holdout`).
 pub const MIN_LENGTH: f64 = 0.1;
 
+/// The hybrid's kernel unless told otherwise: [`KERNEL_WITH_REFERENCE`] where the
+/// training rows have a reference, [`KERNEL_WITHOUT_REFERENCE`] where the field strength
+/// is fitted.
+pub const AUTO_KERNEL: &str = "auto";
+
+/// An rbf for what varies locally, and the polynomial kernels of degree 3 and 4, each
+/// with its own amplitude, for what a magnetometer's non-linearity leaves. A per-axis
+/// error of order 2 or 3 in the field (a quadratic or cubic transfer function, or a
+/// product of two axes) changes the magnitude by a polynomial of degree 3 or 4 in the
+/// direction; the ellipsoid takes degrees 0–2 of it, and these kernels span the rest,
+/// which an rbf alone builds out of local bumps that 80 rows do not pin down. Measured
+/// at 80 rows, seeds 1–30 (`cargo run --release --example hybrid_kernels`): held-out
+/// RMSE 1.061 nT on a K3 = 1e-3 sensor, against 1.537 for the rbf alone and 1.274 for
+/// gpr, and as good or better than the rbf on six other kinds of non-linearity but a
+/// local bump (2.031 against 2.004).
+pub const KERNEL_WITH_REFERENCE: &str = "rbf+poly3+poly4";
+
+/// Without a reference the magnitude's spread holds the field's own changes as the
+/// sensor moves about (a room's), which a polynomial over direction learns as if it
+/// were the sensor's and carries to attitudes the rows did not have; an rbf falls back
+/// to zero there. Measured on held-out blocks of the full-sphere HMC5883L recording
+/// (`real_holdout`): 0.560 % with the rbf, 0.606 % with the polynomial terms, 0.565 %
+/// for the ellipsoid.
+pub const KERNEL_WITHOUT_REFERENCE: &str = "rbf";
+
+/// `kernel`, with [`AUTO_KERNEL`] resolved for training rows with or without a reference.
+fn resolve_kernel(kernel: &str, has_reference: bool) -> &str {
+    match (kernel, has_reference) {
+        (AUTO_KERNEL, true) => KERNEL_WITH_REFERENCE,
+        (AUTO_KERNEL, false) => KERNEL_WITHOUT_REFERENCE,
+        (other, _) => other,
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
     pub base: Method,
@@ -188,7 +224,10 @@ impl Default for HybridCalibrator {
     fn default() -> Self {
         HybridCalibrator {
             base: Method::Ellipsoid,
-            gp: GpOptions::default(),
+            gp: GpOptions {
+                kernel: AUTO_KERNEL.into(),
+                ..GpOptions::default()
+            },
             allow_low_coverage: false,
         }
     }
@@ -255,10 +294,14 @@ impl HybridCalibrator {
             .map(|s| (s / field).powi(2));
         warnings.extend(self.gp.inducing_note(target.len()));
         warnings.extend(self.gp.optimize_inducing_note(target.len()));
+        let options = GpOptions {
+            kernel: resolve_kernel(&self.gp.kernel, data.reference.is_some()).into(),
+            ..self.gp.clone()
+        };
         let gp = fit_gp(
             &x,
             &target,
-            &self.gp,
+            &options,
             InputScaling::None,
             min_var,
             Some(MIN_LENGTH),
@@ -277,7 +320,7 @@ impl HybridCalibrator {
             base_method: self.base,
             gp_inputs,
             base: base.params(),
-            kernel: gp::Kernel::from_spec(&self.gp.kernel)?.spec(),
+            kernel: gp::Kernel::from_spec(&options.kernel)?.spec(),
             hyperparameters: hyperparameters(gp.kernel(), gp.noise_variance()),
             noise_std: gp.noise_variance_in_target_units().sqrt(),
             log_marginal_likelihood: gp.log_marginal_likelihood(),

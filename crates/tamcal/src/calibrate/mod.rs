@@ -14,7 +14,11 @@ pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
     DEFAULT_RESTARTS, EXACT_LIMIT,
 };
-pub use hybrid::{HybridCalibrator, HybridInputs, HybridModel, FIELD_SPREAD_RATIO};
+pub use hybrid::{
+    HybridCalibrator, HybridInputs, HybridModel, AUTO_KERNEL as HYBRID_AUTO_KERNEL,
+    FIELD_SPREAD_RATIO, KERNEL_WITHOUT_REFERENCE as HYBRID_KERNEL_WITHOUT_REFERENCE,
+    KERNEL_WITH_REFERENCE as HYBRID_KERNEL_WITH_REFERENCE,
+};
 pub use linear9::{Linear9Calibrator, Linear9Model};
 
 use serde::{Deserialize, Serialize};
@@ -49,6 +53,14 @@ impl Method {
     /// Whether the method has a GP (and so a kernel and a `b_std`).
     pub fn has_kernel(self) -> bool {
         matches!(self, Method::Gpr | Method::Hybrid)
+    }
+    /// The kernel the method's GP has unless told otherwise (`None`: no GP).
+    pub fn default_kernel(self) -> Option<&'static str> {
+        match self {
+            Method::Gpr => Some("rbf"),
+            Method::Hybrid => Some(hybrid::AUTO_KERNEL),
+            Method::Ellipsoid | Method::Linear9 => None,
+        }
     }
 }
 

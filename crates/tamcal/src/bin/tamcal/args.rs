@@ -272,9 +272,9 @@ pub struct FitArgs {
     /// Calibration method.
     #[arg(long, value_enum, default_value = "gpr")]
     pub method: Method,
-    /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, poly2 … poly9, joined by + or *.
-    #[arg(long, default_value = "rbf")]
-    pub kernel: String,
+    /// GP kernel: rbf, rbf-ard, matern12, matern32, matern52, rq, gamma-exp, linear, poly2 … poly9, joined by + or * [default: rbf for gpr; for hybrid `auto`: rbf+poly3+poly4 where the rows have a reference, rbf where the field is fitted].
+    #[arg(long)]
+    pub kernel: Option<String>,
     /// Training rows START:END (0-based, END exclusive), e.g. :80; a bound may count from
     /// the end (-16) or be a share of the rows (:70%).
     #[arg(long, default_value = ":", allow_hyphen_values = true)]

@@ -173,7 +173,10 @@ pub fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
 
 pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     let ds = a.data_args.load(&a.data, log)?;
-    let mut spec = FitSpec::with_method(a.method).with_kernel(&a.kernel);
+    let mut spec = FitSpec::with_method(a.method);
+    if let Some(k) = &a.kernel {
+        spec = spec.with_kernel(k);
+    }
     spec.gp.restarts = a.search.restarts;
     spec.gp.seed = a.search.seed;
     spec.gp.sensor_noise = a.sensor_noise;
@@ -250,6 +253,17 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         log.info(&format!(
             "GP noise σ {}, {bound}",
             significant(g.noise_std, 4)
+        ));
+    }
+    if let (tamcal::calibrate::Model::Hybrid(_), None) = (&model, &a.kernel) {
+        let rows = if file.training.reference_min.is_some() {
+            "have a reference"
+        } else {
+            "have none (the field strength is fitted)"
+        };
+        log.info(&format!(
+            "GP kernel {}, the hybrid's where the training rows {rows}; --kernel chooses another",
+            model.kernel().unwrap_or_default().replace("const*", "")
         ));
     }
     if let Some((m, o)) = model.inducing_optimization() {
