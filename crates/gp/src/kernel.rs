@@ -93,8 +93,7 @@ pub enum Kernel {
     /// spherical harmonics of degree `degree`, `degree − 2`, …, and nothing finer. It
     /// has no hyperparameter of its own (its amplitude is its `const` factor's); the
     /// inhomogeneous (σ0² + x·x')^d is a sum of these and lower degrees, each with its
-    /// own amplitude, e.g. `poly3+poly2+linear`. (Fitted with a σ0² of its own, the
-    /// hybrid's poly4 took the lowest value allowed on every fit measured.)
+    /// own amplitude, e.g. `poly3+poly2+linear`.
     Polynomial {
         degree: u32,
     },
@@ -332,7 +331,7 @@ impl Kernel {
             Kernel::RationalQuadratic { .. } => "rq".into(),
             Kernel::GammaExponential { .. } => "gamma-exp".into(),
             Kernel::Linear { .. } => "linear".into(),
-            Kernel::Polynomial { degree, .. } => format!("poly{degree}"),
+            Kernel::Polynomial { degree } => format!("poly{degree}"),
             Kernel::White { .. } => "white".into(),
             Kernel::Sum(a, b) => format!("{}+{}", a.spec(), b.spec()),
             Kernel::Product(a, b) => {

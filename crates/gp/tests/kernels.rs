@@ -124,8 +124,8 @@ fn specs_round_trip_and_serialise() {
             "term4.rbf.length"
         ]
     );
-    // Degrees 2–9 only: poly1 is `linear`, and higher ones overflow the range of a
-    // kernel whose inputs reach a few units.
+    // Degrees 2–9 only: poly1 would be `linear` less its σ0², and higher degrees take a
+    // kernel whose inputs reach a few units beyond any useful range.
     for bad in ["poly", "poly1", "poly10", "poly-2", "polyx"] {
         assert!(Kernel::from_spec(bad).is_err(), "{bad}");
     }

@@ -193,7 +193,9 @@ pub const AUTO_KERNEL: &str = "auto";
 /// at 80 rows, seeds 1–30 (`cargo run --release --example hybrid_kernels`): held-out
 /// RMSE 1.061 nT on a K3 = 1e-3 sensor, against 1.537 for the rbf alone and 1.274 for
 /// gpr, and as good or better than the rbf on six other kinds of non-linearity but a
-/// local bump (2.031 against 2.004).
+/// local bump (2.031 against 2.004). The kernels are homogeneous, (u·u')^d: given a σ0²
+/// of its own, (σ0² + u·u')⁴ took the lowest value allowed on every fit looked at, and
+/// the fit took longer (61 s against 51 s on 2 000 rows).
 pub const KERNEL_WITH_REFERENCE: &str = "rbf+poly3+poly4";
 
 /// Without a reference the magnitude's spread holds the field's own changes as the
