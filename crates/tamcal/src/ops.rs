@@ -416,8 +416,9 @@ pub const GPR_KERNELS: &[&str] = &[
     "gamma-exp",
     "linear",
 ];
-/// The hybrid's kernels in `compare`: both that its default chooses between, named, for
-/// `compare` scores against an assumed field where the data have no reference.
+/// The hybrid's kernels in `compare`: both that its `auto` chooses between, by name.
+/// Where the data have no reference, `compare` trains every method against an assumed
+/// constant field, which `auto` would take for a reference.
 pub const HYBRID_KERNELS: &[&str] = &[
     crate::calibrate::HYBRID_KERNEL_WITH_REFERENCE,
     crate::calibrate::HYBRID_KERNEL_WITHOUT_REFERENCE,
