@@ -435,9 +435,7 @@ fn names_with_units_get_the_columns_option_that_takes_them() {
             extra,
         ]
         .concat();
-        let o = run(&d, &args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).to_string()
+        ok_stderr(&d, &args)
     };
     let err = fit(&[]);
     assert!(

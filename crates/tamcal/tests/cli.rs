@@ -1227,7 +1227,7 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
     let d = scratch("sensor_noise");
     simulate_96(&d, 1, "sim.csv");
     let fit = |sigma: &str, model: &str| {
-        let o = run(
+        let stderr = ok_stderr(
             &d,
             &[
                 "fit",
@@ -1240,8 +1240,6 @@ fn a_given_sensor_noise_bounds_the_gp_noise_and_the_model_records_it() {
                 model,
             ],
         );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
         (read_json(d.join(model))["params"].clone(), stderr)
     };
     let after_rmse = |model: &str| {
@@ -1339,11 +1337,7 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
     // model cannot correct the other.
     let d = scratch("other_session");
     fit_ellipsoid(&d, &real("sap6-hc.csv"), "hc.json");
-    let stderr = |args: &[&str]| {
-        let o = run(&d, args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).to_string()
-    };
+    let stderr = |args: &[&str]| ok_stderr(&d, args);
     let own = stderr(&["apply", "hc.json", &real("sap6-hc.csv"), "-o", "hc.csv"]);
     let other = stderr(&["apply", "hc.json", &real("sap6-jg.csv"), "-o", "jg.csv"]);
     assert!(!own.contains("warning"), "{own}");
@@ -1384,11 +1378,7 @@ fn readings_in_other_units_than_the_model_s_are_named_as_such() {
         micro += "\n";
     }
     std::fs::write(d.join("ut.csv"), micro).unwrap();
-    let stderr = |args: &[&str]| {
-        let o = run(&d, args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).to_string()
-    };
+    let stderr = |args: &[&str]| ok_stderr(&d, args);
     let units = "more than a factor of 3 apart";
     for method in ["gpr", "ellipsoid"] {
         let model = format!("{method}.json");
@@ -1433,11 +1423,7 @@ fn readings_in_other_units_than_the_model_s_are_named_as_such() {
 fn the_hybrid_s_default_kernel_has_polynomial_terms_where_the_rows_have_a_reference() {
     let d = scratch("hybrid_kernel");
     simulate_96(&d, 2, "s.csv");
-    let stderr = |args: &[&str]| {
-        let o = run(&d, args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stderr).to_string()
-    };
+    let stderr = |args: &[&str]| ok_stderr(&d, args);
     let kernel = |m: &str| read_json(d.join(m))["kernel"].as_str().unwrap().to_string();
     let with = stderr(&["fit", "s.csv", "--method", "hybrid", "-o", "with.json"]);
     assert!(
