@@ -26,8 +26,21 @@ use crate::error::{Error, Result};
 use crate::linalg::Vec3;
 use crate::metrics::{significant, variance};
 
-/// Random restarts of an exact fit unless asked otherwise.
+/// Random restarts of an exact fit of at most [`RESTARTS_LIMIT`] rows unless asked
+/// otherwise.
 pub const DEFAULT_RESTARTS: usize = 2;
+
+/// Above this many training rows an exact fit makes no random restarts unless asked (it
+/// still makes its two default starts, which run in parallel on two cores). The
+/// restarts found nothing there (`bench/restarts.sh`): on 96 fits of 500 to 2 000
+/// simulated rows (linear and cubic sensors; `gpr` with the rbf, Matérn 5/2 and rational
+/// quadratic kernels, `hybrid` with its own kernel, the rbf and Matérn 3/2) and 8 of 1 500
+/// real HMC5883L rows, the best random restart beat the better default start by at most
+/// 0.0052 in log likelihood, and where one ended elsewhere it was lower. Each restart
+/// costs as much as a start, and the two of them doubled the fit's time. `gpr` without a
+/// noise bound keeps them: its likelihood is rugged there (the trap), and at 1 200 rows
+/// restarts found a higher optimum in 5 of 6 fits, by up to 1 880.
+pub const RESTARTS_LIMIT: usize = 500;
 
 /// GP settings shared by `gpr` and `hybrid`.
 #[derive(Clone, Debug)]
@@ -35,8 +48,9 @@ pub struct GpOptions {
     /// Kernel description, e.g. `rbf`, `matern32`, `rbf+linear`.
     pub kernel: String,
     /// Random restarts of the hyperparameter search; `None`: [`DEFAULT_RESTARTS`] for an
-    /// exact fit and none for a sparse one, where every start costs O(n m²) (measured at
-    /// n = 100 000: 17 s with one start, 50 s with three on two cores).
+    /// exact fit of at most [`RESTARTS_LIMIT`] rows, and none above or for a sparse one,
+    /// where every start costs O(n m²) (measured at n = 100 000: 17 s with one start,
+    /// 50 s with three on two cores).
     pub restarts: Option<usize>,
     pub seed: u64,
     /// Lower bound of the noise standard deviation in the data's units: `None` to estimate
@@ -53,6 +67,17 @@ pub struct GpOptions {
 }
 
 impl GpOptions {
+    /// The random restarts of a fit on `rows` training rows.
+    pub fn restarts_for(&self, rows: usize) -> usize {
+        self.restarts.unwrap_or(
+            if self.sparse_inducing(rows).is_some() || rows > RESTARTS_LIMIT {
+                0
+            } else {
+                DEFAULT_RESTARTS
+            },
+        )
+    }
+
     /// The inducing points of the GP fitted on `rows` training rows, `None` for an exact
     /// GP.
     pub(crate) fn sparse_inducing(&self, rows: usize) -> Option<usize> {
@@ -321,11 +346,7 @@ pub(crate) fn fit_gp(
     let n = targets.len();
     let inducing = options.sparse_inducing(n);
     let settings = GpSettings {
-        restarts: options.restarts.unwrap_or(if inducing.is_some() {
-            0
-        } else {
-            DEFAULT_RESTARTS
-        }),
+        restarts: options.restarts_for(n),
         ..settings
     };
     Ok(match inducing {
@@ -533,10 +554,15 @@ impl GprCalibrator {
         }
         warnings.extend(o.inducing_note(e.len()));
         warnings.extend(o.optimize_inducing_note(e.len()));
+        // Without a bound the likelihood is rugged at any size (see RESTARTS_LIMIT).
+        let options = GpOptions {
+            restarts: o.restarts.or(sigma.is_none().then_some(DEFAULT_RESTARTS)),
+            ..o.clone()
+        };
         let gp = fit_gp(
             &x,
             &e,
-            o,
+            &options,
             InputScaling::MinMax,
             sigma.map(|s| s * s),
             None,
@@ -602,6 +628,50 @@ impl Calibrator for GprCalibrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn above_the_restart_limit_an_exact_fit_makes_only_its_default_starts_unless_unbounded() {
+        let default = GpOptions::default();
+        assert_eq!(default.restarts_for(RESTARTS_LIMIT), DEFAULT_RESTARTS);
+        assert_eq!(default.restarts_for(RESTARTS_LIMIT + 1), 0);
+        assert_eq!(default.restarts_for(EXACT_LIMIT + 1), 0);
+        let asked = GpOptions {
+            restarts: Some(3),
+            ..GpOptions::default()
+        };
+        assert_eq!(asked.restarts_for(EXACT_LIMIT + 1), 3);
+
+        // The starts the optimiser made: the data-driven one and the kernel's own values,
+        // and the two restarts where the noise is unbounded.
+        use crate::simulate::{simulate, Field, Sensor};
+        let rows = simulate(
+            &Sensor::default(),
+            Field::Constant(50_000.0),
+            RESTARTS_LIMIT + 1,
+            1,
+        );
+        let readings: Vec<Vec3> = rows.iter().map(|p| p.measured).collect();
+        let reference: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+        let data = TrainingData {
+            readings: &readings,
+            reference: Some(&reference),
+        };
+        let starts = |sensor_noise| {
+            let calibrator = GprCalibrator {
+                options: GpOptions {
+                    sensor_noise,
+                    ..GpOptions::default()
+                },
+                allow_low_coverage: false,
+            };
+            match calibrator.fit(&data).unwrap().model {
+                Model::Gpr(m) => m.gp.optimization().unwrap().starts,
+                _ => unreachable!("gpr fits a gpr model"),
+            }
+        };
+        assert_eq!(starts(None), 2);
+        assert_eq!(starts(Some(0.0)), 2 + DEFAULT_RESTARTS);
+    }
 
     #[test]
     fn a_fit_below_the_noise_is_blamed_on_the_reference_only_where_it_could_be_learnt() {

@@ -12,7 +12,7 @@ pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::hyperparameters as gpr_hyperparameters;
 pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
-    DEFAULT_RESTARTS, EXACT_LIMIT,
+    DEFAULT_RESTARTS, EXACT_LIMIT, RESTARTS_LIMIT,
 };
 pub use hybrid::{
     HybridCalibrator, HybridInputs, HybridModel, AUTO_KERNEL as HYBRID_AUTO_KERNEL,

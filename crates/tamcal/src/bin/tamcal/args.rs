@@ -256,8 +256,8 @@ pub struct ModelColumnsArgs {
 /// How a GP's hyperparameters are searched for.
 #[derive(Args)]
 pub struct SearchArgs {
-    /// Random restarts of each GP's hyperparameter search [default: 2 for an exact fit,
-    /// 0 for a sparse one]
+    /// Random restarts of each GP's hyperparameter search [default: 2 for an exact fit of
+    /// at most 500 rows, and for gpr without a noise bound; 0 otherwise]
     #[arg(long)]
     pub restarts: Option<usize>,
     /// Seed of the random restarts.

@@ -193,19 +193,17 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     }
     spec.robust = a.robust;
     spec.allow_low_coverage = a.allow_low_coverage;
-    let bar = log.progress(
-        (a.search
-            .restarts
-            .unwrap_or(tamcal::calibrate::DEFAULT_RESTARTS)
-            + 1) as u64,
-        "fitting",
-    );
+    // The number of starts is known once the fit has chosen them; each report says it.
+    let bar = log.progress(1, "fitting");
     let (file, model, fitted) = ops::fit_dataset(
         &ds,
         a.rows,
         a.data_args.reference.field,
         &spec,
-        &|done, _| bar.set_position(done as u64),
+        &|done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64)
+        },
     )?;
     bar.finish_and_clear();
     for w in &fitted.warnings {
@@ -523,7 +521,10 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         },
         &test.readings,
         &references.test,
-        &|done, _| bar.set_position(done as u64),
+        &|done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64)
+        },
     )?;
     bar.finish_and_clear();
     for (spec, e) in &failures {
