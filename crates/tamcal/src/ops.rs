@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
     constant_value, magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions,
-    GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, ParametricOptions,
-    TrainingData,
+    GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, NoiseEstimate,
+    ParametricOptions, TrainingData,
 };
 use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
@@ -65,10 +65,7 @@ impl FitSpec {
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
-            Method::Gpr => Box::new(GprCalibrator {
-                options: gp,
-                allow_low_coverage: self.allow_low_coverage,
-            }),
+            Method::Gpr => Box::new(self.gpr_calibrator()),
             Method::Ellipsoid => Box::new(EllipsoidCalibrator {
                 options: parametric,
             }),
@@ -83,6 +80,17 @@ impl FitSpec {
         }
     }
 
+    /// The `gpr` calibrator of this spec's options (whatever its method).
+    fn gpr_calibrator(&self) -> GprCalibrator {
+        GprCalibrator {
+            options: GpOptions {
+                robust: self.robust,
+                ..self.gp.clone()
+            },
+            allow_low_coverage: self.allow_low_coverage,
+        }
+    }
+
     /// Fits, reporting finished optimiser starts through `on_start(done, total)`.
     pub fn fit(
         &self,
@@ -92,11 +100,7 @@ impl FitSpec {
         let mut gp = self.gp.clone();
         gp.robust = self.robust;
         match self.method {
-            Method::Gpr => GprCalibrator {
-                options: gp,
-                allow_low_coverage: self.allow_low_coverage,
-            }
-            .fit_observed(data, on_start),
+            Method::Gpr => self.gpr_calibrator().fit_observed(data, on_start),
             Method::Hybrid => HybridCalibrator {
                 base: self.base,
                 gp,
@@ -468,11 +472,32 @@ pub fn compare(
 ) -> Result<(Comparison, Vec<(FitSpec, Error)>)> {
     let mut results = Vec::new();
     let mut failures = Vec::new();
+    // gpr's noise estimates, made once for every kernel on these rows (by `--robust`),
+    // and the seconds each took, counted in every fit that uses it: a fit's time stays
+    // what `fit` would take.
+    let mut noise_estimates: Vec<(bool, NoiseEstimate, f64)> = Vec::new();
     for (i, spec) in specs.iter().enumerate() {
         let t = Instant::now();
-        match spec.fit(&train, &|_, _| {}) {
+        let mut shared_seconds = 0.0;
+        let fitted = if spec.method == Method::Gpr {
+            let gpr = spec.gpr_calibrator();
+            let k = match noise_estimates.iter().position(|e| e.0 == spec.robust) {
+                Some(k) => {
+                    shared_seconds = noise_estimates[k].2;
+                    Ok(k)
+                }
+                None => gpr.estimate_noise(&train).map(|e| {
+                    noise_estimates.push((spec.robust, e, t.elapsed().as_secs_f64()));
+                    noise_estimates.len() - 1
+                }),
+            };
+            k.and_then(|k| gpr.fit_with_noise_estimate(&train, &noise_estimates[k].1, &|_, _| {}))
+        } else {
+            spec.fit(&train, &|_, _| {})
+        };
+        match fitted {
             Ok(f) => {
-                let secs = t.elapsed().as_secs_f64();
+                let secs = t.elapsed().as_secs_f64() + shared_seconds;
                 let c = f.model.correct(test)?;
                 results.push(CompareResult {
                     method: spec.method,
@@ -904,6 +929,39 @@ mod tests {
         assert_eq!(magnitude_range(&rows), Some((5.0, 10.0)));
         assert_eq!(mean_magnitude(&rows), Some(7.5));
         assert_eq!((magnitude_range(&[]), mean_magnitude(&[])), (None, None));
+    }
+
+    #[test]
+    fn compare_s_gpr_kernels_share_one_noise_estimate_and_score_as_fits_of_their_own() {
+        use crate::simulate::{simulate, Field, Sensor};
+        let rows = simulate(&Sensor::default(), Field::Constant(50_000.0), 60, 2);
+        let readings: Vec<Vec3> = rows.iter().map(|p| p.measured).collect();
+        let reference: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+        let train = TrainingData {
+            readings: &readings[..48],
+            reference: Some(&reference[..48]),
+        };
+        let mut specs: Vec<FitSpec> = ["rbf", "matern52"]
+            .iter()
+            .map(|k| FitSpec::with_method(Method::Gpr).with_kernel(k))
+            .collect();
+        specs.push(FitSpec {
+            robust: true,
+            ..specs[1].clone()
+        });
+        let (c, failures) =
+            compare(&specs, train, &readings[48..], &reference[48..], &|_, _| {}).unwrap();
+        assert!(failures.is_empty());
+        for (spec, result) in specs.iter().zip(&c.results) {
+            let alone = spec.fit(&train, &|_, _| {}).unwrap().model;
+            let Model::Gpr(m) = &alone else {
+                unreachable!("gpr fits a gpr model")
+            };
+            assert!(m.sensor_noise.estimate.is_some());
+            let c_alone = alone.correct(&readings[48..]).unwrap().magnitude;
+            assert_eq!(result.corrected, c_alone, "{}", spec.gp.kernel);
+            assert_eq!(result.lml, alone.lml());
+        }
     }
 
     #[test]

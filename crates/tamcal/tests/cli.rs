@@ -325,22 +325,22 @@ fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model
         .remove("reference_column");
     std::fs::write(d.join("old.json"), old.to_string()).unwrap();
     assert_eq!(evaluate("old.json", "sim.csv"), expected);
-    // Without the column, a vector model is scored against its own fitted field, and
-    // says so.
-    let o = run(
-        &d,
-        &[
-            "evaluate",
-            "b_ref.json",
-            "renamed.csv",
-            "--rows",
-            "80:",
-            "--json",
-        ],
+    // Without the column, a vector model is scored against its own field, and says
+    // where that came from: the reference it was fitted against, or its own fit.
+    let no_reference = |model: &str| {
+        let o = run(&d, &["evaluate", model, "renamed.csv", "--json"]);
+        assert!(o.status.success());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = no_reference("b_ref.json");
+    assert!(err.contains("no reference column and no --field: scored against F = 50000.000, the reference of the model's training rows,"), "{err}");
+    fit_ellipsoid(&d, "renamed.csv", "fitted.json");
+    let err = no_reference("fitted.json");
+    assert!(
+        err.contains("no reference column and no --field: scored against F = ")
+            && err.contains(", the field strength the model fitted,"),
+        "{err}"
     );
-    assert!(o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("no reference column and no --field"), "{err}");
 }
 
 #[test]

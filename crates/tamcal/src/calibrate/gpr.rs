@@ -476,16 +476,39 @@ fn residual_by_direction(readings: &[Vec3], reference: &[f64], options: &GpOptio
         .filter(|s| s.is_finite() && *s > 0.0)
 }
 
+/// The estimates of the sensor's noise on a set of training rows, from which `gpr` takes
+/// its noise bound unless given one. They depend on the rows and on `--robust` alone, not
+/// on the kernel, so fits of several kernels on the same rows can share them (`compare`
+/// does: each costs a hybrid fit of up to [`NOISE_ESTIMATE_ROWS`] rows).
+#[derive(Clone, Debug)]
+pub(crate) struct NoiseEstimate {
+    estimate: Option<f64>,
+    source: SensorNoiseSource,
+    ellipsoid_residual: Option<f64>,
+    /// What it was made from, to catch a use on other rows.
+    rows: usize,
+    robust: bool,
+}
+
+fn reference_of<'a>(data: &TrainingData<'a>) -> Result<&'a [f64]> {
+    data.reference.ok_or_else(|| {
+        Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data (or another, named with --reference-column NAME), or --field F in the data's units".into())
+    })
+}
+
 impl GprCalibrator {
     pub fn fit_observed(
         &self,
         data: &TrainingData,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
-        let reference = data.reference.ok_or_else(|| {
-            Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data (or another, named with --reference-column NAME), or --field F in the data's units".into())
-        })?;
-        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
+        let estimate = self.estimate_noise(data)?;
+        self.fit_with_noise_estimate(data, &estimate, on_start)
+    }
+
+    /// The estimates of the sensor's noise on `data`'s rows.
+    pub(crate) fn estimate_noise(&self, data: &TrainingData) -> Result<NoiseEstimate> {
+        let reference = reference_of(data)?;
         let o = &self.options;
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
         // overstates the noise of a non-linear sensor; it stays the estimate only where the
@@ -503,10 +526,40 @@ impl GprCalibrator {
         } else {
             None
         };
-        let (estimate, estimate_source) = match residual_by_direction(data.readings, reference, o) {
+        let (estimate, source) = match residual_by_direction(data.readings, reference, o) {
             Some(s) => (Some(s), SensorNoiseSource::ResidualByDirection),
             None => (ellipsoid_residual, SensorNoiseSource::EllipsoidResidual),
         };
+        Ok(NoiseEstimate {
+            estimate,
+            source,
+            ellipsoid_residual,
+            rows: data.readings.len(),
+            robust: o.robust,
+        })
+    }
+
+    /// Fits with the noise estimate `noise`, made by [`GprCalibrator::estimate_noise`] on
+    /// the same rows with the same `robust`.
+    pub(crate) fn fit_with_noise_estimate(
+        &self,
+        data: &TrainingData,
+        noise: &NoiseEstimate,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Fitted> {
+        let reference = reference_of(data)?;
+        let o = &self.options;
+        debug_assert!(
+            noise.rows == data.readings.len() && noise.robust == o.robust,
+            "a noise estimate of other rows"
+        );
+        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
+        let NoiseEstimate {
+            estimate,
+            source: estimate_source,
+            ellipsoid_residual,
+            ..
+        } = *noise;
         let mut rejected_rows = Vec::new();
         let mut keep: Vec<usize> = (0..data.readings.len()).collect();
         if o.robust {

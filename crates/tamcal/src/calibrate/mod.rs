@@ -9,7 +9,7 @@ mod hybrid;
 mod linear9;
 
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
-pub(crate) use gpr::hyperparameters as gpr_hyperparameters;
+pub(crate) use gpr::{hyperparameters as gpr_hyperparameters, NoiseEstimate};
 pub use gpr::{
     FittedGp, GpOptions, GprCalibrator, GprModel, SensorNoise, SensorNoiseSource, DEFAULT_INDUCING,
     DEFAULT_RESTARTS, EXACT_LIMIT, RESTARTS_LIMIT,

@@ -437,8 +437,14 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
         .load(&a.data, &a.model, &file, &a.reference, log)?
         .rows(a.rows)?;
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
+        // A vector model fitted against a reference takes its field from it.
+        let what = match (file.training.reference_min, file.training.reference_max) {
+            (Some(lo), Some(hi)) if lo == hi => "the reference of the model's training rows",
+            (Some(_), Some(_)) => "the mean reference of the model's training rows",
+            _ => "the field strength the model fitted",
+        };
         log.warn(&format!(
-            "{}: no reference column and no --field: scored against F = {}, the field strength the model fitted, so the scores measure how constant the corrected magnitude is",
+            "{}: no reference column and no --field: scored against F = {}, {what}, so the scores measure how constant the corrected magnitude is",
             ds.path,
             significant(f, 8)
         ));
