@@ -48,7 +48,8 @@ pub struct GpOptions {
     /// Kernel description, e.g. `rbf`, `matern32`, `rbf+linear`.
     pub kernel: String,
     /// Random restarts of the hyperparameter search; `None`: [`DEFAULT_RESTARTS`] for an
-    /// exact fit of at most [`RESTARTS_LIMIT`] rows, and none above or for a sparse one,
+    /// exact fit of at most [`RESTARTS_LIMIT`] rows (and for any exact `gpr` fit without
+    /// a noise bound), and none above or for a sparse one,
     /// where every start costs O(n m²) (measured at n = 100 000: 17 s with one start,
     /// 50 s with three on two cores).
     pub restarts: Option<usize>,
@@ -607,9 +608,13 @@ impl GprCalibrator {
         }
         warnings.extend(o.inducing_note(e.len()));
         warnings.extend(o.optimize_inducing_note(e.len()));
-        // Without a bound the likelihood is rugged at any size (see RESTARTS_LIMIT).
+        // Without a bound an exact fit's likelihood is rugged at any size (see
+        // RESTARTS_LIMIT); a sparse fit keeps its one start, each costing O(n m²).
+        let exact = o.sparse_inducing(e.len()).is_none();
         let options = GpOptions {
-            restarts: o.restarts.or(sigma.is_none().then_some(DEFAULT_RESTARTS)),
+            restarts: o
+                .restarts
+                .or((sigma.is_none() && exact).then_some(DEFAULT_RESTARTS)),
             ..o.clone()
         };
         let gp = fit_gp(
@@ -709,10 +714,11 @@ mod tests {
             readings: &readings,
             reference: Some(&reference),
         };
-        let starts = |sensor_noise| {
+        let starts = |sensor_noise, inducing| {
             let calibrator = GprCalibrator {
                 options: GpOptions {
                     sensor_noise,
+                    inducing,
                     ..GpOptions::default()
                 },
                 allow_low_coverage: false,
@@ -722,8 +728,10 @@ mod tests {
                 _ => unreachable!("gpr fits a gpr model"),
             }
         };
-        assert_eq!(starts(None), 2);
-        assert_eq!(starts(Some(0.0)), 2 + DEFAULT_RESTARTS);
+        assert_eq!(starts(None, None), 2);
+        assert_eq!(starts(Some(0.0), None), 2 + DEFAULT_RESTARTS);
+        // A sparse fit makes its one start, bounded or not.
+        assert_eq!(starts(Some(0.0), Some(16)), 1);
     }
 
     #[test]

@@ -257,7 +257,7 @@ pub struct ModelColumnsArgs {
 #[derive(Args)]
 pub struct SearchArgs {
     /// Random restarts of each GP's hyperparameter search [default: 2 for an exact fit of
-    /// at most 500 rows, and for gpr without a noise bound; 0 otherwise]
+    /// at most 500 rows or of gpr without a noise bound; 0 otherwise]
     #[arg(long)]
     pub restarts: Option<usize>,
     /// Seed of the random restarts.
