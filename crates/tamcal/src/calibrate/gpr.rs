@@ -121,7 +121,8 @@ impl Default for GpOptions {
 }
 
 /// Above this many training rows the GP is sparse unless `--inducing` says otherwise: an
-/// exact fit of 2000 rows takes ~10 s here and grows as n³.
+/// exact fit of 2000 rows takes 7 s here (`gpr`, rbf) to 15 s (`hybrid`, with its
+/// polynomial terms), and grows as n³.
 pub const EXACT_LIMIT: usize = 2000;
 /// Inducing points of the automatic sparse GP.
 pub const DEFAULT_INDUCING: usize = 256;
