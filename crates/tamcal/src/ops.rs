@@ -62,8 +62,6 @@ impl FitSpec {
             robust: self.robust,
             allow_low_coverage: self.allow_low_coverage,
         };
-        let mut gp = self.gp.clone();
-        gp.robust = self.robust;
         match self.method {
             Method::Gpr => Box::new(self.gpr_calibrator()),
             Method::Ellipsoid => Box::new(EllipsoidCalibrator {
@@ -72,21 +70,30 @@ impl FitSpec {
             Method::Linear9 => Box::new(Linear9Calibrator {
                 options: parametric,
             }),
-            Method::Hybrid => Box::new(HybridCalibrator {
-                base: self.base,
-                gp,
-                allow_low_coverage: self.allow_low_coverage,
-            }),
+            Method::Hybrid => Box::new(self.hybrid_calibrator()),
+        }
+    }
+
+    /// The GP options, with this spec's `robust`.
+    fn gp_options(&self) -> GpOptions {
+        GpOptions {
+            robust: self.robust,
+            ..self.gp.clone()
         }
     }
 
     /// The `gpr` calibrator of this spec's options (whatever its method).
     fn gpr_calibrator(&self) -> GprCalibrator {
         GprCalibrator {
-            options: GpOptions {
-                robust: self.robust,
-                ..self.gp.clone()
-            },
+            options: self.gp_options(),
+            allow_low_coverage: self.allow_low_coverage,
+        }
+    }
+
+    fn hybrid_calibrator(&self) -> HybridCalibrator {
+        HybridCalibrator {
+            base: self.base,
+            gp: self.gp_options(),
             allow_low_coverage: self.allow_low_coverage,
         }
     }
@@ -97,16 +104,9 @@ impl FitSpec {
         data: &TrainingData,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
-        let mut gp = self.gp.clone();
-        gp.robust = self.robust;
         match self.method {
             Method::Gpr => self.gpr_calibrator().fit_observed(data, on_start),
-            Method::Hybrid => HybridCalibrator {
-                base: self.base,
-                gp,
-                allow_low_coverage: self.allow_low_coverage,
-            }
-            .fit_observed(data, on_start),
+            Method::Hybrid => self.hybrid_calibrator().fit_observed(data, on_start),
             _ => self.calibrator().fit(data),
         }
     }

@@ -68,13 +68,14 @@ pub struct GpOptions {
 }
 
 impl GpOptions {
-    /// The random restarts of a fit on `rows` training rows.
-    pub fn restarts_for(&self, rows: usize) -> usize {
+    /// The random restarts of a fit on `rows` training rows; `rugged`: the likelihood has
+    /// many optima at any size, as gpr's without a noise bound (see [`RESTARTS_LIMIT`]).
+    pub fn restarts_for(&self, rows: usize, rugged: bool) -> usize {
         self.restarts.unwrap_or(
-            if self.sparse_inducing(rows).is_some() || rows > RESTARTS_LIMIT {
-                0
-            } else {
+            if self.sparse_inducing(rows).is_none() && (rows <= RESTARTS_LIMIT || rugged) {
                 DEFAULT_RESTARTS
+            } else {
+                0
             },
         )
     }
@@ -348,7 +349,8 @@ pub(crate) fn fit_gp(
     let n = targets.len();
     let inducing = options.sparse_inducing(n);
     let settings = GpSettings {
-        restarts: options.restarts_for(n),
+        // gpr gives its restarts resolved; the hybrid's likelihood is not rugged.
+        restarts: options.restarts_for(n, false),
         ..settings
     };
     Ok(match inducing {
@@ -609,13 +611,8 @@ impl GprCalibrator {
         }
         warnings.extend(o.inducing_note(e.len()));
         warnings.extend(o.optimize_inducing_note(e.len()));
-        // Without a bound an exact fit's likelihood is rugged at any size (see
-        // RESTARTS_LIMIT); a sparse fit keeps its one start, each costing O(n m²).
-        let exact = o.sparse_inducing(e.len()).is_none();
         let options = GpOptions {
-            restarts: o
-                .restarts
-                .or((sigma.is_none() && exact).then_some(DEFAULT_RESTARTS)),
+            restarts: Some(o.restarts_for(e.len(), sigma.is_none())),
             ..o.clone()
         };
         let gp = fit_gp(
@@ -691,14 +688,19 @@ mod tests {
     #[test]
     fn above_the_restart_limit_an_exact_fit_makes_only_its_default_starts_unless_unbounded() {
         let default = GpOptions::default();
-        assert_eq!(default.restarts_for(RESTARTS_LIMIT), DEFAULT_RESTARTS);
-        assert_eq!(default.restarts_for(RESTARTS_LIMIT + 1), 0);
-        assert_eq!(default.restarts_for(EXACT_LIMIT + 1), 0);
+        assert_eq!(
+            default.restarts_for(RESTARTS_LIMIT, false),
+            DEFAULT_RESTARTS
+        );
+        assert_eq!(default.restarts_for(RESTARTS_LIMIT + 1, false), 0);
+        assert_eq!(default.restarts_for(EXACT_LIMIT + 1, false), 0);
+        assert_eq!(default.restarts_for(EXACT_LIMIT, true), DEFAULT_RESTARTS);
+        assert_eq!(default.restarts_for(EXACT_LIMIT + 1, true), 0);
         let asked = GpOptions {
             restarts: Some(3),
             ..GpOptions::default()
         };
-        assert_eq!(asked.restarts_for(EXACT_LIMIT + 1), 3);
+        assert_eq!(asked.restarts_for(EXACT_LIMIT + 1, false), 3);
 
         // The starts the optimiser made: the data-driven one and the kernel's own values,
         // and the two restarts where the noise is unbounded.

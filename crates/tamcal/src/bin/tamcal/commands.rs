@@ -439,7 +439,9 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         // A vector model fitted against a reference takes its field from it.
         let what = match (file.training.reference_min, file.training.reference_max) {
-            (Some(lo), Some(hi)) if lo == hi => "the reference of the model's training rows",
+            (Some(lo), Some(hi)) if tamcal::calibrate::constant_value(&[lo, hi]).is_some() => {
+                "the reference of the model's training rows"
+            }
             (Some(_), Some(_)) => "the mean reference of the model's training rows",
             _ => "the field strength the model fitted",
         };
@@ -527,10 +529,7 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         },
         &test.readings,
         &references.test,
-        &|done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64)
-        },
+        &|done, _| bar.set_position(done as u64),
     )?;
     bar.finish_and_clear();
     for (spec, e) in &failures {
