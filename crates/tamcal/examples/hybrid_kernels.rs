@@ -1,12 +1,8 @@
 //! The hybrid's kernel against kinds of sensor non-linearity the simulator does not
 //! have. Each reading is the Table 1 sensor's, with σ = 1 nT, plus the distortion
-//! `kind` of strength `a` applied to the true field before the sensor's gain (u = Bg/F,
-//! F = 50 000 nT): `cubic` adds a·F·uᵢ³ per axis (the simulator's K3), `quad` a·F·uᵢ²,
-//! `cross` a·F·uⱼuₖ (the other two axes), `tanh` saturates each axis as
-//! s·tanh(Bgᵢ/s) with s = F/√a, `quint` adds a·F·uᵢ⁵, and `bump` a·F·exp(−d²/0.18) along
-//! the field, d its distance from one direction. For seeds 1–30: N training rows, max(16,
-//! N/5) held out; median held-out RMSE of `ellipsoid`, `gpr` and `hybrid` with each
-//! kernel given.
+//! `kind` of strength `a` (see `common/distortion.rs`) applied to the true field before
+//! the sensor's gain. For seeds 1–30: N training rows, max(16, N/5) held out; median
+//! held-out RMSE of `ellipsoid`, `gpr` and `hybrid` with each kernel given.
 //!
 //! `cargo run --release --example hybrid_kernels -- KIND A N KERNEL...`, e.g.
 //! `-- cubic 1e-3 80 rbf rbf+poly3+poly4`
@@ -18,31 +14,9 @@ use tamcal::ops::FitSpec;
 use tamcal::paper::median;
 use tamcal::simulate::{simulate, Field, Sensor};
 
-const F: f64 = 50_000.0;
-
-fn distort(kind: &str, a: f64, b: &[f64; 3]) -> [f64; 3] {
-    let u = b.map(|c| c / F);
-    match kind {
-        "cubic" => std::array::from_fn(|i| b[i] + a * F * u[i].powi(3)),
-        "quad" => std::array::from_fn(|i| b[i] + a * F * u[i] * u[i]),
-        "cross" => [
-            b[0] + a * F * u[1] * u[2],
-            b[1] + a * F * u[0] * u[2],
-            b[2] + a * F * u[0] * u[1],
-        ],
-        "tanh" => {
-            let s = F / a.sqrt();
-            b.map(|c| s * (c / s).tanh())
-        }
-        "quint" => std::array::from_fn(|i| b[i] + a * F * u[i].powi(5)),
-        "bump" => {
-            let d = (u[0] - 0.6).powi(2) + u[1].powi(2) + (u[2] - 0.8).powi(2);
-            let g = a * F * (-d / 0.18).exp();
-            std::array::from_fn(|i| b[i] + g * u[i])
-        }
-        other => panic!("unknown kind {other}: cubic, quad, cross, tanh, quint or bump"),
-    }
-}
+#[path = "common/distortion.rs"]
+mod distortion;
+use distortion::{distort, F};
 
 fn main() -> Result<(), tamcal::Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -1,4 +1,4 @@
-//! What ellipsoid and hybrid do on the real recordings, on held-out blocks of
+//! What ellipsoid, cubic and hybrid (on either) do on the real recordings, on held-out blocks of
 //! consecutive rows (neighbouring rows are near-duplicates, so single held-out rows
 //! would flatter the GP). None of the files has a reference: the score is the relative
 //! standard deviation of the corrected magnitude over the held-out block.
@@ -16,10 +16,24 @@ fn rel_std(v: &[f64]) -> f64 {
 
 fn main() -> Result<(), tamcal::Error> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/real");
-    println!(
-        "{:<34} {:>6} {:>10} {:>10} {:>10}",
-        "file (4 held-out blocks)", "rows", "raw %", "ellipsoid %", "hybrid %"
+    let hybrid = |base| FitSpec {
+        base,
+        ..FitSpec::with_method(Method::Hybrid)
+    };
+    let specs = [
+        ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
+        ("cubic", FitSpec::with_method(Method::Cubic)),
+        ("hybrid", hybrid(Method::Ellipsoid)),
+        ("hybrid on cubic", hybrid(Method::Cubic)),
+    ];
+    print!(
+        "{:<34} {:>6} {:>10}",
+        "file (4 held-out blocks)", "rows", "raw %"
     );
+    for (name, _) in &specs {
+        print!(" {:>16}", format!("{name} %"));
+    }
+    println!();
     for name in [
         "hmc5883l-full-sphere.csv",
         "hmc5883l-tilt-sphere.csv",
@@ -29,7 +43,7 @@ fn main() -> Result<(), tamcal::Error> {
     ] {
         let ds = Dataset::load(&format!("{dir}/{name}"), &VectorColumns::default())?;
         let n = ds.len();
-        let mut sums = [0.0; 3];
+        let mut sums = vec![0.0; specs.len() + 1];
         for b in 0..4 {
             let (lo, hi) = (b * n / 4, (b + 1) * n / 4);
             // Thin the long recordings to ~600 training rows to keep the GP small.
@@ -40,8 +54,8 @@ fn main() -> Result<(), tamcal::Error> {
                 .collect();
             let test = &ds.readings[lo..hi];
             sums[0] += rel_std(&magnitudes(test)) / 4.0;
-            for (k, m) in [Method::Ellipsoid, Method::Hybrid].into_iter().enumerate() {
-                let mut spec = FitSpec::with_method(m);
+            for (k, (what, spec)) in specs.iter().enumerate() {
+                let mut spec = spec.clone();
                 spec.allow_low_coverage = true;
                 match spec.fit(
                     &TrainingData {
@@ -52,18 +66,17 @@ fn main() -> Result<(), tamcal::Error> {
                 ) {
                     Ok(f) => sums[k + 1] += rel_std(&f.model.correct(test)?.magnitude) / 4.0,
                     Err(e) => {
-                        eprintln!("{name} block {b} {}: {e}", m.name());
+                        eprintln!("{name} block {b} {what}: {e}");
                         sums[k + 1] = f64::NAN;
                     }
                 }
             }
         }
-        println!(
-            "{name:<34} {n:>6} {:>10.3} {:>10.3} {:>10.3}",
-            100.0 * sums[0],
-            100.0 * sums[1],
-            100.0 * sums[2]
-        );
+        print!("{name:<34} {n:>6} {:>10.3}", 100.0 * sums[0]);
+        for s in &sums[1..] {
+            print!(" {:>16.3}", 100.0 * s);
+        }
+        println!();
     }
     Ok(())
 }

@@ -3,7 +3,8 @@
 //! Readings taken while a sensor is rotated in a steady field go in; a model that corrects
 //! new readings comes out. The methods ([`calibrate`]) are the paper's Gaussian process
 //! regression of the magnitude error (`gpr`), the classical ellipsoid fit, the paper's
-//! 9-parameter sensor model (`linear9`), and a `hybrid` of a vector model and a GP.
+//! 9-parameter sensor model (`linear9`), that model with a per-axis cubic transfer error
+//! (`cubic`), and a `hybrid` of a vector model and a GP.
 //!
 //! Data flows one way: CSV ([`dataset`]) → fit ([`ops::fit_dataset`]) → model file
 //! ([`model_file`]) → apply / evaluate → CSV, JSON, report. The library never prints.

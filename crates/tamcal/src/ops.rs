@@ -6,9 +6,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
-    constant_value, magnitudes, Calibrator, Correction, EllipsoidCalibrator, Fitted, GpOptions,
-    GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model, NoiseEstimate,
-    ParametricOptions, TrainingData,
+    constant_value, magnitudes, Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator,
+    Fitted, GpOptions, GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model,
+    NoiseEstimate, ParametricOptions, TrainingData,
 };
 use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
@@ -68,6 +68,9 @@ impl FitSpec {
                 options: parametric,
             }),
             Method::Linear9 => Box::new(Linear9Calibrator {
+                options: parametric.clone(),
+            }),
+            Method::Cubic => Box::new(CubicCalibrator {
                 options: parametric,
             }),
             Method::Hybrid => Box::new(self.hybrid_calibrator()),
@@ -448,6 +451,10 @@ pub fn comparison_specs(base: &FitSpec) -> Vec<FitSpec> {
         method: Method::Linear9,
         ..base.clone()
     });
+    v.push(FitSpec {
+        method: Method::Cubic,
+        ..base.clone()
+    });
     for k in HYBRID_KERNELS {
         v.push(
             FitSpec {
@@ -530,7 +537,10 @@ pub fn added_columns(method: Method) -> Vec<&'static str> {
     if method.has_kernel() {
         v.push("b_std");
     }
-    if matches!(method, Method::Ellipsoid | Method::Linear9 | Method::Hybrid) {
+    if matches!(
+        method,
+        Method::Ellipsoid | Method::Linear9 | Method::Cubic | Method::Hybrid
+    ) {
         v.extend(["cx", "cy", "cz"]);
     }
     v

@@ -62,13 +62,28 @@ fn methods(restarts: usize, seed: u64) -> Vec<(&'static str, FitSpec)> {
     let mut hybrid = FitSpec::with_method(Method::Hybrid);
     hybrid.gp.restarts = Some(restarts);
     hybrid.gp.seed = seed;
+    let hybrid_on_cubic = FitSpec {
+        base: Method::Cubic,
+        ..hybrid.clone()
+    };
     vec![
         ("gpr", bounded),
         ("gpr-unconstrained", free),
         ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
         ("linear9", FitSpec::with_method(Method::Linear9)),
+        ("cubic", FitSpec::with_method(Method::Cubic)),
         ("hybrid", hybrid),
+        ("hybrid-cubic", hybrid_on_cubic),
     ]
+}
+
+/// The spec of [`methods`] labelled `label`.
+fn spec_of(methods: &[(&str, FitSpec)], label: &str) -> FitSpec {
+    methods
+        .iter()
+        .find(|(l, _)| *l == label)
+        .map(|(_, s)| s.clone())
+        .expect("a label of `methods`")
 }
 
 /// §2.1 on the first seed: every row's magnitude before and after, for the figures.
@@ -433,7 +448,7 @@ pub fn run(
             gpr_unconstrained: score(&unconstrained, xte, rte)?,
             gpr_noise_kept: noise_kept(noise_sums(&bounded, xte, rte, &noise)?),
             gpr_unconstrained_noise_kept: noise_kept(noise_sums(&unconstrained, xte, rte, &noise)?),
-            hybrid: score(&fit_on(&s[4].1, &x[..n], &r[..n])?, xte, rte)?,
+            hybrid: score(&fit_on(&spec_of(&s, "hybrid"), &x[..n], &r[..n])?, xte, rte)?,
         });
     }
     let training_size = TrainingSize {

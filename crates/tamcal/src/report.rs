@@ -512,13 +512,42 @@ fn label(method: crate::calibrate::Method, kernel: &Option<String>) -> String {
     crate::ops::fit_label(method, kernel.as_deref())
 }
 
+fn plus_minus(v: f64, se: Option<f64>) -> String {
+    match se {
+        Some(se) if se.is_finite() => format!("{} ± {}", num(v), num(se)),
+        _ => num(v),
+    }
+}
+
+/// Rows of Eq. 13's parameters: the offset z and S's diagonal (`vectors`), and N above
+/// its diagonal, with their standard errors where known.
+fn eq13_rows(
+    vectors: [crate::linalg::Vec3; 2],
+    n: &crate::linalg::Mat3,
+    stderr: Option<([crate::linalg::Vec3; 2], crate::linalg::Mat3)>,
+) -> Vec<Vec<String>> {
+    let mut rows = Vec::new();
+    for (k, name) in ["offset z", "scale S"].iter().enumerate() {
+        for i in 0..3 {
+            rows.push(vec![
+                format!("{name}[{i}]"),
+                plus_minus(vectors[k][i], stderr.map(|s| s.0[k][i])),
+            ]);
+        }
+    }
+    for (name, (i, j)) in [("N xy", (0, 1)), ("N xz", (0, 2)), ("N yz", (1, 2))] {
+        rows.push(vec![
+            name.into(),
+            plus_minus(n[i][j], stderr.map(|s| s.1[i][j])),
+        ]);
+    }
+    rows
+}
+
 /// Parameters of a vector model with their standard errors, as table rows.
 pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
     use crate::calibrate::Model;
-    let pm = |v: f64, se: Option<f64>| match se {
-        Some(se) if se.is_finite() => format!("{} ± {}", num(v), num(se)),
-        _ => num(v),
-    };
+    let pm = plus_minus;
     let mut rows = Vec::new();
     match model {
         Model::Ellipsoid(m) => {
@@ -542,25 +571,24 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             ]);
         }
         Model::Linear9(m) => {
+            let se = m.stderr.as_ref();
+            rows.extend(eq13_rows(
+                [m.offset, m.scale],
+                &m.nonorthogonality,
+                se.map(|s| ([s.offset, s.scale], s.nonorthogonality)),
+            ));
+        }
+        Model::Cubic(m) => {
+            let se = m.stderr.as_ref();
+            rows.extend(eq13_rows(
+                [m.offset, m.scale],
+                &m.nonorthogonality,
+                se.map(|s| ([s.offset, s.scale], s.nonorthogonality)),
+            ));
             for i in 0..3 {
                 rows.push(vec![
-                    format!("offset z[{i}]"),
-                    pm(m.offset[i], m.stderr.as_ref().map(|s| s.offset[i])),
-                ]);
-            }
-            for i in 0..3 {
-                rows.push(vec![
-                    format!("scale S[{i}]"),
-                    pm(m.scale[i], m.stderr.as_ref().map(|s| s.scale[i])),
-                ]);
-            }
-            for (name, (i, j)) in [("N xy", (0, 1)), ("N xz", (0, 2)), ("N yz", (1, 2))] {
-                rows.push(vec![
-                    name.into(),
-                    pm(
-                        m.nonorthogonality[i][j],
-                        m.stderr.as_ref().map(|s| s.nonorthogonality[i][j]),
-                    ),
+                    format!("cubic c[{i}]"),
+                    pm(m.cubic[i], se.map(|s| s.cubic[i])),
                 ]);
             }
         }
@@ -1039,4 +1067,52 @@ fn upper_first(text: &str) -> String {
     c.next()
         .map(|f| f.to_uppercase().chain(c).collect())
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibrate::{CubicModel, CubicStderr, EllipsoidMode, Model};
+
+    #[test]
+    fn a_cubic_model_shows_eq_13_and_its_coefficients_with_their_errors() {
+        let n = [[1.0, 0.01, 0.02], [0.0, 1.0, 0.03], [0.0, 0.0, 1.0]];
+        let model = CubicModel {
+            offset: [40.0, -9.0, 194.0],
+            scale: [1.005, 1.005, 0.999],
+            nonorthogonality: n,
+            cubic: [1e-3, 2e-3, 3e-3],
+            stderr: Some(CubicStderr {
+                offset: [0.1; 3],
+                scale: [1e-5; 3],
+                nonorthogonality: [[0.0, 4e-6, 5e-6], [0.0, 0.0, 6e-6], [0.0; 3]],
+                cubic: [2e-5; 3],
+            }),
+            mode: EllipsoidMode::Reference,
+            field: 50_000.0,
+            residual_rms: 1.0,
+        };
+        let rows = parameter_rows(&Model::Cubic(model));
+        let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "offset z[0]",
+                "offset z[1]",
+                "offset z[2]",
+                "scale S[0]",
+                "scale S[1]",
+                "scale S[2]",
+                "N xy",
+                "N xz",
+                "N yz",
+                "cubic c[0]",
+                "cubic c[1]",
+                "cubic c[2]"
+            ]
+        );
+        assert_eq!(rows[0][1], format!("{} ± {}", num(40.0), num(0.1)));
+        assert_eq!(rows[7][1], format!("{} ± {}", num(0.02), num(5e-6)));
+        assert_eq!(rows[11][1], format!("{} ± {}", num(3e-3), num(2e-5)));
+    }
 }

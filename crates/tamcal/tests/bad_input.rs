@@ -885,7 +885,7 @@ fn usage_errors_exit_2() {
             vec![
                 "fit", "a.csv", "--method", "hybrid", "--base", "gpr", "-o", "m.json",
             ],
-            "[possible values: ellipsoid, linear9]",
+            "[possible values: ellipsoid, linear9, cubic]",
         ),
         (
             vec!["fit", "a.csv", "--kernel", "rbf+banana", "-o", "m.json"],
@@ -1094,6 +1094,25 @@ fn data_that_cannot_support_a_fit_says_what_to_do() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let m = read_json(d.join("cap.json"));
     assert_eq!(m["params"]["mode"], "sphere");
+    // linear9 and cubic have no simpler form: --allow-low-coverage does not fit them,
+    // and the error names what does, rather than the flag just given.
+    for args in [
+        &["--method", "linear9"][..],
+        &["--method", "cubic"],
+        &["--method", "hybrid", "--base", "cubic"],
+    ] {
+        let mut a = vec!["fit", "cap.csv", "--allow-low-coverage", "-o", "cap2.json"];
+        a.extend(args);
+        let o = run(&d, &a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains("ellipsoid") && err.contains("--allow-low-coverage"),
+            "{err}"
+        );
+        assert!(!err.contains("or pass --allow-low-coverage"), "{err}");
+        assert!(!d.join("cap2.json").exists());
+    }
     // gpr without any reference.
     let noref = "bx,by,bz\n".to_string()
         + &good_rows(30)

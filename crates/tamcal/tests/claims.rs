@@ -97,7 +97,7 @@ fn paper_protocol_transfer_and_survey() {
     }
 
     // Transfer: the vector methods keep their error in other fields; gpr does not.
-    for m in ["ellipsoid", "linear9", "hybrid"] {
+    for m in ["ellipsoid", "linear9", "cubic", "hybrid", "hybrid-cubic"] {
         let s = get(m);
         let at = |f: f64| s.transfer_rmse.iter().find(|(x, _)| *x == f).unwrap().1;
         for f in [45_000.0, 55_000.0] {
@@ -122,10 +122,19 @@ fn paper_protocol_transfer_and_survey() {
         survey("ellipsoid")
     );
     assert!(survey("hybrid") < survey("gpr"));
+    // The sensor's error is a per-axis cubic, which the cubic base carries to every
+    // field strength and the hybrid's GP, by direction, cannot (measured: 1.022 against
+    // 1.275 nT).
+    assert!(
+        survey("hybrid-cubic") < 0.9 * survey("hybrid"),
+        "{} vs {}",
+        survey("hybrid-cubic"),
+        survey("hybrid")
+    );
 
     // The kernel comparison ranks real fits: the ranking is sorted and every row scored.
     let ranked = &r.kernels.ranked;
-    assert_eq!(ranked.len(), 11);
+    assert_eq!(ranked.len(), 12);
     assert!(ranked
         .windows(2)
         .all(|w| w[0].median_rmse <= w[1].median_rmse));
@@ -209,6 +218,65 @@ fn polynomial_terms_let_the_hybrid_follow_a_cubic_sensor_from_80_rows() {
         poly < 0.85 * rbf && poly < gpr,
         "poly {poly}, rbf {rbf}, gpr {gpr}"
     );
+}
+
+#[test]
+fn a_cubic_model_carries_a_cubic_sensor_s_correction_to_other_fields() {
+    // A per-axis cubic's relative error grows as the square of the field: the hybrid's
+    // GP, which learns it by direction in one field, is off in another, where the cubic
+    // model has the sensor's coefficient. Trained on 80 rows at 50 000 nT; scored on the
+    // same 16 held-out attitudes, with the same noise, at 45 000 and 55 000 nT.
+    let sensor = Sensor {
+        k3: 1e-3,
+        ..Sensor::default()
+    };
+    let fields = [45_000.0, 55_000.0];
+    let (mut floor, mut scores) = (vec![], vec![vec![vec![]; fields.len()]; 3]);
+    for seed in 1..=10 {
+        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
+        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
+        let noise = paper::radial_noise(&sensor, &s, seed, 80..96);
+        floor.push((noise.iter().map(|e| e * e).sum::<f64>() / 16.0).sqrt());
+        let hybrid = FitSpec::with_method(Method::Hybrid);
+        let specs = [
+            FitSpec::with_method(Method::Cubic),
+            FitSpec {
+                base: Method::Cubic,
+                ..hybrid.clone()
+            },
+            hybrid,
+        ];
+        for (k, spec) in specs.iter().enumerate() {
+            let m = fitted(spec, &x[..80], Some(&r[..80])).model;
+            for (j, &f) in fields.iter().enumerate() {
+                let elsewhere = simulate(&sensor, Field::Constant(f), 96, seed);
+                let xf: Vec<[f64; 3]> = elsewhere[80..].iter().map(|p| p.measured).collect();
+                let c = m.correct(&xf).unwrap().magnitude;
+                scores[k][j].push(Metrics::of(&c, &[f; 16]).rmse);
+            }
+        }
+    }
+    let floor = median(&floor);
+    let at = |k: usize, j: usize| median(&scores[k][j]);
+    for (j, f) in fields.iter().enumerate() {
+        // Measured: 1.121 and 1.184 nT at 45 000 and 55 000 nT against a floor of 1.153
+        // (over seeds 1–30, 1.07 and 1.17 against 0.97). Twelve parameters from 80 rows
+        // leave √(1 + 12/80) = 1.07 times the floor in the field they were fitted in, and
+        // an error in c grows with the field's square away from it.
+        assert!(
+            at(0, j) <= 1.3 * floor,
+            "cubic at {f}: {}, floor {floor}",
+            at(0, j)
+        );
+        assert!(
+            at(1, j) <= 1.3 * floor,
+            "hybrid on cubic at {f}: {}",
+            at(1, j)
+        );
+        // The hybrid on the ellipsoid: 5.30 and 7.13 nT.
+        assert!(at(2, j) >= 3.0 * floor, "hybrid at {f}: {}", at(2, j));
+    }
 }
 
 #[test]

@@ -706,7 +706,7 @@ fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");
-    for method in ["ellipsoid", "linear9", "hybrid"] {
+    for method in ["ellipsoid", "linear9", "cubic", "hybrid"] {
         ok(
             &d,
             &[
@@ -729,6 +729,12 @@ fn vector_methods_write_components_and_parameters() {
                 for k in ["offset", "scale", "nonorthogonality", "stderr"] {
                     assert!(!m["params"][k].is_null(), "{k}");
                 }
+            }
+            "cubic" => {
+                for k in ["offset", "scale", "nonorthogonality", "cubic", "stderr"] {
+                    assert!(!m["params"][k].is_null(), "{k}");
+                }
+                assert_eq!(m["params"]["stderr"]["cubic"].as_array().unwrap().len(), 3);
             }
             _ => assert_eq!(m["params"]["base_method"], "ellipsoid"),
         }
@@ -768,7 +774,7 @@ fn compare_lists_every_method_and_kernel() {
     assert_eq!(c["train_rows"], 80);
     assert_eq!(c["test_rows"], 16);
     let results = c["results"].as_array().unwrap();
-    assert_eq!(results.len(), 11);
+    assert_eq!(results.len(), 12);
     for r in results {
         assert_eq!(
             keys(r),
@@ -945,7 +951,15 @@ fn paper_is_deterministic_and_shows_the_trap() {
         .collect();
     assert_eq!(
         names,
-        ["gpr", "gpr-unconstrained", "ellipsoid", "linear9", "hybrid"]
+        [
+            "gpr",
+            "gpr-unconstrained",
+            "ellipsoid",
+            "linear9",
+            "cubic",
+            "hybrid",
+            "hybrid-cubic"
+        ]
     );
     let text = ok(&d, &["paper", "--seeds", "1", "--restarts", "0"]);
     for needle in [

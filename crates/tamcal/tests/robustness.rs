@@ -41,6 +41,7 @@ fn robust_fits_shrug_off_one_percent_spikes() {
         for method in [
             Method::Ellipsoid,
             Method::Linear9,
+            Method::Cubic,
             Method::Gpr,
             Method::Hybrid,
         ] {
@@ -90,6 +91,7 @@ fn units_do_not_matter() {
     for method in [
         Method::Ellipsoid,
         Method::Linear9,
+        Method::Cubic,
         Method::Gpr,
         Method::Hybrid,
     ] {
@@ -345,6 +347,7 @@ proptest! {
         scale in prop::array::uniform3(0.5f64..2.0),
         nonorthogonality in prop::array::uniform3(-0.5f64..0.5),
         field in prop::sample::select(vec![0.5, 50.0, 1000.0, 50_000.0]),
+        k3 in -5e-3f64..5e-3,
         seed in 0u64..1000,
     ) {
         let sensor = Sensor {
@@ -360,10 +363,18 @@ proptest! {
         let survey = simulate(&sensor, Field::Uniform(0.8 * field, 1.2 * field), 60, seed);
         let x: Vec<[f64; 3]> = survey.iter().map(|p| p.measured).collect();
         let r: Vec<f64> = survey.iter().map(|p| p.reference).collect();
-        for method in [Method::Ellipsoid, Method::Linear9] {
+        for method in [Method::Ellipsoid, Method::Linear9, Method::Cubic] {
             let rmse = after_rmse(&FitSpec::with_method(method), &x[..48], &r[..48], &x[48..], &r[48..]);
             prop_assert!(rmse < tolerance * field, "{:?}: RMSE {} in a field of {}", method, rmse, field);
         }
+        // And `cubic` any such sensor with a cubic error per axis (K3 up to 5e-3: 250 nT
+        // at 50 000 nT; defined at 50 000 nT, so it all but vanishes in the smaller units).
+        let cubic = Sensor { k3, ..sensor.clone() };
+        let survey = simulate(&cubic, Field::Uniform(0.8 * field, 1.2 * field), 60, seed);
+        let x: Vec<[f64; 3]> = survey.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = survey.iter().map(|p| p.reference).collect();
+        let rmse = after_rmse(&FitSpec::with_method(Method::Cubic), &x[..48], &r[..48], &x[48..], &r[48..]);
+        prop_assert!(rmse < tolerance * field, "cubic, K3 {}: RMSE {} in a field of {}", k3, rmse, field);
         // Without a reference the field's strength is not observable, only its constancy:
         // in a constant field, the corrected magnitude is the same on every held-out row.
         let constant = simulate(&sensor, Field::Constant(field), 60, seed);

@@ -308,7 +308,7 @@ impl Calibrator for EllipsoidCalibrator {
 
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
         let (coverage, warnings, low) =
-            check_training(data, 10, "ellipsoid", self.options.allow_low_coverage)?;
+            check_training(data, 10, Method::Ellipsoid, self.options.allow_low_coverage)?;
         let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
         Ok(Fitted {
             rejected_rows: rejected(&fit.lsq),

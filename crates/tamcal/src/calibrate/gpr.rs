@@ -557,7 +557,8 @@ impl GprCalibrator {
             noise.rows == data.readings.len() && noise.robust == o.robust,
             "a noise estimate of other rows"
         );
-        let (coverage, mut warnings, _) = check_training(data, 5, "gpr", self.allow_low_coverage)?;
+        let (coverage, mut warnings, _) =
+            check_training(data, 5, Method::Gpr, self.allow_low_coverage)?;
         let NoiseEstimate {
             estimate,
             source: estimate_source,
@@ -587,7 +588,7 @@ impl GprCalibrator {
             },
         };
         if data.reference_is_constant() {
-            warnings.push("the reference is constant over the training rows: gpr's target |Bs| − b_ref is then an exact function of its own input, and the model can learn to map any reading to this constant; it will not transfer to another field strength (hybrid, ellipsoid and linear9 do)".into());
+            warnings.push("the reference is constant over the training rows: gpr's target |Bs| − b_ref is then an exact function of its own input, and the model can learn to map any reading to this constant; it will not transfer to another field strength (ellipsoid, linear9, cubic and hybrid do)".into());
         }
         let readings: Vec<Vec3> = keep.iter().map(|&i| data.readings[i]).collect();
         let refs: Vec<f64> = keep.iter().map(|&i| reference[i]).collect();

@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use gp::{InputScaling, Inputs};
 use serde::{Deserialize, Serialize};
 
+use super::cubic::fit_cubic;
 use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions};
 use super::linear9::fit_linear9;
@@ -63,7 +64,7 @@ impl HybridInputs {
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct HybridModel {
-    /// `ellipsoid` or `linear9`.
+    /// `ellipsoid`, `linear9` or `cubic`.
     pub base_method: Method,
     /// What the GP reads (absent in older files: the direction).
     #[serde(default)]
@@ -93,6 +94,7 @@ impl HybridModel {
         match self.base_model().ok()? {
             Model::Ellipsoid(m) => Some(m.parameter_count()),
             Model::Linear9(m) => Some(m.parameter_count()),
+            Model::Cubic(m) => Some(m.parameter_count()),
             _ => None,
         }
     }
@@ -117,6 +119,7 @@ fn field_of(base: &Model) -> Option<f64> {
     match base {
         Model::Ellipsoid(m) => Some(m.field),
         Model::Linear9(m) => Some(m.field),
+        Model::Cubic(m) => Some(m.field),
         _ => None,
     }
 }
@@ -242,7 +245,14 @@ impl HybridCalibrator {
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
         let (coverage, mut warnings, low) =
-            check_training(data, 12, "hybrid", self.allow_low_coverage)?;
+            check_training(data, 12, Method::Hybrid, self.allow_low_coverage)?;
+        if low && self.base != Method::Ellipsoid {
+            return Err(Error::Unsupported(format!(
+                "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",
+                100.0 * coverage.fraction,
+                self.base.name()
+            )));
+        }
         let robust = self.gp.robust;
         let (base, rejected_rows) = match self.base {
             Method::Ellipsoid => {
@@ -254,9 +264,14 @@ impl HybridCalibrator {
                 let (m, r) = fit_linear9(data.readings, data.reference, robust)?;
                 (Model::Linear9(m), r)
             }
+            Method::Cubic => {
+                let fit = fit_cubic(data.readings, data.reference, robust)?;
+                warnings.extend(fit.insignificance_warning());
+                (Model::Cubic(fit.model), fit.rejected)
+            }
             other => {
                 return Err(Error::Usage(format!(
-                    "--base {} : the hybrid's base must be ellipsoid or linear9",
+                    "--base {} : the hybrid's base must be ellipsoid, linear9 or cubic",
                     other.name()
                 )))
             }

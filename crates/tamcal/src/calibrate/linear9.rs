@@ -40,12 +40,12 @@ pub struct Linear9Model {
 /// z (3), S's diagonal (3), N above its diagonal (3).
 const PARAMETERS: usize = 9;
 
-fn n_matrix(p: &[f64]) -> Mat3 {
+pub(super) fn n_matrix(p: &[f64]) -> Mat3 {
     [[1.0, p[0], p[1]], [0.0, 1.0, p[2]], [0.0, 0.0, 1.0]]
 }
 
 /// S⁻¹N⁻¹ for parameters (s₁, s₂, s₃, n_xy, n_xz, n_yz).
-fn inverse_gain(s: &[f64], n: &[f64]) -> Mat3 {
+pub(super) fn inverse_gain(s: &[f64], n: &[f64]) -> Mat3 {
     // N⁻¹ of an upper unit triangular matrix, written out.
     let (a, b, c) = (n[0], n[1], n[2]);
     let ninv = [[1.0, -a, a * c - b], [0.0, 1.0, -c], [0.0, 0.0, 1.0]];
@@ -159,7 +159,8 @@ impl Calibrator for Linear9Calibrator {
     }
 
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
-        let (coverage, warnings, low) = check_training(data, 10, "linear9", false)?;
+        let (coverage, warnings, low) =
+            check_training(data, 10, Method::Linear9, self.options.allow_low_coverage)?;
         debug_assert!(!low);
         let (model, rejected_rows) =
             fit_linear9(data.readings, data.reference, self.options.robust)?;

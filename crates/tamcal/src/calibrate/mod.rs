@@ -3,11 +3,13 @@
 //! A [`Calibrator`] fits on training readings (and a reference magnitude where it needs
 //! one) and returns a [`Fitted`] model; a model corrects readings through [`Correction`].
 
+mod cubic;
 mod ellipsoid;
 mod gpr;
 mod hybrid;
 mod linear9;
 
+pub use cubic::{CubicCalibrator, CubicModel, CubicStderr, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F};
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::{hyperparameters as gpr_hyperparameters, NoiseEstimate};
 pub use gpr::{
@@ -37,6 +39,9 @@ pub enum Method {
     Ellipsoid,
     /// The paper's own sensor model: offset, scale and non-orthogonality (Eq. 13).
     Linear9,
+    /// linear9 with a per-axis cubic transfer error, which carries a non-linear sensor's
+    /// correction to other field strengths.
+    Cubic,
     /// A parametric model, then a GP on the relative magnitude error by direction.
     Hybrid,
 }
@@ -47,6 +52,7 @@ impl Method {
             Method::Gpr => "gpr",
             Method::Ellipsoid => "ellipsoid",
             Method::Linear9 => "linear9",
+            Method::Cubic => "cubic",
             Method::Hybrid => "hybrid",
         }
     }
@@ -59,7 +65,7 @@ impl Method {
         match self {
             Method::Gpr => Some("rbf"),
             Method::Hybrid => Some(hybrid::AUTO_KERNEL),
-            Method::Ellipsoid | Method::Linear9 => None,
+            Method::Ellipsoid | Method::Linear9 | Method::Cubic => None,
         }
     }
 }
@@ -141,6 +147,7 @@ pub enum Model {
     Gpr(GprModel),
     Ellipsoid(EllipsoidModel),
     Linear9(Linear9Model),
+    Cubic(CubicModel),
     Hybrid(HybridModel),
 }
 
@@ -150,6 +157,7 @@ impl Model {
             Model::Gpr(_) => Method::Gpr,
             Model::Ellipsoid(_) => Method::Ellipsoid,
             Model::Linear9(_) => Method::Linear9,
+            Model::Cubic(_) => Method::Cubic,
             Model::Hybrid(_) => Method::Hybrid,
         }
     }
@@ -169,6 +177,7 @@ impl Model {
         match self {
             Model::Ellipsoid(m) => Some(m.field),
             Model::Linear9(m) => Some(m.field),
+            Model::Cubic(m) => Some(m.field),
             Model::Hybrid(m) => m.base_field(),
             Model::Gpr(_) => None,
         }
@@ -213,6 +222,7 @@ impl Model {
             Model::Gpr(m) => serde_json::to_value(m),
             Model::Ellipsoid(m) => serde_json::to_value(m),
             Model::Linear9(m) => serde_json::to_value(m),
+            Model::Cubic(m) => serde_json::to_value(m),
             Model::Hybrid(m) => serde_json::to_value(m),
         };
         v.expect("models serialise to JSON")
@@ -225,6 +235,7 @@ impl Model {
             Method::Gpr => Model::Gpr(serde_json::from_value(params).map_err(e)?),
             Method::Ellipsoid => Model::Ellipsoid(serde_json::from_value(params).map_err(e)?),
             Method::Linear9 => Model::Linear9(serde_json::from_value(params).map_err(e)?),
+            Method::Cubic => Model::Cubic(serde_json::from_value(params).map_err(e)?),
             Method::Hybrid => Model::Hybrid(serde_json::from_value(params).map_err(e)?),
         })
     }
@@ -236,6 +247,7 @@ impl Correction for Model {
             Model::Gpr(m) => m.correct(readings),
             Model::Ellipsoid(m) => m.correct(readings),
             Model::Linear9(m) => m.correct(readings),
+            Model::Cubic(m) => m.correct(readings),
             Model::Hybrid(m) => m.correct(readings),
         }
     }
@@ -268,13 +280,18 @@ pub struct ParametricOptions {
 }
 
 /// Checks what every method needs: enough rows, finite values, a reference that is
-/// positive, and readings spread over the sphere. Returns the coverage and the warnings.
+/// positive, and readings spread over the sphere. Returns the coverage, the warnings and
+/// whether the coverage is low (`allow_low_coverage` fits anyway; `linear9` and `cubic`
+/// have no simpler model to fall back on, and are refused).
 pub(crate) fn check_training(
     data: &TrainingData,
     min_rows: usize,
-    method: &str,
+    method: Method,
     allow_low_coverage: bool,
 ) -> Result<(Coverage, Vec<String>, bool)> {
+    let simpler = !matches!(method, Method::Linear9 | Method::Cubic);
+    let allow_low_coverage = allow_low_coverage && simpler;
+    let method = method.name();
     let n = data.readings.len();
     if n < min_rows {
         return Err(Error::Unsupported(format!(
@@ -327,8 +344,13 @@ pub(crate) fn check_training(
             format!("coverage {pct:.0} % of the sphere")
         };
         if !allow_low_coverage {
+            let instead = if simpler {
+                "pass --allow-low-coverage"
+            } else {
+                "use --method ellipsoid --allow-low-coverage"
+            };
             return Err(Error::Unsupported(format!(
-                "{what}: too little to determine a {method} model. Rotate the sensor through more attitudes (aim for over {:.0} % of the sphere), or pass --allow-low-coverage to fit a simpler model (offset and one gain)",
+                "{what}: too little to determine a {method} model. Rotate the sensor through more attitudes (aim for over {:.0} % of the sphere), or {instead} to fit a simpler model (offset and one gain)",
                 100.0 * coverage::WARN_BELOW
             )));
         }

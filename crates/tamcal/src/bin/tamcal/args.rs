@@ -166,6 +166,9 @@ pub enum HybridBase {
     Ellipsoid,
     /// The paper's own sensor model: offset, scale and non-orthogonality (Eq. 13).
     Linear9,
+    /// linear9 with a per-axis cubic transfer error, which carries a non-linear sensor's
+    /// correction to other field strengths.
+    Cubic,
 }
 
 impl HybridBase {
@@ -173,6 +176,7 @@ impl HybridBase {
         match self {
             HybridBase::Ellipsoid => Method::Ellipsoid,
             HybridBase::Linear9 => Method::Linear9,
+            HybridBase::Cubic => Method::Cubic,
         }
     }
 }

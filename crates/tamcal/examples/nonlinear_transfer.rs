@@ -1,0 +1,128 @@
+//! Whether a correction learnt in one field holds in another, for kinds of sensor
+//! non-linearity (see `common/distortion.rs`; the distortion is the sensor's, defined at
+//! 50 000 nT whatever the field). Each reading is the Table 1 sensor's with σ = 1 nT and
+//! the distortion `kind` of strength `a`. For seeds 1–30: N training rows at 50 000 nT,
+//! then max(16, N/5) held-out attitudes of the same sensor in fields of 45 000, 50 000
+//! and 55 000 nT (the same attitudes and noise in each); median held-out RMSE of
+//! `ellipsoid`, `cubic` and `hybrid` on the ellipsoid and on `cubic`, and the noise
+//! floor (each row's noise along its field: what a perfect correction leaves); and the
+//! F statistic of the cubic terms against linear9.
+//!
+//! `cargo run --release --example nonlinear_transfer -- KIND A N`, e.g.
+//! `-- cubic 1e-3 80`
+
+use tamcal::calibrate::{Correction, Method, Model, TrainingData, CUBIC_SIGNIFICANT_F};
+use tamcal::linalg::{mul_vec, norm};
+use tamcal::metrics::Metrics;
+use tamcal::ops::FitSpec;
+use tamcal::paper::median;
+use tamcal::simulate::{simulate, Field, Sensor};
+
+#[path = "common/distortion.rs"]
+mod distortion;
+use distortion::distort;
+
+const FIELDS: [f64; 3] = [45_000.0, 50_000.0, 55_000.0];
+
+fn main() -> Result<(), tamcal::Error> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.len() != 3 {
+        panic!("usage: nonlinear_transfer KIND A N");
+    }
+    let (kind, a, n) = (
+        args[0].as_str(),
+        args[1].parse::<f64>().expect("A"),
+        args[2].parse::<usize>().expect("N"),
+    );
+    let sensor = Sensor::default();
+    let gain = sensor.gain();
+    let held_out = 16.max(n / 5);
+    let hybrid = |base| FitSpec {
+        base,
+        ..FitSpec::with_method(Method::Hybrid)
+    };
+    let specs = [
+        ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
+        ("cubic", FitSpec::with_method(Method::Cubic)),
+        ("hybrid", hybrid(Method::Ellipsoid)),
+        ("hybrid on cubic", hybrid(Method::Cubic)),
+    ];
+    // [spec or floor][field] → a score per seed.
+    let mut scores = vec![vec![Vec::new(); FIELDS.len()]; specs.len() + 1];
+    let mut f_stats = Vec::new();
+    for seed in 1..=30 {
+        let mut readings = Vec::new();
+        let mut references = Vec::new();
+        for field in FIELDS {
+            let rows = simulate(&sensor, Field::Constant(field), n + held_out, seed);
+            let x: Vec<[f64; 3]> = rows
+                .iter()
+                .map(|p| {
+                    let h = distort(kind, a, &p.truth);
+                    let extra = mul_vec(&gain, &std::array::from_fn(|i| h[i] - p.truth[i]));
+                    std::array::from_fn(|i| p.measured[i] + extra[i])
+                })
+                .collect();
+            let floor: Vec<f64> = rows[n..]
+                .iter()
+                .zip(&x[n..])
+                .map(|(p, x)| {
+                    let clean = sensor.read(&p.truth);
+                    let noise: [f64; 3] = std::array::from_fn(|i| p.measured[i] - clean[i]);
+                    norm(x) - norm(&std::array::from_fn(|i| x[i] - noise[i]))
+                })
+                .collect();
+            let k = references.len();
+            scores[specs.len()][k]
+                .push((floor.iter().map(|e| e * e).sum::<f64>() / floor.len() as f64).sqrt());
+            references.push(rows.iter().map(|p| p.reference).collect::<Vec<f64>>());
+            readings.push(x);
+        }
+        let trained = 1; // 50 000 nT
+        let train = TrainingData {
+            readings: &readings[trained][..n],
+            reference: Some(&references[trained][..n]),
+        };
+        // The F statistic of the cubic terms: what they take off linear9's residual
+        // against what is left, per degree of freedom.
+        let rss = |method| -> Result<f64, tamcal::Error> {
+            let m = FitSpec::with_method(method).fit(&train, &|_, _| {})?.model;
+            let (rms, p) = match &m {
+                Model::Linear9(m) => (m.residual_rms, 9.0),
+                Model::Cubic(m) => (m.residual_rms, 12.0),
+                _ => unreachable!(),
+            };
+            Ok(rms * rms * (n as f64 - p))
+        };
+        let (r9, r12) = (rss(Method::Linear9)?, rss(Method::Cubic)?);
+        f_stats.push(((r9 - r12) / 3.0) / (r12 / (n as f64 - 12.0)));
+        for (s, (_, spec)) in specs.iter().enumerate() {
+            let mut spec = spec.clone();
+            spec.gp.seed = seed;
+            let model = spec.fit(&train, &|_, _| {})?.model;
+            for k in 0..FIELDS.len() {
+                let c = model.correct(&readings[k][n..])?;
+                scores[s][k].push(Metrics::of(&c.magnitude, &references[k][n..]).rmse);
+            }
+        }
+    }
+    println!("{kind} {a:e}, {n} rows at 50 000 nT; median held-out RMSE (nT) at 45 000 / 50 000 / 55 000");
+    let names = specs.iter().map(|s| s.0).chain(["noise floor"]);
+    for (name, per_field) in names.zip(&scores) {
+        let m: Vec<String> = per_field
+            .iter()
+            .map(|s| format!("{:8.3}", median(s)))
+            .collect();
+        println!("{name:>16} {}", m.join(" "));
+    }
+    f_stats.sort_by(f64::total_cmp);
+    println!(
+        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` warns) on {} of {}",
+        median(&f_stats),
+        f_stats[0],
+        f_stats[f_stats.len() - 1],
+        f_stats.iter().filter(|f| **f < CUBIC_SIGNIFICANT_F).count(),
+        f_stats.len()
+    );
+    Ok(())
+}

@@ -1,0 +1,346 @@
+//! The paper's sensor model (Eq. 13) with a per-axis cubic transfer error:
+//! Bs = N·S·(h(Bg) + z), hᵢ(b) = b + cᵢ·F·(b/F)³, inverted row by row.
+//!
+//! A fluxgate's or AMR's response departs from a straight line by odd orders first,
+//! symmetrically in the field's sign. The GP of `hybrid` learns what such a departure
+//! does to the magnitude in the field it was trained in; as a relative error it grows as
+//! the square of the field, which the GP cannot know from a single field. The cubic
+//! coefficient is a property of the sensor, so this model carries it to other fields.
+//!
+//! With one field strength F, a cubic is still told apart from a gain: on the sphere
+//! |Bg| = F, b³ = (3/5)F²·b plus a spherical harmonic of degree 3, and the gain takes the
+//! first part only; the harmonic determines c, which then fixes how much of the gain
+//! was the cubic's.
+
+use serde::{Deserialize, Serialize};
+
+use super::ellipsoid::rejected;
+use super::linear9::{fit_linear9, inverse_gain, n_matrix};
+use super::{
+    check_training, Calibrator, Corrected, Correction, EllipsoidMode, Fitted, Method, Model,
+    ParametricOptions, TrainingData,
+};
+use crate::error::{Error, Result};
+use crate::linalg::{mul_vec, norm, Mat3, Vec3};
+use crate::lsq::{levenberg_marquardt, robust_fit};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CubicStderr {
+    pub offset: Vec3,
+    pub scale: Vec3,
+    /// Standard errors of N's (xy, xz, yz) entries in place, zero elsewhere.
+    pub nonorthogonality: Mat3,
+    pub cubic: Vec3,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CubicModel {
+    /// z, in the data's units (added to h(Bg) before scaling).
+    pub offset: Vec3,
+    /// Diagonal of S.
+    pub scale: Vec3,
+    /// N: ones on the diagonal, zeros below.
+    pub nonorthogonality: Mat3,
+    /// cᵢ of hᵢ(b) = b + cᵢ·F·(b/F)³, dimensionless, F = `field`.
+    pub cubic: Vec3,
+    pub stderr: Option<CubicStderr>,
+    /// `reference`, or `unknown-field` when the magnitude was the ellipsoid's fitted F.
+    pub mode: EllipsoidMode,
+    /// F: the mean reference, or the ellipsoid's fitted field strength.
+    pub field: f64,
+    pub residual_rms: f64,
+}
+
+/// z (3), S's diagonal (3), N above its diagonal (3), c (3).
+const PARAMETERS: usize = 12;
+
+/// Below this F statistic the cubic terms are not told from noise: for a sensor without
+/// a cubic error, F has 3 and n − 12 degrees of freedom, and its 5 % point is 2.6 for
+/// many rows (χ²₃'s 7.81 over 3; 2.74 at 80 rows, so the warning errs towards silence).
+/// Measured (`nonlinear_transfer`, seeds 1–30): 0.04–4.4 on a linear sensor, 31–3 100
+/// for K3 = 2e-4 to 1e-3, 124–363 for a saturation (tanh) of 1e-3.
+pub const SIGNIFICANT_F: f64 = 2.6;
+
+/// The F statistic of the cubic terms: the share of linear9's residual they take away
+/// per degree of freedom, over what they leave per degree of freedom.
+fn f_statistic(linear_rss: f64, cubic_rss: f64, rows: usize) -> f64 {
+    let left = rows.saturating_sub(PARAMETERS).max(1) as f64;
+    ((linear_rss - cubic_rss) / 3.0) / (cubic_rss / left).max(f64::MIN_POSITIVE)
+}
+
+/// What [`fit_cubic`] found.
+pub(crate) struct CubicFit {
+    pub model: CubicModel,
+    /// Training rows a robust fit set aside.
+    pub rejected: Vec<usize>,
+    /// Of the cubic terms against linear9 on the same rows (`None` for a robust fit,
+    /// whose two fits may set different rows aside).
+    pub f_statistic: Option<f64>,
+}
+
+impl CubicFit {
+    /// The warning where the cubic terms are not told from noise.
+    pub fn insignificance_warning(&self) -> Option<String> {
+        let f = self.f_statistic.filter(|f| *f < SIGNIFICANT_F)?;
+        Some(format!(
+            "the cubic terms are not told from noise (F = {f:.2}, below {SIGNIFICANT_F}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
+        ))
+    }
+}
+
+/// The b with b + k·b³ = u, on the branch through 0 where h rises (|b| < 1/√(−3k) for
+/// k < 0). Beyond that branch's reach, which needs |u| ≥ 2/(3√(−3k)), several times F
+/// for any |c| < 0.1, the turning point, h's closest approach to u.
+fn invert_axis(u: f64, k: f64) -> f64 {
+    if k < 0.0 {
+        let turn = (-3.0 * k).sqrt().recip();
+        let reach = turn + k * turn.powi(3);
+        if u.abs() >= reach {
+            return turn.copysign(u);
+        }
+    }
+    // Newton from b = u: h is convex where it rises away from 0 for k > 0 and concave
+    // for k < 0, so the iterates approach the root from one side without overshooting.
+    let mut b = u;
+    for _ in 0..100 {
+        let f = b + k * b * b * b - u;
+        let step = f / (1.0 + 3.0 * k * b * b);
+        b -= step;
+        if step.abs() <= 4.0 * f64::EPSILON * b.abs() {
+            break;
+        }
+    }
+    b
+}
+
+fn correct_one(gain_inverse: &Mat3, offset: &[f64], cubic: &[f64], field: f64, r: &Vec3) -> Vec3 {
+    let v = mul_vec(gain_inverse, r);
+    std::array::from_fn(|i| invert_axis(v[i] - offset[i], cubic[i] / (field * field)))
+}
+
+impl CubicModel {
+    /// The parameters fitted: the offset, S's diagonal, N's three entries above it and
+    /// the three cubic coefficients.
+    pub fn parameter_count(&self) -> usize {
+        PARAMETERS
+    }
+
+    fn gain_inverse(&self) -> Mat3 {
+        let n = &self.nonorthogonality;
+        inverse_gain(&self.scale, &[n[0][1], n[0][2], n[1][2]])
+    }
+
+    pub fn apply(&self, r: &Vec3) -> Vec3 {
+        correct_one(
+            &self.gain_inverse(),
+            &self.offset,
+            &self.cubic,
+            self.field,
+            r,
+        )
+    }
+}
+
+impl Correction for CubicModel {
+    fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
+        let t = self.gain_inverse();
+        Ok(Corrected::from_vectors(
+            readings
+                .iter()
+                .map(|r| correct_one(&t, &self.offset, &self.cubic, self.field, r))
+                .collect(),
+        ))
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct CubicCalibrator {
+    pub options: ParametricOptions,
+}
+
+pub(crate) fn fit_cubic(
+    readings: &[Vec3],
+    reference: Option<&[f64]>,
+    robust: bool,
+) -> Result<CubicFit> {
+    let m = readings.len();
+    let (linear, _) = fit_linear9(readings, reference, robust)?;
+    let field = linear.field;
+    let refs: Vec<f64> = match reference {
+        Some(r) => r.to_vec(),
+        None => vec![field; m],
+    };
+    let n = &linear.nonorthogonality;
+    let mut x0 = Vec::with_capacity(PARAMETERS);
+    x0.extend(linear.offset);
+    x0.extend(linear.scale);
+    x0.extend([n[0][1], n[0][2], n[1][2]]);
+    x0.extend([0.0; 3]);
+    let k = (field * field).recip();
+    let residuals = |p: &[f64], out: &mut [f64]| {
+        let t = inverse_gain(&p[3..6], &p[6..9]);
+        let c = &p[9..12];
+        for (i, (x, o)) in readings.iter().zip(out.iter_mut()).enumerate() {
+            let v = mul_vec(&t, x);
+            let b: Vec3 = std::array::from_fn(|a| invert_axis(v[a] - p[a], c[a] * k));
+            *o = norm(&b) - refs[i];
+        }
+    };
+    let zs = field.abs().max(f64::MIN_POSITIVE) * 1e-3;
+    let scale = [
+        zs, zs, zs, 1.0, 1.0, 1.0, 1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3,
+    ];
+    let lsq = if robust {
+        robust_fit(&residuals, m, &x0, &scale)
+    } else {
+        levenberg_marquardt(&residuals, m, &x0, &scale, &vec![1.0; m])
+    };
+    let p = &lsq.params;
+    if !p.iter().all(|v| v.is_finite()) || p[3..6].iter().any(|s| !(*s > 0.0)) {
+        return Err(Error::Unsupported(
+            "the cubic fit did not converge: rotate the sensor through more attitudes".into(),
+        ));
+    }
+    let se = lsq.stderr();
+    let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
+    let rss: f64 = lsq
+        .residuals
+        .iter()
+        .zip(&lsq.weights)
+        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
+        .sum();
+    let model = CubicModel {
+        offset: [p[0], p[1], p[2]],
+        scale: [p[3], p[4], p[5]],
+        nonorthogonality: n_matrix(&p[6..9]),
+        cubic: [p[9], p[10], p[11]],
+        stderr: lsq.covariance.as_ref().map(|_| CubicStderr {
+            offset: [se[0], se[1], se[2]],
+            scale: [se[3], se[4], se[5]],
+            nonorthogonality: [[0.0, se[6], se[7]], [0.0, 0.0, se[8]], [0.0, 0.0, 0.0]],
+            cubic: [se[9], se[10], se[11]],
+        }),
+        mode: linear.mode,
+        field,
+        residual_rms: (rss / used.saturating_sub(PARAMETERS).max(1) as f64).sqrt(),
+    };
+    let linear_rss =
+        linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
+    Ok(CubicFit {
+        model,
+        rejected: rejected(&lsq),
+        f_statistic: (!robust).then(|| f_statistic(linear_rss, rss, m)),
+    })
+}
+
+impl Calibrator for CubicCalibrator {
+    fn method(&self) -> Method {
+        Method::Cubic
+    }
+
+    fn fit(&self, data: &TrainingData) -> Result<Fitted> {
+        let (coverage, mut warnings, low) = check_training(
+            data,
+            PARAMETERS + 1,
+            Method::Cubic,
+            self.options.allow_low_coverage,
+        )?;
+        debug_assert!(!low);
+        let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;
+        warnings.extend(fit.insignificance_warning());
+        Ok(Fitted {
+            model: Model::Cubic(fit.model),
+            coverage,
+            warnings,
+            rejected_rows: fit.rejected,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simulate::{simulate, Field, Sensor};
+
+    #[test]
+    fn the_inverse_undoes_the_cubic_on_both_branches() {
+        for k in [0.0, 1e-9, -1e-9, 3e-3, -3e-3] {
+            for u in [-2.0, -0.3, 0.0, 1e-12, 0.7, 5.0] {
+                let b = invert_axis(u, k);
+                assert!(
+                    (b + k * b * b * b - u).abs() <= 1e-14 * u.abs().max(1.0),
+                    "{k} {u}"
+                );
+            }
+        }
+        // Beyond the reach of h(b) = b − b³/3, whose turning point is b = 1, h = 2/3.
+        assert_eq!(invert_axis(0.9, -1.0 / 3.0), 1.0);
+        assert_eq!(invert_axis(-0.9, -1.0 / 3.0), -1.0);
+        assert!((invert_axis(0.6, -1.0 / 3.0) - 0.6).abs() > 0.05);
+    }
+
+    #[test]
+    fn recovers_a_cubic_sensor_and_finds_none_in_a_linear_one() {
+        for k3 in [1e-3, 0.0] {
+            let sensor = Sensor {
+                k3,
+                ..Sensor::default()
+            };
+            let samples = simulate(&sensor, Field::Constant(50_000.0), 300, 4);
+            let readings: Vec<Vec3> = samples.iter().map(|s| s.measured).collect();
+            let refs: Vec<f64> = samples.iter().map(|s| s.reference).collect();
+            let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
+            let m = &fit.model;
+            let se = m.stderr.as_ref().unwrap();
+            for i in 0..3 {
+                // The simulator's k3·F₀·(b/F₀)³ with F₀ = 50 000 nT = `field`: c = k3.
+                let err = m.cubic[i] - k3;
+                assert!(
+                    err.abs() < 4.0 * se.cubic[i],
+                    "c{i} {} ± {}",
+                    m.cubic[i],
+                    se.cubic[i]
+                );
+                // Far below the 1e-3 to find: the cubic is told from the gain.
+                assert!(se.cubic[i] < 5e-5, "c{i} ± {}", se.cubic[i]);
+                assert!((m.offset[i] - sensor.offset[i]).abs() < 4.0 * se.offset[i]);
+                assert!((m.scale[i] - sensor.scale[i]).abs() < 4.0 * se.scale[i]);
+            }
+            // The true inverse leaves the noise, σ = 1 nT; 12 parameters of 300 rows take
+            // √(12/300) of it.
+            assert!(m.residual_rms < 1.15, "{}", m.residual_rms);
+        }
+    }
+
+    #[test]
+    fn the_f_statistic_tells_a_cubic_error_from_noise() {
+        // Without a cubic error, F follows F(3, 68) at 80 rows, which is below 2.6 with
+        // probability 0.94: the warning must come on nearly every seed. 32 or more of 40
+        // is what a rate of 0.94 gives with probability 0.999 (binomial).
+        let mut quiet = 0;
+        for seed in 1..=40 {
+            for k3 in [0.0, 2e-4] {
+                let sensor = Sensor {
+                    k3,
+                    ..Sensor::default()
+                };
+                let samples = simulate(&sensor, Field::Constant(50_000.0), 80, seed);
+                let readings: Vec<Vec3> = samples.iter().map(|s| s.measured).collect();
+                let refs: Vec<f64> = samples.iter().map(|s| s.reference).collect();
+                let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
+                let f = fit.f_statistic.unwrap();
+                if k3 == 0.0 {
+                    quiet += usize::from(fit.insignificance_warning().is_some());
+                } else {
+                    // A cubic error of at most 10 nT on an axis, 1 nT noise: F of 31 or
+                    // more on seeds 1–30 (`nonlinear_transfer`).
+                    assert!(f > 4.0 * SIGNIFICANT_F, "seed {seed}: F = {f}");
+                    assert!(fit.insignificance_warning().is_none());
+                }
+            }
+        }
+        assert!(quiet >= 32, "{quiet} of 40");
+        // By hand: linear9 leaves 200 over 88 rows, the cubic 140; (60/3)/(140/76) = 10.86.
+        assert!((f_statistic(200.0, 140.0, 88) - 20.0 / (140.0 / 76.0)).abs() < 1e-12);
+    }
+}
