@@ -117,7 +117,7 @@ fn main() -> Result<(), tamcal::Error> {
     }
     f_stats.sort_by(f64::total_cmp);
     println!(
-        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` warns) on {} of {}",
+        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes it) on {} of {}",
         median(&f_stats),
         f_stats[0],
         f_stats[f_stats.len() - 1],

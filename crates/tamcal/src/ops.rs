@@ -369,6 +369,9 @@ pub struct CompareResult {
     /// What the fit warned of (as `fit` prints it; not in the JSON).
     #[serde(skip)]
     pub warnings: Vec<String>,
+    /// What the fit advised, which puts no score in doubt (not in the JSON).
+    #[serde(skip)]
+    pub notes: Vec<String>,
 }
 
 impl CompareResult {
@@ -399,16 +402,25 @@ impl Comparison {
     /// Each warning of the fits once, with the labels of the fits that gave it, in the
     /// order first given: six GP kernels warn alike.
     pub fn warnings_by_text(&self) -> Vec<(&str, Vec<String>)> {
-        let mut warned: Vec<(&str, Vec<String>)> = Vec::new();
+        self.by_text(|r| &r.warnings)
+    }
+
+    /// Each note of the fits once, with the labels of the fits that gave it.
+    pub fn notes_by_text(&self) -> Vec<(&str, Vec<String>)> {
+        self.by_text(|r| &r.notes)
+    }
+
+    fn by_text(&self, of: impl Fn(&CompareResult) -> &Vec<String>) -> Vec<(&str, Vec<String>)> {
+        let mut given: Vec<(&str, Vec<String>)> = Vec::new();
         for r in &self.results {
-            for w in &r.warnings {
-                match warned.iter_mut().find(|(text, _)| text == w) {
+            for w in of(r) {
+                match given.iter_mut().find(|(text, _)| text == w) {
                     Some((_, labels)) => labels.push(r.label()),
-                    None => warned.push((w, vec![r.label()])),
+                    None => given.push((w, vec![r.label()])),
                 }
             }
         }
-        warned
+        given
     }
 }
 
@@ -514,6 +526,7 @@ pub fn compare(
                     lml: f.model.lml(),
                     corrected: c.magnitude,
                     warnings: f.warnings,
+                    notes: f.notes,
                 });
             }
             Err(e) => failures.push((spec.clone(), e)),

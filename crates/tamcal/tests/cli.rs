@@ -810,6 +810,27 @@ fn compare_lists_every_method_and_kernel() {
     assert!(line("gpr rbf").starts_with("gpr rbf *"), "{table}");
     assert!(!line("ellipsoid").contains('*'), "{table}");
     assert!(table.contains("* the fit gave a warning"), "{table}");
+    // A note is advice and marks nothing: this sensor is linear, and on these rows its
+    // cubic terms are not told from noise (F = 0.77).
+    assert!(!line("cubic").contains('*'), "{table}");
+    let o = run(
+        &d,
+        &[
+            "compare",
+            "sim.csv",
+            "--train",
+            ":80",
+            "--test",
+            "80:",
+            "--restarts",
+            "0",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("note: cubic: the cubic terms are not told from noise (F = "),
+        "{err}"
+    );
     // Against another file: the same sensor in a 45 000 nT field.
     simulate_96_with(&d, 3, "f45.csv", &["--field", "45000"]);
     let c = compare_on_file(&d, "sim.csv", "f45.csv", &[]);

@@ -56,7 +56,7 @@ const PARAMETERS: usize = 12;
 
 /// Below this F statistic the cubic terms are not told from noise: for a sensor without
 /// a cubic error, F has 3 and n − 12 degrees of freedom, and its 5 % point is 2.6 for
-/// many rows (χ²₃'s 7.81 over 3; 2.74 at 80 rows, so the warning errs towards silence).
+/// many rows (χ²₃'s 7.81 over 3; 2.74 at 80 rows, so the note errs towards silence).
 /// Measured (`nonlinear_transfer`, seeds 1–30): 0.04–4.4 on a linear sensor, 31–3 100
 /// for K3 = 2e-4 to 1e-3, 124–363 for a saturation (tanh) of 1e-3.
 pub const SIGNIFICANT_F: f64 = 2.6;
@@ -79,8 +79,8 @@ pub(crate) struct CubicFit {
 }
 
 impl CubicFit {
-    /// The warning where the cubic terms are not told from noise.
-    pub fn insignificance_warning(&self) -> Option<String> {
+    /// The note where the cubic terms are not told from noise.
+    pub fn insignificance_note(&self) -> Option<String> {
         let f = self.f_statistic.filter(|f| *f < SIGNIFICANT_F)?;
         Some(format!(
             "the cubic terms are not told from noise (F = {f:.2}, below {SIGNIFICANT_F}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
@@ -239,7 +239,7 @@ impl Calibrator for CubicCalibrator {
     }
 
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
-        let (coverage, mut warnings, low) = check_training(
+        let (coverage, warnings, low) = check_training(
             data,
             PARAMETERS + 1,
             Method::Cubic,
@@ -247,8 +247,8 @@ impl Calibrator for CubicCalibrator {
         )?;
         debug_assert!(!low);
         let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;
-        warnings.extend(fit.insignificance_warning());
         Ok(Fitted {
+            notes: fit.insignificance_note().into_iter().collect(),
             model: Model::Cubic(fit.model),
             coverage,
             warnings,
@@ -315,7 +315,7 @@ mod tests {
     #[test]
     fn the_f_statistic_tells_a_cubic_error_from_noise() {
         // Without a cubic error, F follows F(3, 68) at 80 rows, which is below 2.6 with
-        // probability 0.94: the warning must come on nearly every seed. 32 or more of 40
+        // probability 0.94: the note must come on nearly every seed. 32 or more of 40
         // is what a rate of 0.94 gives with probability 0.999 (binomial).
         let mut quiet = 0;
         for seed in 1..=40 {
@@ -330,12 +330,12 @@ mod tests {
                 let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
                 let f = fit.f_statistic.unwrap();
                 if k3 == 0.0 {
-                    quiet += usize::from(fit.insignificance_warning().is_some());
+                    quiet += usize::from(fit.insignificance_note().is_some());
                 } else {
                     // A cubic error of at most 10 nT on an axis, 1 nT noise: F of 31 or
                     // more on seeds 1–30 (`nonlinear_transfer`).
                     assert!(f > 4.0 * SIGNIFICANT_F, "seed {seed}: F = {f}");
-                    assert!(fit.insignificance_warning().is_none());
+                    assert!(fit.insignificance_note().is_none());
                 }
             }
         }

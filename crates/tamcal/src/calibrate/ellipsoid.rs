@@ -312,6 +312,7 @@ impl Calibrator for EllipsoidCalibrator {
         let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
         Ok(Fitted {
             rejected_rows: rejected(&fit.lsq),
+            notes: Vec::new(),
             model: Model::Ellipsoid(fit.model),
             coverage,
             warnings,

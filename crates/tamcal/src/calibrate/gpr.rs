@@ -669,6 +669,7 @@ impl GprCalibrator {
             coverage,
             warnings,
             rejected_rows,
+            notes: Vec::new(),
         })
     }
 }

@@ -254,6 +254,7 @@ impl HybridCalibrator {
             )));
         }
         let robust = self.gp.robust;
+        let mut notes = Vec::new();
         let (base, rejected_rows) = match self.base {
             Method::Ellipsoid => {
                 let f = fit_ellipsoid(data.readings, data.reference, low, robust)?;
@@ -266,7 +267,10 @@ impl HybridCalibrator {
             }
             Method::Cubic => {
                 let fit = fit_cubic(data.readings, data.reference, robust)?;
-                warnings.extend(fit.insignificance_warning());
+                notes.extend(
+                    fit.insignificance_note()
+                        .map(|n| format!("the hybrid's base: {n} (--base ellipsoid)")),
+                );
                 (Model::Cubic(fit.model), fit.rejected)
             }
             other => {
@@ -350,6 +354,7 @@ impl HybridCalibrator {
             model: Model::Hybrid(model),
             coverage,
             warnings,
+            notes,
             rejected_rows,
         })
     }

@@ -169,6 +169,7 @@ impl Calibrator for Linear9Calibrator {
             coverage,
             warnings,
             rejected_rows,
+            notes: Vec::new(),
         })
     }
 }

@@ -260,6 +260,8 @@ pub struct Fitted {
     pub coverage: Coverage,
     /// Things the user should know (low coverage, constant reference, …).
     pub warnings: Vec<String>,
+    /// Advice that puts no score in doubt (parameters the rows show no need for).
+    pub notes: Vec<String>,
     /// Training rows (0-based, within the training rows) set aside by `--robust`.
     pub rejected_rows: Vec<usize>,
 }

@@ -209,6 +209,9 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     for w in &fitted.warnings {
         log.warn(w);
     }
+    for n in &fitted.notes {
+        log.note(n);
+    }
     if !file.rejected_rows.is_empty() {
         log.warn(&format!(
             "--robust set aside {} rows (0-based data rows): {:?}",
@@ -541,6 +544,9 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     }
     for (text, labels) in cmp.warnings_by_text() {
         log.warn(&format!("{}: {text}", labels.join(", ")));
+    }
+    for (text, labels) in cmp.notes_by_text() {
+        log.note(&format!("{}: {text}", labels.join(", ")));
     }
     if a.json {
         print_json(&cmp)?;

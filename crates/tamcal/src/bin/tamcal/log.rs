@@ -17,6 +17,12 @@ impl Log {
             eprintln!("warning: {msg}");
         }
     }
+    /// Advice that puts no result in doubt.
+    pub fn note(&self, msg: &str) {
+        if !self.quiet {
+            eprintln!("note: {msg}");
+        }
+    }
     pub fn info(&self, msg: &str) {
         if !self.quiet {
             eprintln!("{msg}");
