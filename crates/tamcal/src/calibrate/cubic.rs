@@ -89,8 +89,8 @@ impl CubicFit {
 }
 
 /// The b with b + k·b³ = u, on the branch through 0 where h rises (|b| < 1/√(−3k) for
-/// k < 0). Beyond that branch's reach, which needs |u| ≥ 2/(3√(−3k)), several times F
-/// for any |c| < 0.1, the turning point, h's closest approach to u.
+/// k < 0). Beyond that branch's reach, |u| ≥ 2/(3√(−3k)) (with k = c/F², 3.8·F for
+/// c = −0.01), the turning point, h's closest approach to u.
 fn invert_axis(u: f64, k: f64) -> f64 {
     if k < 0.0 {
         let turn = (-3.0 * k).sqrt().recip();
@@ -306,8 +306,9 @@ mod tests {
                 assert!((m.offset[i] - sensor.offset[i]).abs() < 4.0 * se.offset[i]);
                 assert!((m.scale[i] - sensor.scale[i]).abs() < 4.0 * se.scale[i]);
             }
-            // The true inverse leaves the noise, σ = 1 nT; 12 parameters of 300 rows take
-            // √(12/300) of it.
+            // √(RSS/(n − 12)) estimates the noise, σ = 1 nT, with a standard deviation of
+            // 0.04 over 288 degrees of freedom: 1.15 is 3.6 of them. Without the cubic
+            // terms, the K3 = 1e-3 sensor leaves 8.5 nT (linear9).
             assert!(m.residual_rms < 1.15, "{}", m.residual_rms);
         }
     }
