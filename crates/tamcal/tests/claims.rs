@@ -508,6 +508,11 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
         hybrid < 0.02 * ellipsoid && gpr < 0.02 * ellipsoid,
         "hybrid {hybrid}, gpr {gpr}, ellipsoid {ellipsoid}"
     );
+    // The sensor's error is the cubic that `cubic` models: it leaves the noise, whose RMS
+    // over 2 000 rows is 1 ± 0.016 nT, and twelve parameters fitted on 500 rows add 1 %
+    // to it. Measured: 0.956 nT.
+    let (cubic, _, _) = fit(Method::Cubic, &train);
+    assert!(cubic < 1.1, "cubic {cubic}");
     // The same attitudes in one field: the reference is constant, and the direction it
     // is (from |B̂|/F the GP could learn its own target).
     let one_field = simulate(&sensor, Field::Constant(50_000.0), 500, 21);
