@@ -104,7 +104,11 @@ impl ModelFile {
             None => return Err(err("no model file version".into())),
         }
         let file: ModelFile = serde_json::from_value(value).map_err(|e| err(format!("{e}")))?;
-        let model = Model::from_params(file.method, file.params.clone()).map_err(err)?;
+        let model = Model::from_params(file.method, file.params.clone()).map_err(|m| {
+            err(format!(
+                "{m}; was the file edited? refit it with `tamcal fit`"
+            ))
+        })?;
         Ok((file, model))
     }
 

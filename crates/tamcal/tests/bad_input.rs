@@ -1182,6 +1182,38 @@ fn bad_model_files_are_refused_and_old_outputs_kept() {
         &model.replace("\"offset\"", "\"offsett\""),
         "params of the ellipsoid model",
     );
+    // Parameters no fit gives, as an edit might leave them: refused on loading, where
+    // they would otherwise correct every reading to NaN.
+    let edited = |text: &str, edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+        edit(&mut v["params"]);
+        v.to_string()
+    };
+    check(
+        "field0.json",
+        &edited(&model, &|p| p["field"] = 0.0.into()),
+        "field must be positive, and is 0",
+    );
+    for (method, extra) in [("cubic", &[][..]), ("hybrid", &["--base", "cubic"][..])] {
+        let name = format!("{method}.json");
+        let mut args = vec!["fit", "sim.csv", "--method", method, "-o", &name];
+        args.extend(extra);
+        ok(&d, &args);
+        let text = std::fs::read_to_string(d.join(&name)).unwrap();
+        let bad = edited(&text, &|p| {
+            let p = if method == "hybrid" {
+                &mut p["base"]
+            } else {
+                p
+            };
+            p["scale"][1] = (-1.0).into();
+        });
+        check(
+            &format!("bad-{method}.json"),
+            &bad,
+            "params of the cubic model: scale must be positive, and is -1",
+        );
+    }
     // Fitted on other columns: the data lack them.
     std::fs::write(
         d.join("renamed.csv"),

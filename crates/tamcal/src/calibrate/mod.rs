@@ -228,16 +228,67 @@ impl Model {
         v.expect("models serialise to JSON")
     }
 
-    /// Rebuilds a model from its method and stored parameters.
+    /// Rebuilds a model from its method and stored parameters, refusing parameters that
+    /// no fit gives (an edited or damaged file) rather than correcting to NaN.
     pub fn from_params(method: Method, params: serde_json::Value) -> Result<Model, String> {
         let e = |e: serde_json::Error| format!("params of the {} model: {e}", method.name());
-        Ok(match method {
+        let model = match method {
             Method::Gpr => Model::Gpr(serde_json::from_value(params).map_err(e)?),
             Method::Ellipsoid => Model::Ellipsoid(serde_json::from_value(params).map_err(e)?),
             Method::Linear9 => Model::Linear9(serde_json::from_value(params).map_err(e)?),
             Method::Cubic => Model::Cubic(serde_json::from_value(params).map_err(e)?),
             Method::Hybrid => Model::Hybrid(serde_json::from_value(params).map_err(e)?),
-        })
+        };
+        model
+            .check_parameters()
+            .map_err(|m| format!("params of the {} model: {m}", method.name()))?;
+        Ok(model)
+    }
+
+    /// Whether a vector model's parameters can correct a reading: finite, with a positive
+    /// field strength and gains. (A GP's are checked as it is rebuilt: its kernel matrix
+    /// must factor.)
+    fn check_parameters(&self) -> Result<(), String> {
+        let finite = |name: &str, v: &[f64]| match v.iter().find(|x| !x.is_finite()) {
+            Some(x) => Err(format!("{name} holds {x}, not a finite number")),
+            None => Ok(()),
+        };
+        let positive = |name: &str, v: &[f64]| match v.iter().find(|x| !(**x > 0.0)) {
+            Some(x) => Err(format!("{name} must be positive, and is {x}")),
+            None => Ok(()),
+        };
+        match self {
+            Model::Ellipsoid(m) => {
+                finite("offset", &m.offset)?;
+                finite("matrix", m.matrix.as_flattened())?;
+                positive("field", &[m.field])?;
+                positive("the matrix's determinant", &[crate::linalg::det(&m.matrix)])
+            }
+            Model::Linear9(m) => {
+                finite("offset", &m.offset)?;
+                finite("nonorthogonality", m.nonorthogonality.as_flattened())?;
+                positive("scale", &m.scale)?;
+                positive("field", &[m.field])
+            }
+            Model::Cubic(m) => {
+                finite("offset", &m.offset)?;
+                finite("nonorthogonality", m.nonorthogonality.as_flattened())?;
+                finite("cubic", &m.cubic)?;
+                positive("scale", &m.scale)?;
+                positive("field", &[m.field])
+            }
+            Model::Hybrid(m) => {
+                let base = Model::from_params(m.base_method, m.base.clone())?;
+                match base {
+                    Model::Gpr(_) | Model::Hybrid(_) => Err(format!(
+                        "its base is {}, which is not a vector model",
+                        m.base_method.name()
+                    )),
+                    _ => Ok(()),
+                }
+            }
+            Model::Gpr(_) => Ok(()),
+        }
     }
 }
 
