@@ -591,6 +591,17 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
                     pm(m.cubic[i], se.map(|s| s.cubic[i])),
                 ]);
             }
+            if let Some(f) = m.f_statistic {
+                let verdict = if f < crate::calibrate::CUBIC_SIGNIFICANT_F {
+                    "not told from noise"
+                } else {
+                    "significant"
+                };
+                rows.push(vec![
+                    "F of the cubic terms".into(),
+                    format!("{} ({verdict})", num(f)),
+                ]);
+            }
         }
         Model::Gpr(m) => {
             for (k, v) in &m.hyperparameters {
@@ -1091,6 +1102,7 @@ mod tests {
             mode: EllipsoidMode::Reference,
             field: 50_000.0,
             residual_rms: 1.0,
+            f_statistic: Some(1.5),
         };
         let rows = parameter_rows(&Model::Cubic(model));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
@@ -1108,11 +1120,13 @@ mod tests {
                 "N yz",
                 "cubic c[0]",
                 "cubic c[1]",
-                "cubic c[2]"
+                "cubic c[2]",
+                "F of the cubic terms"
             ]
         );
         assert_eq!(rows[0][1], format!("{} ± {}", num(40.0), num(0.1)));
         assert_eq!(rows[7][1], format!("{} ± {}", num(0.02), num(5e-6)));
         assert_eq!(rows[11][1], format!("{} ± {}", num(3e-3), num(2e-5)));
+        assert_eq!(rows[12][1], format!("{} (not told from noise)", num(1.5)));
     }
 }

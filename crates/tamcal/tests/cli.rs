@@ -735,6 +735,7 @@ fn vector_methods_write_components_and_parameters() {
                     assert!(!m["params"][k].is_null(), "{k}");
                 }
                 assert_eq!(m["params"]["stderr"]["cubic"].as_array().unwrap().len(), 3);
+                assert!(m["params"]["f_statistic"].as_f64().unwrap() >= 0.0);
             }
             _ => assert_eq!(m["params"]["base_method"], "ellipsoid"),
         }

@@ -49,6 +49,11 @@ pub struct CubicModel {
     /// F: the mean reference, or the ellipsoid's fitted field strength.
     pub field: f64,
     pub residual_rms: f64,
+    /// The F statistic of the cubic terms against linear9 on the same rows (see
+    /// [`SIGNIFICANT_F`]); `None` for a robust fit, whose two fits may set different rows
+    /// aside.
+    #[serde(default)]
+    pub f_statistic: Option<f64>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
@@ -68,17 +73,7 @@ fn f_statistic(linear_rss: f64, cubic_rss: f64, rows: usize) -> f64 {
     ((linear_rss - cubic_rss) / 3.0) / (cubic_rss / left).max(f64::MIN_POSITIVE)
 }
 
-/// What [`fit_cubic`] found.
-pub(crate) struct CubicFit {
-    pub model: CubicModel,
-    /// Training rows a robust fit set aside.
-    pub rejected: Vec<usize>,
-    /// Of the cubic terms against linear9 on the same rows (`None` for a robust fit,
-    /// whose two fits may set different rows aside).
-    pub f_statistic: Option<f64>,
-}
-
-impl CubicFit {
+impl CubicModel {
     /// The note where the cubic terms are not told from noise.
     pub fn insignificance_note(&self) -> Option<String> {
         let f = self.f_statistic.filter(|f| *f < SIGNIFICANT_F)?;
@@ -111,6 +106,13 @@ fn invert_axis(u: f64, k: f64) -> f64 {
         }
     }
     b
+}
+
+/// What [`fit_cubic`] found.
+pub(crate) struct CubicFit {
+    pub model: CubicModel,
+    /// Training rows a robust fit set aside.
+    pub rejected: Vec<usize>,
 }
 
 fn correct_one(gain_inverse: &Mat3, offset: &[f64], cubic: &[f64], field: f64, r: &Vec3) -> Vec3 {
@@ -202,6 +204,8 @@ pub(crate) fn fit_cubic(
         ));
     }
     let se = lsq.stderr();
+    let linear_rss =
+        linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
     let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
     let rss: f64 = lsq
         .residuals
@@ -223,13 +227,11 @@ pub(crate) fn fit_cubic(
         mode: linear.mode,
         field,
         residual_rms: (rss / used.saturating_sub(PARAMETERS).max(1) as f64).sqrt(),
+        f_statistic: (!robust).then(|| f_statistic(linear_rss, rss, m)),
     };
-    let linear_rss =
-        linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
     Ok(CubicFit {
         model,
         rejected: rejected(&lsq),
-        f_statistic: (!robust).then(|| f_statistic(linear_rss, rss, m)),
     })
 }
 
@@ -248,7 +250,7 @@ impl Calibrator for CubicCalibrator {
         debug_assert!(!low);
         let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;
         Ok(Fitted {
-            notes: fit.insignificance_note().into_iter().collect(),
+            notes: fit.model.insignificance_note().into_iter().collect(),
             model: Model::Cubic(fit.model),
             coverage,
             warnings,
@@ -329,14 +331,14 @@ mod tests {
                 let readings: Vec<Vec3> = samples.iter().map(|s| s.measured).collect();
                 let refs: Vec<f64> = samples.iter().map(|s| s.reference).collect();
                 let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
-                let f = fit.f_statistic.unwrap();
+                let f = fit.model.f_statistic.unwrap();
                 if k3 == 0.0 {
-                    quiet += usize::from(fit.insignificance_note().is_some());
+                    quiet += usize::from(fit.model.insignificance_note().is_some());
                 } else {
                     // A cubic error of at most 10 nT on an axis, 1 nT noise: F of 31 or
                     // more on seeds 1–30 (`nonlinear_transfer`).
                     assert!(f > 4.0 * SIGNIFICANT_F, "seed {seed}: F = {f}");
-                    assert!(fit.insignificance_note().is_none());
+                    assert!(fit.model.insignificance_note().is_none());
                 }
             }
         }

@@ -268,7 +268,8 @@ impl HybridCalibrator {
             Method::Cubic => {
                 let fit = fit_cubic(data.readings, data.reference, robust)?;
                 notes.extend(
-                    fit.insignificance_note()
+                    fit.model
+                        .insignificance_note()
                         .map(|n| format!("the hybrid's base: {n} (--base ellipsoid)")),
                 );
                 (Model::Cubic(fit.model), fit.rejected)
