@@ -12,6 +12,7 @@
 //! first part only; the harmonic determines c, which then fixes how much of the gain
 //! was the cubic's.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::rejected;
@@ -59,6 +60,10 @@ pub struct CubicModel {
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
 const PARAMETERS: usize = 12;
 
+/// Rows from which the residuals are computed in parallel: below, a pass takes less
+/// than 0.2 ms, and handing it out costs a noticeable share of that.
+const PARALLEL_ROWS: usize = 4096;
+
 /// Below this F statistic the cubic terms are not told from noise: for a sensor without
 /// a cubic error, F has 3 and n − 12 degrees of freedom, and its 5 % point is 2.6 for
 /// many rows (χ²₃'s 7.81 over 3; 2.74 at 80 rows, so the note errs towards silence).
@@ -94,16 +99,21 @@ fn invert_axis(u: f64, k: f64) -> f64 {
             return turn.copysign(u);
         }
     }
-    // Newton from b = u: h is convex where it rises away from 0 for k > 0 and concave
-    // for k < 0, so the iterates approach the root from one side without overshooting.
-    let mut b = u;
+    // Newton from the first-order inverse u − k·u³, which leaves 3k²u⁵ (relative 3e-6
+    // at k·u² = 1e-3): two steps reach rounding. It lies short of the root on the side
+    // towards 0, so for k < 0, where h is concave away from 0, the iterates rise to the
+    // root without overshooting; for k > 0 the first step overshoots and the rest come
+    // back monotonically, h being convex there. Far out (|k|·u² ≥ 0.1) from u itself,
+    // which for k > 0 is beyond the root and for k < 0 short of it, as either needs.
+    let ku2 = k * u * u;
+    let mut b = if ku2.abs() < 0.1 { u - ku2 * u } else { u };
     for _ in 0..100 {
         let f = b + k * b * b * b - u;
-        let step = f / (1.0 + 3.0 * k * b * b);
-        b -= step;
-        if step.abs() <= 4.0 * f64::EPSILON * b.abs() {
+        // f itself is rounded by about 3ε·|u|.
+        if f.abs() <= 8.0 * f64::EPSILON * u.abs() {
             break;
         }
+        b -= f / (1.0 + 3.0 * k * b * b);
     }
     b
 }
@@ -182,10 +192,21 @@ pub(crate) fn fit_cubic(
     let residuals = |p: &[f64], out: &mut [f64]| {
         let t = inverse_gain(&p[3..6], &p[6..9]);
         let c = &p[9..12];
-        for (i, (x, o)) in readings.iter().zip(out.iter_mut()).enumerate() {
+        let residual = |(o, (x, r)): (&mut f64, (&Vec3, &f64))| {
             let v = mul_vec(&t, x);
             let b: Vec3 = std::array::from_fn(|a| invert_axis(v[a] - p[a], c[a] * k));
-            *o = norm(&b) - refs[i];
+            *o = norm(&b) - r;
+        };
+        // The Jacobian takes 24 of these per iteration; on many rows, both cores share
+        // them (100 000 rows: 1.10 → 0.65–0.72 s a fit, the linear9 start included).
+        if m >= PARALLEL_ROWS {
+            out.par_iter_mut()
+                .zip(readings.par_iter().zip(refs.par_iter()))
+                .for_each(residual);
+        } else {
+            out.iter_mut()
+                .zip(readings.iter().zip(&refs))
+                .for_each(residual);
         }
     };
     let zs = field.abs().max(f64::MIN_POSITIVE) * 1e-3;
