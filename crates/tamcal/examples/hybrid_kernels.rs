@@ -8,7 +8,6 @@
 //! `-- cubic 1e-3 80 rbf rbf+poly3+poly4`
 
 use tamcal::calibrate::{Correction, Method, TrainingData};
-use tamcal::linalg::mul_vec;
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
@@ -16,7 +15,7 @@ use tamcal::simulate::{simulate, Field, Sensor};
 
 #[path = "common/distortion.rs"]
 mod distortion;
-use distortion::{distort, F};
+use distortion::{distorted_readings, F};
 
 fn main() -> Result<(), tamcal::Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -30,19 +29,11 @@ fn main() -> Result<(), tamcal::Error> {
     );
     let kernels = &args[3..];
     let sensor = Sensor::default();
-    let gain = sensor.gain();
     let held_out = 16.max(n / 5);
     let mut scores = vec![Vec::new(); kernels.len() + 2];
     for seed in 1..=30 {
         let rows = simulate(&sensor, Field::Constant(F), n + held_out, seed);
-        let x: Vec<[f64; 3]> = rows
-            .iter()
-            .map(|p| {
-                let h = distort(kind, a, &p.truth);
-                let extra = mul_vec(&gain, &std::array::from_fn(|i| h[i] - p.truth[i]));
-                std::array::from_fn(|i| p.measured[i] + extra[i])
-            })
-            .collect();
+        let x = distorted_readings(&sensor, kind, a, &rows);
         let r: Vec<f64> = rows.iter().map(|p| p.reference).collect();
         let train = TrainingData {
             readings: &x[..n],

@@ -12,7 +12,7 @@
 //! `-- cubic 1e-3 80`
 
 use tamcal::calibrate::{Correction, Method, Model, TrainingData, CUBIC_SIGNIFICANT_F};
-use tamcal::linalg::{mul_vec, norm};
+use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
@@ -20,7 +20,9 @@ use tamcal::simulate::{simulate, Field, Sensor};
 
 #[path = "common/distortion.rs"]
 mod distortion;
-use distortion::distort;
+#[path = "common/specs.rs"]
+mod specs;
+use distortion::distorted_readings;
 
 const FIELDS: [f64; 3] = [45_000.0, 50_000.0, 55_000.0];
 
@@ -35,18 +37,8 @@ fn main() -> Result<(), tamcal::Error> {
         args[2].parse::<usize>().expect("N"),
     );
     let sensor = Sensor::default();
-    let gain = sensor.gain();
     let held_out = 16.max(n / 5);
-    let hybrid = |base| FitSpec {
-        base,
-        ..FitSpec::with_method(Method::Hybrid)
-    };
-    let specs = [
-        ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
-        ("cubic", FitSpec::with_method(Method::Cubic)),
-        ("hybrid", hybrid(Method::Ellipsoid)),
-        ("hybrid on cubic", hybrid(Method::Cubic)),
-    ];
+    let specs = specs::ellipsoid_cubic_and_their_hybrids();
     // [spec or floor][field] → a score per seed.
     let mut scores = vec![vec![Vec::new(); FIELDS.len()]; specs.len() + 1];
     let mut f_stats = Vec::new();
@@ -55,14 +47,7 @@ fn main() -> Result<(), tamcal::Error> {
         let mut references = Vec::new();
         for field in FIELDS {
             let rows = simulate(&sensor, Field::Constant(field), n + held_out, seed);
-            let x: Vec<[f64; 3]> = rows
-                .iter()
-                .map(|p| {
-                    let h = distort(kind, a, &p.truth);
-                    let extra = mul_vec(&gain, &std::array::from_fn(|i| h[i] - p.truth[i]));
-                    std::array::from_fn(|i| p.measured[i] + extra[i])
-                })
-                .collect();
+            let x = distorted_readings(&sensor, kind, a, &rows);
             let floor: Vec<f64> = rows[n..]
                 .iter()
                 .zip(&x[n..])

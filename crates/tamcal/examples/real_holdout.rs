@@ -1,13 +1,15 @@
-//! What ellipsoid, cubic and hybrid (on either) do on the real recordings, on held-out blocks of
-//! consecutive rows (neighbouring rows are near-duplicates, so single held-out rows
-//! would flatter the GP). None of the files has a reference: the score is the relative
+//! What ellipsoid, cubic and the hybrid on either do on the real recordings, on held-out
+//! blocks of consecutive rows (neighbouring rows are near-duplicates, so single held-out
+//! rows would flatter the GP). None of the files has a reference: the score is the relative
 //! standard deviation of the corrected magnitude over the held-out block.
 //!
 //! `cargo run --release --example real_holdout`
 
-use tamcal::calibrate::{magnitudes, Correction, Method, TrainingData};
+use tamcal::calibrate::{magnitudes, Correction, TrainingData};
 use tamcal::dataset::{Dataset, VectorColumns};
-use tamcal::ops::FitSpec;
+
+#[path = "common/specs.rs"]
+mod specs;
 
 fn rel_std(v: &[f64]) -> f64 {
     let m = v.iter().sum::<f64>() / v.len() as f64;
@@ -16,16 +18,7 @@ fn rel_std(v: &[f64]) -> f64 {
 
 fn main() -> Result<(), tamcal::Error> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/real");
-    let hybrid = |base| FitSpec {
-        base,
-        ..FitSpec::with_method(Method::Hybrid)
-    };
-    let specs = [
-        ("ellipsoid", FitSpec::with_method(Method::Ellipsoid)),
-        ("cubic", FitSpec::with_method(Method::Cubic)),
-        ("hybrid", hybrid(Method::Ellipsoid)),
-        ("hybrid on cubic", hybrid(Method::Cubic)),
-    ];
+    let specs = specs::ellipsoid_cubic_and_their_hybrids();
     print!(
         "{:<34} {:>6} {:>10}",
         "file (4 held-out blocks)", "rows", "raw %"

@@ -21,6 +21,23 @@ pub struct LsqFit {
 }
 
 impl LsqFit {
+    /// Σr² over the rows the last pass kept (weight above zero).
+    pub fn kept_rss(&self) -> f64 {
+        self.residuals
+            .iter()
+            .zip(&self.weights)
+            .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
+            .sum()
+    }
+
+    /// √(RSS/(kept − p)): the residuals' RMS with the parameters' degrees of freedom
+    /// taken out, an estimate of the noise where the model is right.
+    pub fn residual_rms(&self) -> f64 {
+        let kept = self.weights.iter().filter(|&&w| w > 0.0).count();
+        let dof = kept.saturating_sub(self.params.len()).max(1);
+        (self.kept_rss() / dof as f64).sqrt()
+    }
+
     /// Standard errors of the parameters (NaN where unknown).
     pub fn stderr(&self) -> Vec<f64> {
         let p = self.params.len();
@@ -168,6 +185,21 @@ pub fn mad_scale(r: &[f64]) -> f64 {
         0.5 * (a[n / 2 - 1] + a[n / 2])
     };
     1.4826 * med
+}
+
+/// [`robust_fit`] where `robust`, else [`levenberg_marquardt`] with unit weights.
+pub fn fit(
+    residuals: &dyn Fn(&[f64], &mut [f64]),
+    m: usize,
+    x0: &[f64],
+    scale: &[f64],
+    robust: bool,
+) -> LsqFit {
+    if robust {
+        robust_fit(residuals, m, x0, scale)
+    } else {
+        levenberg_marquardt(residuals, m, x0, scale, &vec![1.0; m])
+    }
 }
 
 /// Iteratively reweighted least squares: a few passes with Huber weights (k = 1.345, 95 %

@@ -30,6 +30,19 @@ fn fitted(spec: &FitSpec, readings: &[[f64; 3]], reference: Option<&[f64]>) -> F
     .unwrap()
 }
 
+/// Seed `seed` of the paper's protocol for `sensor` (96 rows at 50 000 nT): the readings,
+/// the references, and the floor of the 16 held-out rows: the RMS of each one's own
+/// radial noise, which no correction removes.
+fn protocol_seed(sensor: &Sensor, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, f64) {
+    let s = simulate(sensor, Field::Constant(50_000.0), 96, seed);
+    let noise = paper::radial_noise(sensor, &s, seed, 80..96);
+    (
+        s.iter().map(|p| p.measured).collect(),
+        s.iter().map(|p| p.reference).collect(),
+        (noise.iter().map(|e| e * e).sum::<f64>() / 16.0).sqrt(),
+    )
+}
+
 fn rmse_of(m: &paper::MethodSummary) -> f64 {
     m.median_rmse
 }
@@ -192,11 +205,8 @@ fn polynomial_terms_let_the_hybrid_follow_a_cubic_sensor_from_80_rows() {
     };
     let (mut floor, mut rbf, mut poly, mut gpr) = (vec![], vec![], vec![], vec![]);
     for seed in 1..=10 {
-        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
-        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
-        let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
-        let noise = paper::radial_noise(&sensor, &s, seed, 80..96);
-        floor.push((noise.iter().map(|e| e * e).sum::<f64>() / 16.0).sqrt());
+        let (x, r, seed_floor) = protocol_seed(&sensor, seed);
+        floor.push(seed_floor);
         let score = |spec: FitSpec| {
             let m = fitted(&spec, &x[..80], Some(&r[..80])).model;
             Metrics::of(&m.correct(&x[80..]).unwrap().magnitude, &r[80..]).rmse
@@ -233,11 +243,8 @@ fn a_cubic_model_carries_a_cubic_sensor_s_correction_to_other_fields() {
     let fields = [45_000.0, 55_000.0];
     let (mut floor, mut scores) = (vec![], vec![vec![vec![]; fields.len()]; 3]);
     for seed in 1..=10 {
-        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
-        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
-        let r: Vec<f64> = s.iter().map(|p| p.reference).collect();
-        let noise = paper::radial_noise(&sensor, &s, seed, 80..96);
-        floor.push((noise.iter().map(|e| e * e).sum::<f64>() / 16.0).sqrt());
+        let (x, r, seed_floor) = protocol_seed(&sensor, seed);
+        floor.push(seed_floor);
         let hybrid = FitSpec::with_method(Method::Hybrid);
         let specs = [
             FitSpec::with_method(Method::Cubic),

@@ -787,7 +787,7 @@ fn compare_lists_every_method_and_kernel() {
     }
     // The table marks the fits that warned: every gpr, whose reference is constant here,
     // and no vector method.
-    let table = ok(
+    let o = run(
         &d,
         &[
             "compare",
@@ -798,8 +798,12 @@ fn compare_lists_every_method_and_kernel() {
             "80:",
             "--restarts",
             "0",
-            "-q",
         ],
+    );
+    assert!(o.status.success());
+    let (table, err) = (
+        String::from_utf8_lossy(&o.stdout).to_string(),
+        String::from_utf8_lossy(&o.stderr),
     );
     let line = |label: &str| {
         table
@@ -814,20 +818,6 @@ fn compare_lists_every_method_and_kernel() {
     // A note is advice and marks nothing: this sensor is linear, and on these rows its
     // cubic terms are not told from noise (F = 0.77).
     assert!(!line("cubic").contains('*'), "{table}");
-    let o = run(
-        &d,
-        &[
-            "compare",
-            "sim.csv",
-            "--train",
-            ":80",
-            "--test",
-            "80:",
-            "--restarts",
-            "0",
-        ],
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("note: cubic: the cubic terms are not told from noise (F = "),
         "{err}"

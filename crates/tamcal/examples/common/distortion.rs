@@ -1,6 +1,9 @@
 //! Kinds of sensor non-linearity the simulator does not have, for the examples that
 //! test methods against them.
 
+use tamcal::linalg::mul_vec;
+use tamcal::simulate::{Sample, Sensor};
+
 pub const F: f64 = 50_000.0;
 
 /// The true field `b` as a sensor with distortion `kind` of strength `a` takes it in,
@@ -31,4 +34,16 @@ pub fn distort(kind: &str, a: f64, b: &[f64; 3]) -> [f64; 3] {
         }
         other => panic!("unknown kind {other}: none, cubic, quad, cross, tanh, quint or bump"),
     }
+}
+
+/// The readings of `sensor`'s `rows` with the distortion added before its gain.
+pub fn distorted_readings(sensor: &Sensor, kind: &str, a: f64, rows: &[Sample]) -> Vec<[f64; 3]> {
+    let gain = sensor.gain();
+    rows.iter()
+        .map(|p| {
+            let h = distort(kind, a, &p.truth);
+            let extra = mul_vec(&gain, &std::array::from_fn(|i| h[i] - p.truth[i]));
+            std::array::from_fn(|i| p.measured[i] + extra[i])
+        })
+        .collect()
 }

@@ -23,7 +23,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{mul_vec, norm, Mat3, Vec3};
-use crate::lsq::{levenberg_marquardt, robust_fit};
+use crate::lsq;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CubicStderr {
@@ -213,11 +213,7 @@ pub(crate) fn fit_cubic(
     let scale = [
         zs, zs, zs, 1.0, 1.0, 1.0, 1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3,
     ];
-    let lsq = if robust {
-        robust_fit(&residuals, m, &x0, &scale)
-    } else {
-        levenberg_marquardt(&residuals, m, &x0, &scale, &vec![1.0; m])
-    };
+    let lsq = lsq::fit(&residuals, m, &x0, &scale, robust);
     let p = &lsq.params;
     if !p.iter().all(|v| v.is_finite()) || p[3..6].iter().any(|s| !(*s > 0.0)) {
         return Err(Error::Unsupported(
@@ -227,13 +223,6 @@ pub(crate) fn fit_cubic(
     let se = lsq.stderr();
     let linear_rss =
         linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
-    let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
-    let rss: f64 = lsq
-        .residuals
-        .iter()
-        .zip(&lsq.weights)
-        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
-        .sum();
     let model = CubicModel {
         offset: [p[0], p[1], p[2]],
         scale: [p[3], p[4], p[5]],
@@ -247,8 +236,8 @@ pub(crate) fn fit_cubic(
         }),
         mode: linear.mode,
         field,
-        residual_rms: (rss / used.saturating_sub(PARAMETERS).max(1) as f64).sqrt(),
-        f_statistic: (!robust).then(|| f_statistic(linear_rss, rss, m)),
+        residual_rms: lsq.residual_rms(),
+        f_statistic: (!robust).then(|| f_statistic(linear_rss, lsq.kept_rss(), m)),
     };
     Ok(CubicFit {
         model,

@@ -9,7 +9,7 @@ use super::{
 use crate::coverage::sphere_centre;
 use crate::error::{Error, Result};
 use crate::linalg::{det, inverse, mul_vec, norm, solve_spd, sqrt_spd, sub, Mat3, Vec3};
-use crate::lsq::{levenberg_marquardt, robust_fit, LsqFit};
+use crate::lsq::{self, LsqFit};
 
 /// What the ellipsoid was fitted against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -221,11 +221,7 @@ pub(crate) fn fit_ellipsoid(
     if free_field {
         scale.push(spread.max(f64::MIN_POSITIVE));
     }
-    let lsq = if robust {
-        robust_fit(&residuals, m, &x0, &scale)
-    } else {
-        levenberg_marquardt(&residuals, m, &x0, &scale, &vec![1.0; m])
-    };
+    let lsq = lsq::fit(&residuals, m, &x0, &scale, robust);
     let p = &lsq.params;
     let mut a = amat(p);
     let b = [p[na], p[na + 1], p[na + 2]];
@@ -263,14 +259,6 @@ pub(crate) fn fit_ellipsoid(
             "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid; rotate the sensor through more attitudes".into(),
         ));
     }
-    let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
-    let dof = used.saturating_sub(lsq.params.len()).max(1);
-    let rss: f64 = lsq
-        .residuals
-        .iter()
-        .zip(&lsq.weights)
-        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
-        .sum();
     let rel = if mode == EllipsoidMode::UnknownField {
         field
     } else {
@@ -281,7 +269,7 @@ pub(crate) fn fit_ellipsoid(
         matrix: a,
         field,
         mode,
-        residual_rms: (rss / dof as f64).sqrt() * rel,
+        residual_rms: lsq.residual_rms() * rel,
         stderr: lsq.covariance.as_ref().map(|_| EllipsoidStderr {
             offset: [se[na], se[na + 1], se[na + 2]],
             matrix: se_a,

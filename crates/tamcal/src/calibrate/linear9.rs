@@ -11,7 +11,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_upper, inverse, mul, mul_vec, norm, transpose, Mat3, Vec3};
-use crate::lsq::{levenberg_marquardt, robust_fit};
+use crate::lsq;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Linear9Stderr {
@@ -114,11 +114,7 @@ pub(crate) fn fit_linear9(
     };
     let zs = field.abs().max(f64::MIN_POSITIVE) * 1e-3;
     let scale = [zs, zs, zs, 1.0, 1.0, 1.0, 1e-2, 1e-2, 1e-2];
-    let lsq = if robust {
-        robust_fit(&residuals, m, &x0, &scale)
-    } else {
-        levenberg_marquardt(&residuals, m, &x0, &scale, &vec![1.0; m])
-    };
+    let lsq = lsq::fit(&residuals, m, &x0, &scale, robust);
     let p = &lsq.params;
     if !p.iter().all(|v| v.is_finite()) || p[3..6].iter().any(|s| !(*s > 0.0)) {
         return Err(Error::Unsupported(
@@ -126,13 +122,6 @@ pub(crate) fn fit_linear9(
         ));
     }
     let se = lsq.stderr();
-    let used = lsq.weights.iter().filter(|&&w| w > 0.0).count();
-    let rss: f64 = lsq
-        .residuals
-        .iter()
-        .zip(&lsq.weights)
-        .map(|(r, w)| if *w > 0.0 { r * r } else { 0.0 })
-        .sum();
     let model = Linear9Model {
         offset: [p[0], p[1], p[2]],
         scale: [p[3], p[4], p[5]],
@@ -148,7 +137,7 @@ pub(crate) fn fit_linear9(
             EllipsoidMode::UnknownField
         },
         field,
-        residual_rms: (rss / used.saturating_sub(PARAMETERS).max(1) as f64).sqrt(),
+        residual_rms: lsq.residual_rms(),
     };
     Ok((model, rejected(&lsq)))
 }
