@@ -255,7 +255,15 @@ fn a_cubic_model_carries_a_cubic_sensor_s_correction_to_other_fields() {
             hybrid,
         ];
         for (k, spec) in specs.iter().enumerate() {
-            let m = fitted(spec, &x[..80], Some(&r[..80])).model;
+            let f = fitted(spec, &x[..80], Some(&r[..80]));
+            // The hybrid on the ellipsoid says what it cannot carry to another field.
+            assert_eq!(
+                f.notes.iter().any(|n| n.contains("--base cubic")),
+                k == 2,
+                "{:?}",
+                f.notes
+            );
+            let m = f.model;
             for (j, &f) in fields.iter().enumerate() {
                 let elsewhere = simulate(&sensor, Field::Constant(f), 96, seed);
                 let xf: Vec<[f64; 3]> = elsewhere[80..].iter().map(|p| p.measured).collect();

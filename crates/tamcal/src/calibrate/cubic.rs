@@ -71,6 +71,13 @@ const PARALLEL_ROWS: usize = 4096;
 /// for K3 = 2e-4 to 1e-3, 124–363 for a saturation (tanh) of 1e-3.
 pub const SIGNIFICANT_F: f64 = 2.6;
 
+/// From this F statistic on the cubic terms are plainly there: about the 0.1 % point for
+/// a sensor without them at 80 rows (5.4 for many rows). Measured at 80 rows
+/// (`nonlinear_transfer`, seeds 1–30): reached by none of a linear sensor's fits, 2 of a
+/// quadratic distortion's, 8 of a local bump's, and every fit of a cubic, saturating or
+/// quintic one.
+pub const STRONG_F: f64 = 6.0;
+
 /// The F statistic of the cubic terms: the share of linear9's residual they take away
 /// per degree of freedom, over what they leave per degree of freedom.
 fn f_statistic(linear_rss: f64, cubic_rss: f64, rows: usize) -> f64 {
@@ -79,6 +86,17 @@ fn f_statistic(linear_rss: f64, cubic_rss: f64, rows: usize) -> f64 {
 }
 
 impl CubicModel {
+    /// For a hybrid on another base, whose GP reads the direction alone: the note where
+    /// this model's cubic terms are plainly there, for that GP learns their effect in
+    /// the training field only.
+    pub fn transfer_note(&self) -> Option<String> {
+        let f = self.f_statistic.filter(|f| *f >= STRONG_F)?;
+        let [x, y, z] = self.cubic;
+        Some(format!(
+            "the sensor has a cubic error on its axes (F = {f:.0} for the cubic terms; c = {x:.3e}, {y:.3e}, {z:.3e}): what it does to the magnitude grows with the field strength, which the hybrid's GP learns at this one; for use in other fields, fit with --base cubic"
+        ))
+    }
+
     /// The note where the cubic terms are not told from noise.
     pub fn insignificance_note(&self) -> Option<String> {
         let f = self.f_statistic.filter(|f| *f < SIGNIFICANT_F)?;
@@ -330,7 +348,7 @@ mod tests {
         // Without a cubic error, F follows F(3, 68) at 80 rows, which is below 2.6 with
         // probability 0.94: the note must come on nearly every seed. 32 or more of 40
         // is what a rate of 0.94 gives with probability 0.999 (binomial).
-        let mut quiet = 0;
+        let (mut quiet, mut loud) = (0, 0);
         for seed in 1..=40 {
             for k3 in [0.0, 2e-4] {
                 let sensor = Sensor {
@@ -344,15 +362,19 @@ mod tests {
                 let f = fit.model.f_statistic.unwrap();
                 if k3 == 0.0 {
                     quiet += usize::from(fit.model.insignificance_note().is_some());
+                    loud += usize::from(fit.model.transfer_note().is_some());
                 } else {
                     // A cubic error of at most 10 nT on an axis, 1 nT noise: F of 31 or
                     // more on seeds 1–30 (`nonlinear_transfer`).
                     assert!(f > 4.0 * SIGNIFICANT_F, "seed {seed}: F = {f}");
                     assert!(fit.model.insignificance_note().is_none());
+                    assert!(fit.model.transfer_note().is_some(), "seed {seed}: F = {f}");
                 }
             }
         }
         assert!(quiet >= 32, "{quiet} of 40");
+        // F ≥ 6 has a probability of 0.001 there: more than one of 40 has 0.0008.
+        assert!(loud <= 1, "{loud} of 40");
         // By hand: linear9 leaves 200 over 88 rows, the cubic 140; (60/3)/(140/76) = 10.86.
         assert!((f_statistic(200.0, 140.0, 88) - 20.0 / (140.0 / 76.0)).abs() < 1e-12);
     }

@@ -304,6 +304,16 @@ impl HybridCalibrator {
         } else {
             HybridInputs::Direction
         };
+        // A cubic error the base does not model is one the GP learns at this field only.
+        if self.base != Method::Cubic
+            && gp_inputs == HybridInputs::Direction
+            && data.reference.is_some()
+            && !robust
+        {
+            if let Ok(cubic) = fit_cubic(data.readings, data.reference, false) {
+                notes.extend(cubic.model.transfer_note());
+            }
+        }
         let dirs: Vec<f64> = keep
             .iter()
             .flat_map(|&i| gp_inputs.of(&vectors[i], field))
