@@ -52,7 +52,7 @@ pub struct CubicModel {
     pub residual_rms: f64,
     /// The F statistic of the cubic terms against linear9 on the same rows (see
     /// [`SIGNIFICANT_F`]); `None` for a robust fit, whose two fits may set different rows
-    /// aside.
+    /// aside, and on fewer than 42 rows.
     #[serde(default)]
     pub f_statistic: Option<f64>,
 }
@@ -77,6 +77,11 @@ pub const SIGNIFICANT_F: f64 = 2.6;
 /// quadratic distortion's, 8 of a local bump's, and every fit of a cubic, saturating or
 /// quintic one.
 pub const STRONG_F: f64 = 6.0;
+
+/// Degrees of freedom left, at least, for [`SIGNIFICANT_F`] and [`STRONG_F`] to mean what
+/// they say: with fewer, F's tail is far longer (its 0.1 % point is 7.1 at 30 and 33 at
+/// 5), and a fit gives no F.
+const F_MIN_DOF: usize = 30;
 
 /// The F statistic of the cubic terms: the share of linear9's residual they take away
 /// per degree of freedom, over what they leave per degree of freedom.
@@ -255,7 +260,8 @@ pub(crate) fn fit_cubic(
         mode: linear.mode,
         field,
         residual_rms: lsq.residual_rms(),
-        f_statistic: (!robust).then(|| f_statistic(linear_rss, lsq.kept_rss(), m)),
+        f_statistic: (!robust && m >= PARAMETERS + F_MIN_DOF)
+            .then(|| f_statistic(linear_rss, lsq.kept_rss(), m)),
     };
     Ok(CubicFit {
         model,
