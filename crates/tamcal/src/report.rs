@@ -815,8 +815,8 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         figures: vec![f4],
     });
     let vec_html = {
-        let mut h = String::from("<p>Fitted on the training rows of seed 1; simulated: z = (40, −9, 194) nT, S = (1.005, 1.005, 0.999), N: xy −0.0088, xz −0.0031, yz 0.0171.</p>\n");
-        for m in [Method::Linear9, Method::Ellipsoid] {
+        let mut h = String::from("<p>Fitted on the training rows of seed 1; simulated: z = (40, −9, 194) nT, S = (1.005, 1.005, 0.999), N: xy −0.0088, xz −0.0031, yz 0.0171, and no cubic error (c = 0).</p>\n");
+        for m in [Method::Linear9, Method::Cubic, Method::Ellipsoid] {
             let f = FitSpec::with_method(m).fit(
                 &TrainingData {
                     readings: &train,
