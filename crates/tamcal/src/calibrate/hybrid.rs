@@ -104,6 +104,20 @@ impl HybridModel {
         field_of(&self.base_model().ok()?)
     }
 
+    /// This model as read from a file, with its base rebuilt (and so checked) once
+    /// rather than at every correction.
+    pub(super) fn with_base_loaded(mut self) -> Result<Self, String> {
+        let base = Model::from_params(self.base_method, self.base.clone())?;
+        if field_of(&base).is_none() {
+            return Err(format!(
+                "its base is {}, which is not a vector model",
+                self.base_method.name()
+            ));
+        }
+        self.base_model = Some(Box::new(base));
+        Ok(self)
+    }
+
     fn base_model(&self) -> Result<Model> {
         match &self.base_model {
             Some(m) => Ok((**m).clone()),

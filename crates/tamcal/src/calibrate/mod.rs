@@ -237,7 +237,12 @@ impl Model {
             Method::Ellipsoid => Model::Ellipsoid(serde_json::from_value(params).map_err(e)?),
             Method::Linear9 => Model::Linear9(serde_json::from_value(params).map_err(e)?),
             Method::Cubic => Model::Cubic(serde_json::from_value(params).map_err(e)?),
-            Method::Hybrid => Model::Hybrid(serde_json::from_value(params).map_err(e)?),
+            Method::Hybrid => Model::Hybrid(
+                serde_json::from_value::<HybridModel>(params)
+                    .map_err(e)?
+                    .with_base_loaded()
+                    .map_err(|m| format!("params of the hybrid model: {m}"))?,
+            ),
         };
         model
             .check_parameters()
@@ -247,7 +252,7 @@ impl Model {
 
     /// Whether a vector model's parameters can correct a reading: finite, with a positive
     /// field strength and gains. (A GP's are checked as it is rebuilt: its kernel matrix
-    /// must factor.)
+    /// must factor; a hybrid's base as it is loaded.)
     fn check_parameters(&self) -> Result<(), String> {
         let finite = |name: &str, v: &[f64]| match v.iter().find(|x| !x.is_finite()) {
             Some(x) => Err(format!("{name} holds {x}, not a finite number")),
@@ -277,17 +282,7 @@ impl Model {
                 positive("scale", &m.scale)?;
                 positive("field", &[m.field])
             }
-            Model::Hybrid(m) => {
-                let base = Model::from_params(m.base_method, m.base.clone())?;
-                match base {
-                    Model::Gpr(_) | Model::Hybrid(_) => Err(format!(
-                        "its base is {}, which is not a vector model",
-                        m.base_method.name()
-                    )),
-                    _ => Ok(()),
-                }
-            }
-            Model::Gpr(_) => Ok(()),
+            Model::Gpr(_) | Model::Hybrid(_) => Ok(()),
         }
     }
 }
