@@ -11,7 +11,9 @@
 //! `cargo run --release --example nonlinear_transfer -- KIND A N`, e.g.
 //! `-- cubic 1e-3 80`
 
-use tamcal::calibrate::{Correction, Method, Model, TrainingData, CUBIC_SIGNIFICANT_F};
+use tamcal::calibrate::{
+    Correction, Method, Model, TrainingData, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
+};
 use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
@@ -101,12 +103,14 @@ fn main() -> Result<(), tamcal::Error> {
         println!("{name:>16} {}", m.join(" "));
     }
     f_stats.sort_by(f64::total_cmp);
+    let count = |keep: &dyn Fn(f64) -> bool| f_stats.iter().filter(|f| keep(**f)).count();
     println!(
-        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes it) on {} of {}",
+        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes the terms are not told from noise) on {}, from {CUBIC_STRONG_F} (a hybrid notes the sensor's cubic error) on {} of {}",
         median(&f_stats),
         f_stats[0],
         f_stats[f_stats.len() - 1],
-        f_stats.iter().filter(|f| **f < CUBIC_SIGNIFICANT_F).count(),
+        count(&|f| f < CUBIC_SIGNIFICANT_F),
+        count(&|f| f >= CUBIC_STRONG_F),
         f_stats.len()
     );
     Ok(())

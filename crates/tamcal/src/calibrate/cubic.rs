@@ -73,7 +73,7 @@ pub const SIGNIFICANT_F: f64 = 2.6;
 
 /// From this F statistic on the cubic terms are plainly there: about the 0.1 % point for
 /// a sensor without them at 80 rows (5.4 for many rows). Measured at 80 rows
-/// (`nonlinear_transfer`, seeds 1–30): reached by none of a linear sensor's fits, 2 of a
+/// (`nonlinear_transfer`, seeds 1–30): reached by none of a linear sensor's fits, 1 of a
 /// quadratic distortion's, 8 of a local bump's, and every fit of a cubic, saturating or
 /// quintic one.
 pub const STRONG_F: f64 = 6.0;

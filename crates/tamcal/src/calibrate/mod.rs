@@ -9,7 +9,10 @@ mod gpr;
 mod hybrid;
 mod linear9;
 
-pub use cubic::{CubicCalibrator, CubicModel, CubicStderr, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F};
+pub use cubic::{
+    CubicCalibrator, CubicModel, CubicStderr, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F,
+    STRONG_F as CUBIC_STRONG_F,
+};
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::{hyperparameters as gpr_hyperparameters, NoiseEstimate};
 pub use gpr::{
