@@ -22,6 +22,8 @@ pub struct BenchOptions {
     pub inducing: usize,
     pub apply_rows: usize,
     pub restarts: usize,
+    /// Rows of the vector-model fits (`ellipsoid`, `linear9`, `cubic`).
+    pub vector_sizes: Vec<usize>,
     /// Where to write `fit_<n>.csv` for the scikit-learn script.
     pub data_dir: Option<PathBuf>,
 }
@@ -34,6 +36,7 @@ impl Default for BenchOptions {
             inducing: 256,
             apply_rows: 1_000_000,
             restarts: 0,
+            vector_sizes: vec![1000, 100_000],
             data_dir: None,
         }
     }
@@ -118,10 +121,29 @@ pub struct ApplyTiming {
 /// Runs of each apply timing.
 const APPLY_REPEATS: usize = 3;
 
+/// A vector model's fit, through `FitSpec::fit` as `tamcal fit` makes it (coverage and
+/// checks included), on a K3 = 1e-3 sensor so that `cubic` has its terms to find.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct VectorFitTiming {
+    pub method: String,
+    pub n: usize,
+    /// Median over `repeats` fits.
+    pub seconds: f64,
+    pub repeats: usize,
+    pub seconds_min: f64,
+    /// The magnitude's RMS residual on the training rows (σ = 1 nT).
+    pub residual_rms: f64,
+}
+
+/// Runs of each vector-model fit timing.
+const VECTOR_REPEATS: usize = 3;
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct BenchResults {
     pub machine: Machine,
     pub fits: Vec<FitTiming>,
+    #[serde(default)]
+    pub vector_fits: Vec<VectorFitTiming>,
     pub apply: Vec<ApplyTiming>,
 }
 
@@ -268,6 +290,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
         t.hyperparameters = crate::calibrate::gpr_hyperparameters(g.kernel(), g.noise_variance());
         fits.push(t);
     }
+    let vector_fits = vector_fit_timings(o, progress)?;
     // The fit data are written after every fit is timed: the n = 96 fits timed just after
     // writing (and syncing) them took up to 1.7 × longer, the disk's work sharing the
     // two cores.
@@ -293,8 +316,48 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
     Ok(BenchResults {
         machine: machine(),
         fits,
+        vector_fits,
         apply,
     })
+}
+
+fn vector_fit_timings(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<Vec<VectorFitTiming>> {
+    use crate::calibrate::{Method, Model};
+    let sensor = Sensor {
+        k3: 1e-3,
+        ..Sensor::default()
+    };
+    let mut out = Vec::new();
+    for &n in o.vector_sizes.iter().filter(|&&n| n > 0) {
+        let rows = simulate(&sensor, Field::Constant(50_000.0), n, 3);
+        let x: Vec<[f64; 3]> = rows.iter().map(|p| p.measured).collect();
+        let r: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+        let data = TrainingData {
+            readings: &x,
+            reference: Some(&r),
+        };
+        for method in [Method::Ellipsoid, Method::Linear9, Method::Cubic] {
+            progress(&format!("{} fit, n = {n}", method.name()));
+            let spec = FitSpec::with_method(method);
+            let (times, fitted) = timed(VECTOR_REPEATS, || spec.fit(&data, &|_, _| {}))?;
+            let residual_rms = match &fitted.model {
+                Model::Ellipsoid(m) => m.residual_rms,
+                Model::Linear9(m) => m.residual_rms,
+                Model::Cubic(m) => m.residual_rms,
+                _ => unreachable!("vector methods only"),
+            };
+            let (seconds, seconds_min) = median_and_min(&times);
+            out.push(VectorFitTiming {
+                method: method.name().into(),
+                n,
+                seconds,
+                repeats: times.len(),
+                seconds_min,
+                residual_rms,
+            });
+        }
+    }
+    Ok(out)
 }
 
 fn apply_timings(

@@ -1553,6 +1553,8 @@ fn bench_times_the_fit_scikit_learn_makes() {
             "0",
             "--apply-rows",
             "0",
+            "--vector",
+            "300",
         ],
     );
     let f = &b["fits"][0];
@@ -1565,4 +1567,16 @@ fn bench_times_the_fit_scikit_learn_makes() {
     // run alike); the two optima agree to a few 1e-6, the LML's rounding at this θ.
     let lml = f["lml"].as_f64().unwrap();
     assert!((lml - 308.088_746_2).abs() < 1e-5, "{lml}");
+    // The vector fits, on a K3 = 1e-3 sensor with σ = 1 nT: the linear models leave the
+    // cubic error (8.7 nT), `cubic` the noise (√(RSS/(n − 12)) over 288 degrees of
+    // freedom: 1 ± 0.04).
+    let v = b["vector_fits"].as_array().unwrap();
+    let methods: Vec<&str> = v.iter().map(|t| t["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["ellipsoid", "linear9", "cubic"]);
+    let residual = |k: usize| v[k]["residual_rms"].as_f64().unwrap();
+    assert!(residual(0) > 5.0 && residual(1) > 5.0, "{v:?}");
+    assert!((residual(2) - 1.0).abs() < 0.15, "{v:?}");
+    assert!(v
+        .iter()
+        .all(|t| t["n"] == 300 && t["seconds"].as_f64().unwrap() > 0.0));
 }

@@ -438,6 +438,9 @@ pub struct BenchArgs {
     /// Sizes of the exact fits, comma-separated (0: none).
     #[arg(long, default_value = "96,1000,2000", value_delimiter = ',')]
     pub exact: Vec<usize>,
+    /// Sizes of the ellipsoid, linear9 and cubic fits, comma-separated (0: none).
+    #[arg(long, default_value = "1000,100000", value_delimiter = ',')]
+    pub vector: Vec<usize>,
 }
 
 #[derive(Args)]

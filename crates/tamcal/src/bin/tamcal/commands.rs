@@ -649,6 +649,7 @@ pub fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
         inducing: a.inducing,
         apply_rows: a.apply_rows,
         restarts: a.restarts,
+        vector_sizes: a.vector.clone(),
         data_dir: a.data_dir.clone(),
     };
     let r = tamcal::bench::run(&options, &|what| log.info(what))?;
@@ -668,6 +669,13 @@ pub fn cmd_bench(a: &BenchArgs, log: &Log) -> Result<()> {
                 f.repeats,
                 f.lml,
                 f.evaluations
+            );
+        }
+        for v in &r.vector_fits {
+            let _ = writeln!(
+                text,
+                "fit {:<9} n = {:>6}: {:>9.4} s (median of {}), residual {:.4}",
+                v.method, v.n, v.seconds, v.repeats, v.residual_rms
             );
         }
         for p in &r.apply {
