@@ -62,7 +62,7 @@ pub enum Command {
     ///
     /// Example: tamcal paper --seed 1 --out paper-report
     Paper(PaperArgs),
-    /// Time fits (exact n = 96, 1000, 2000; sparse n = 100 000) and apply throughput.
+    /// Time fits (GP: exact n = 96, 1000, 2000, sparse n = 100 000; vector models: n = 1000, 100 000) and apply throughput.
     ///
     /// Example: tamcal bench --json --data-dir target/bench-data
     Bench(BenchArgs),
