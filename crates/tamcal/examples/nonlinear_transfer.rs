@@ -12,11 +12,10 @@
 //! `-- cubic 1e-3 80`
 
 use tamcal::calibrate::{
-    Correction, Method, Model, TrainingData, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
+    Correction, CubicModel, Model, TrainingData, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
 };
 use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
-use tamcal::ops::FitSpec;
 use tamcal::paper::median;
 use tamcal::simulate::{simulate, Field, Sensor};
 
@@ -70,23 +69,18 @@ fn main() -> Result<(), tamcal::Error> {
             readings: &readings[trained][..n],
             reference: Some(&references[trained][..n]),
         };
-        // The F statistic of the cubic terms: what they take off linear9's residual
-        // against what is left, per degree of freedom.
-        let rss = |method| -> Result<f64, tamcal::Error> {
-            let m = FitSpec::with_method(method).fit(&train, &|_, _| {})?.model;
-            let (rms, p) = match &m {
-                Model::Linear9(m) => (m.residual_rms, 9.0),
-                Model::Cubic(m) => (m.residual_rms, 12.0),
-                _ => unreachable!(),
-            };
-            Ok(rms * rms * (n as f64 - p))
-        };
-        let (r9, r12) = (rss(Method::Linear9)?, rss(Method::Cubic)?);
-        f_stats.push(((r9 - r12) / 3.0) / (r12 / (n as f64 - 12.0)));
         for (s, (_, spec)) in specs.iter().enumerate() {
             let mut spec = spec.clone();
             spec.gp.seed = seed;
             let model = spec.fit(&train, &|_, _| {})?.model;
+            // The F statistic of the cubic terms against linear9, as the fit found it.
+            if let Model::Cubic(CubicModel {
+                f_statistic: Some(f),
+                ..
+            }) = &model
+            {
+                f_stats.push(*f);
+            }
             for k in 0..FIELDS.len() {
                 let c = model.correct(&readings[k][n..])?;
                 scores[s][k].push(Metrics::of(&c.magnitude, &references[k][n..]).rmse);
@@ -101,6 +95,10 @@ fn main() -> Result<(), tamcal::Error> {
             .map(|s| format!("{:8.3}", median(s)))
             .collect();
         println!("{name:>16} {}", m.join(" "));
+    }
+    if f_stats.is_empty() {
+        println!("F of the cubic terms: none (a fit gives it from 42 rows on)");
+        return Ok(());
     }
     f_stats.sort_by(f64::total_cmp);
     let count = |keep: &dyn Fn(f64) -> bool| f_stats.iter().filter(|f| keep(**f)).count();

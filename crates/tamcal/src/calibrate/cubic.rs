@@ -67,8 +67,9 @@ const PARALLEL_ROWS: usize = 4096;
 /// Below this F statistic the cubic terms are not told from noise: for a sensor without
 /// a cubic error, F has 3 and n − 12 degrees of freedom, and its 5 % point is 2.6 for
 /// many rows (χ²₃'s 7.81 over 3; 2.74 at 80 rows, so the note errs towards silence).
-/// Measured (`nonlinear_transfer`, seeds 1–30): 0.04–4.4 on a linear sensor, 31–3 100
-/// for K3 = 2e-4 to 1e-3, 124–363 for a saturation (tanh) of 1e-3.
+/// Measured (`nonlinear_transfer`, seeds 1–30, 80 rows): 0.04–3.4 on a linear sensor
+/// (0.17–4.4 at 300 rows), 31–3 100 for K3 = 2e-4 to 1e-3, 124–363 for a saturation
+/// (tanh) of 1e-3.
 pub const SIGNIFICANT_F: f64 = 2.6;
 
 /// From this F statistic on the cubic terms are plainly there: about the 0.1 % point for
