@@ -264,8 +264,9 @@ pub struct SensorNoise {
     /// residual).
     #[serde(default = "ellipsoid_residual_source")]
     pub estimate_source: SensorNoiseSource,
-    /// The ellipsoid fit's RMS residual, in the units of |Bs| (the reference's times the
-    /// sensor's gain): the noise, and whatever of the sensor's error the ellipsoid cannot
+    /// The ellipsoid fit's RMS residual, taken back through the fit to the readings' noise
+    /// (the residual is that noise times |Aû|, A the ellipsoid's matrix and û the corrected
+    /// direction): the noise, and whatever of the sensor's error the ellipsoid cannot
     /// describe (absent in files written before this field, where `estimate` is it, in
     /// the reference's units).
     #[serde(default)]
@@ -426,8 +427,9 @@ const MIN_RESIDUAL_DOF_SHARE: f64 = 0.1;
 /// `hybrid`'s fit: an ellipsoid, then a GP over direction of the relative magnitude
 /// residual. The GP's residual sum of squares over the degrees of freedom the two leave,
 /// n − tr S − p (S the GP's smoother, p the ellipsoid's parameters), estimates the
-/// relative noise variance ([`gp::GaussianProcess::smoother_residual`]); times the mean
-/// |Bs| it is the noise of |Bs|.
+/// relative noise variance ([`gp::GaussianProcess::smoother_residual`]). Over the RMS of
+/// |Aû|/b_ref (A the ellipsoid's matrix, û the corrected direction) it is the noise of the
+/// readings, and so of |Bs|.
 ///
 /// Why this and not the ellipsoid's residual: that residual holds the noise and every
 /// error of the sensor the ellipsoid cannot describe, such as a non-linearity. Those vary
@@ -475,9 +477,22 @@ fn residual_by_direction(readings: &[Vec3], reference: &[f64], options: &GpOptio
     if !(dof >= MIN_RESIDUAL_DOF_SHARE * g.n_train() as f64) {
         return None;
     }
-    let mean_magnitude = magnitudes(&readings).iter().sum::<f64>() / readings.len() as f64;
-    Some((residual.sum_of_squares / dof).sqrt() * mean_magnitude)
-        .filter(|s| s.is_finite() && *s > 0.0)
+    let Ok(Model::Ellipsoid(base)) = h.base_model() else {
+        return None;
+    };
+    // Row i's relative residual has the variance σ²·(|Aû|/b_ref)², so their mean square is
+    // σ² times the mean of that square.
+    let gain = rms(readings
+        .iter()
+        .zip(&reference)
+        .map(|(r, b)| base.magnitude_noise_gain(r) / b));
+    Some((residual.sum_of_squares / dof).sqrt() / gain).filter(|s| s.is_finite() && *s > 0.0)
+}
+
+/// The root mean square of `values`.
+fn rms(values: impl ExactSizeIterator<Item = f64>) -> f64 {
+    let n = values.len() as f64;
+    (values.map(|v| v * v).sum::<f64>() / n).sqrt()
 }
 
 /// The estimates of the sensor's noise on a set of training rows, from which `gpr` takes
@@ -516,16 +531,20 @@ impl GprCalibrator {
         let o = &self.options;
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
         // overstates the noise of a non-linear sensor; it stays the estimate only where the
-        // part of it that varies by direction cannot be taken out. It is in the units of
-        // the corrected magnitude, the reference's; the GP's target moves with |Bs|, whose
-        // noise is larger by the sensor's gain, |Bs| over b_ref (1.23 for the raw counts
-        // of ellipsoid-fit-python-counts.csv, 1.005 for Table 1).
+        // part of it that varies by direction cannot be taken out. It is the noise of the
+        // corrected magnitude, the noise of the readings times |Aû| at each
+        // (`EllipsoidModel::magnitude_noise_gain`); the GP's target moves with |Bs|, whose
+        // noise is the readings' own.
         let ellipsoid_residual = if data.readings.len() >= 12 {
-            let gain =
-                magnitudes(data.readings).iter().sum::<f64>() / reference.iter().sum::<f64>();
             fit_ellipsoid(data.readings, Some(reference), false, o.robust)
                 .ok()
-                .map(|f| f.model.residual_rms * gain)
+                .map(|f| {
+                    let gain = rms(data
+                        .readings
+                        .iter()
+                        .map(|r| f.model.magnitude_noise_gain(r)));
+                    f.model.residual_rms / gain
+                })
                 .filter(|s| s.is_finite() && *s > 0.0)
         } else {
             None
@@ -737,6 +756,42 @@ mod tests {
         assert_eq!(starts(Some(0.0), None), 2 + DEFAULT_RESTARTS);
         // A sparse fit makes its one start, bounded or not.
         assert_eq!(starts(Some(0.0), Some(16)), 1);
+    }
+
+    #[test]
+    fn the_noise_estimate_is_the_readings_noise_whatever_the_hard_iron_offset() {
+        // A hard-iron offset of 2.3 times the field, as a phone's or a drone's sensor can
+        // have, makes |Bs| average 2.4 times the field; the noise of |Bs| stays that of the
+        // readings. Both estimates have a relative standard error of about 1/√(2·dof),
+        // 4 % at 400 rows, so 15 % is nearly 4 of them.
+        use crate::simulate::{simulate, Field, Sensor};
+        let sensor = Sensor {
+            offset: [60.0, -70.0, 50.0],
+            scale: [1.2, 0.9, 1.05],
+            nonorthogonality: [0.08, -0.05, 0.12],
+            noise: 0.3,
+            k3: 0.0,
+        };
+        let calibrator = GprCalibrator {
+            options: GpOptions::default(),
+            allow_low_coverage: false,
+        };
+        for seed in 1..=4 {
+            let rows = simulate(&sensor, Field::Constant(45.0), 400, seed);
+            let readings: Vec<Vec3> = rows.iter().map(|p| p.measured).collect();
+            let reference: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+            let mean_magnitude = magnitudes(&readings).iter().sum::<f64>() / 400.0;
+            assert!(mean_magnitude > 2.2 * 45.0, "{mean_magnitude}");
+            let data = TrainingData {
+                readings: &readings,
+                reference: Some(&reference),
+            };
+            let e = calibrator.estimate_noise(&data).unwrap();
+            assert_eq!(e.source, SensorNoiseSource::ResidualByDirection);
+            for s in [e.estimate.unwrap(), e.ellipsoid_residual.unwrap()] {
+                assert!((s / sensor.noise - 1.0).abs() < 0.15, "seed {seed}: {s}");
+            }
+        }
     }
 
     #[test]

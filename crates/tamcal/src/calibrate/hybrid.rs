@@ -118,7 +118,7 @@ impl HybridModel {
         Ok(self)
     }
 
-    fn base_model(&self) -> Result<Model> {
+    pub(crate) fn base_model(&self) -> Result<Model> {
         match &self.base_model {
             Some(m) => Ok((**m).clone()),
             None => {
