@@ -7,7 +7,8 @@
 # likelihood of the two default starts, the best of all four, and each start's. The last
 # lines give the largest gain of a random restart over the default starts, over the
 # bounded fits and over gpr without a noise bound (--sensor-noise 0). Files go to
-# target/bench/restarts/.
+# target/bench/restarts/. The hybrids get --inducing 100000, more points than rows, which
+# asks for the exact GP: in a steady field a hybrid's GP is sparse above 1000 rows.
 set -eu
 cd "$(dirname "$0")/.."
 cargo build --release -q
@@ -41,7 +42,7 @@ for n in 500 1000 2000; do
         for seed in 1 2 3 4 5 6; do
             "$tamcal" simulate --samples "$n" --seed "$seed" --nonlinear "$k3" -o sim.csv -q
             fit "n $n K3 $k3 seed $seed gpr" sim.csv --method gpr
-            fit "n $n K3 $k3 seed $seed hybrid" sim.csv --method hybrid
+            fit "n $n K3 $k3 seed $seed hybrid" sim.csv --method hybrid --inducing 100000
         done
     done
 done
@@ -52,14 +53,15 @@ for k3 in 0 1e-3; do
             fit "n 1200 K3 $k3 seed $seed gpr $kernel" sim.csv --method gpr --kernel "$kernel"
         done
         for kernel in rbf matern32; do
-            fit "n 1200 K3 $k3 seed $seed hybrid $kernel" sim.csv --method hybrid --kernel "$kernel"
+            fit "n 1200 K3 $k3 seed $seed hybrid $kernel" sim.csv --method hybrid --kernel "$kernel" \
+                --inducing 100000
         done
         fit "n 1200 K3 $k3 seed $seed gpr unbounded" sim.csv --method gpr --sensor-noise 0
     done
 done
 for file in hmc5883l-full-sphere hmc5883l-tilt-sphere; do
     for rows in :1500 1500:3000; do
-        fit "$file $rows hybrid" "$real/$file.csv" --rows "$rows" --method hybrid
+        fit "$file $rows hybrid" "$real/$file.csv" --rows "$rows" --method hybrid --inducing 100000
         fit "$file $rows gpr --field 0.53" "$real/$file.csv" --rows "$rows" --method gpr --field 0.53
     done
 done

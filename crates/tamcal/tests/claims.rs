@@ -457,7 +457,9 @@ fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
         (m.rmse, f.model)
     };
     for method in [Method::Gpr, Method::Hybrid] {
-        let (exact, _) = rmse(None, method);
+        // As many inducing points as rows: the exact GP, whatever the default.
+        let (exact, model) = rmse(Some(x.len()), method);
+        assert!(model.inducing().is_none());
         let (sparse, model) = rmse(Some(256), method);
         let inducing = match &model {
             Model::Gpr(m) => m.gp.inducing(),

@@ -1446,6 +1446,49 @@ fn readings_in_other_units_than_the_model_s_are_named_as_such() {
 }
 
 #[test]
+fn fit_says_when_the_gp_is_sparse_by_default() {
+    // Above 1000 rows in a steady field the hybrid's GP, which reads the direction, is
+    // sparse; gpr's stays exact up to 2000.
+    let d = scratch("sparse_default");
+    ok_stderr(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "1001",
+            "--seed",
+            "3",
+            "-o",
+            "s.csv",
+        ],
+    );
+    let stderr = |args: &[&str]| ok_stderr(&d, args);
+    let line = "GP sparse, with 256 inducing points (the default above 1000 training rows)";
+    let hybrid = stderr(&["fit", "s.csv", "--method", "hybrid", "-o", "h.json"]);
+    assert!(hybrid.contains(line), "{hybrid}");
+    let gp = &read_json(d.join("h.json"))["params"]["gp"];
+    let points = &gp["sparse"]["inducing"]["values"];
+    assert_eq!(points.as_array().map(Vec::len), Some(256 * 3));
+    let one_fewer = stderr(&[
+        "fit", "s.csv", "--method", "hybrid", "--rows", ":1000", "-o", "e.json",
+    ]);
+    assert!(!one_fewer.contains("GP sparse"), "{one_fewer}");
+    assert!(read_json(d.join("e.json"))["params"]["gp"]["exact"].is_object());
+    // Chosen with --inducing, the number is the user's and goes unremarked.
+    let chosen = stderr(&[
+        "fit",
+        "s.csv",
+        "--method",
+        "hybrid",
+        "--inducing",
+        "32",
+        "-o",
+        "c.json",
+    ]);
+    assert!(!chosen.contains("GP sparse"), "{chosen}");
+}
+
+#[test]
 fn the_hybrid_s_default_kernel_has_polynomial_terms_where_the_rows_have_a_reference() {
     let d = scratch("hybrid_kernel");
     simulate_96(&d, 2, "s.csv");

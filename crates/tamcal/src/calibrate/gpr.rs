@@ -60,7 +60,9 @@ pub struct GpOptions {
     pub sensor_noise: Option<f64>,
     pub robust: bool,
     /// Inducing points of a sparse GP: `None` for exact up to [`EXACT_LIMIT`] training
-    /// rows and [`DEFAULT_INDUCING`] above; `Some(m)` for sparse with m (exact if m ≥ n).
+    /// rows and [`DEFAULT_INDUCING`] above (a hybrid whose GP reads the direction: above
+    /// [`DIRECTION_EXACT_LIMIT`](super::hybrid::DIRECTION_EXACT_LIMIT)); `Some(m)` for
+    /// sparse with m (exact if m ≥ n).
     pub inducing: Option<usize>,
     /// Move a sparse GP's inducing points to maximise its bound (after its
     /// hyperparameters); no effect on an exact fit.
@@ -122,7 +124,7 @@ impl Default for GpOptions {
 }
 
 /// Above this many training rows the GP is sparse unless `--inducing` says otherwise: an
-/// exact fit of 2000 rows takes 7 s here (`gpr`, rbf) to 15 s (`hybrid`, with its
+/// exact fit of 2000 rows takes 7 s here (`gpr`, rbf) to 15–20 s (`hybrid`, with its
 /// polynomial terms), and grows as n³.
 pub const EXACT_LIMIT: usize = 2000;
 /// Inducing points of the automatic sparse GP.

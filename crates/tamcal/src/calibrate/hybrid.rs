@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cubic::fit_cubic;
 use super::ellipsoid::{fit_ellipsoid, rejected};
-use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions};
+use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING};
 use super::linear9::fit_linear9;
 use super::{
     check_training, distinct_rows, Calibrator, Corrected, Correction, Fitted, Method, Model,
@@ -46,6 +46,32 @@ pub enum HybridInputs {
     /// B̂/F. Measured on 2 000 rows of a K3 = 0.02 sensor in fields of
     /// 45 000–55 000 nT: held-out RMSE 1.05 nT, where the direction gave 73 nT.
     VectorOverField,
+}
+
+/// Above this many training rows a hybrid whose GP reads the direction makes it sparse,
+/// with [`DEFAULT_INDUCING`] points, unless `--inducing` says otherwise; one that also
+/// reads the field strength stays exact up to [`EXACT_LIMIT`](super::EXACT_LIMIT), as
+/// `gpr` does. On the sphere, a 2-D input, 256 points hold the smooth error of a sensor
+/// by direction. Measured on 1 200 and 1 800 rows of seven sensors (linear, cubic at two
+/// strengths, quintic, cross-axis, saturating, a local bump; seeds 1–3), scored on 2 000
+/// rows of another seed: the sparse fit's RMSE came within 0.022 % of the exact fit's,
+/// and never more than 0.003 % above it, in 1.5–4.8 times less time at 1 200 rows and
+/// 3.1–9.8 times at 1 800 (`cargo run --release --example sparse_hybrid`); and so on
+/// 1 800 rows of either HMC5883L recording (4.7 s → 0.7 s). Over direction and field strength the same points are spread over a shell: on
+/// a survey of a K3 = 0.02 sensor the sparse fit was 0.7–6 % worse (BENCHMARKS.md,
+/// nineteenth session).
+pub const DIRECTION_EXACT_LIMIT: usize = 1000;
+
+/// The inducing points of the hybrid's GP on `n` rows: those `given` by `--inducing`, else
+/// [`DEFAULT_INDUCING`] above [`DIRECTION_EXACT_LIMIT`] rows of directions, else what
+/// `gpr` has ([`GpOptions::inducing`]).
+fn inducing_points(given: Option<usize>, inputs: HybridInputs, n: usize) -> Option<usize> {
+    match given {
+        None if inputs == HybridInputs::Direction && n > DIRECTION_EXACT_LIMIT => {
+            Some(DEFAULT_INDUCING)
+        }
+        given => given,
+    }
 }
 
 /// The spread of ln b_ref over the training rows, relative to the spread of the GP's
@@ -338,12 +364,14 @@ impl HybridCalibrator {
             .sensor_noise
             .filter(|s| *s > 0.0)
             .map(|s| (s / field).powi(2));
-        warnings.extend(self.gp.inducing_note(target.len()));
-        warnings.extend(self.gp.optimize_inducing_note(target.len()));
+        let n = target.len();
         let options = GpOptions {
             kernel: resolve_kernel(&self.gp.kernel, data.reference.is_some()).into(),
+            inducing: inducing_points(self.gp.inducing, gp_inputs, n),
             ..self.gp.clone()
         };
+        warnings.extend(options.inducing_note(n));
+        warnings.extend(options.optimize_inducing_note(n));
         let gp = fit_gp(
             &x,
             &target,
@@ -398,6 +426,30 @@ impl Calibrator for HybridCalibrator {
 mod tests {
     use super::*;
     use crate::simulate::{simulate, Field, Sensor};
+
+    #[test]
+    fn a_hybrid_reading_the_direction_is_sparse_from_fewer_rows_than_one_reading_the_field() {
+        use HybridInputs::{Direction, VectorOverField};
+        let limit = DIRECTION_EXACT_LIMIT;
+        assert_eq!(inducing_points(None, Direction, limit), None);
+        assert_eq!(
+            inducing_points(None, Direction, limit + 1),
+            Some(DEFAULT_INDUCING)
+        );
+        // Left to gpr's rule, which is exact up to EXACT_LIMIT.
+        assert_eq!(inducing_points(None, VectorOverField, limit + 1), None);
+        let gpr = GpOptions::default();
+        assert_eq!(gpr.sparse_inducing(limit + 1), None);
+        // --inducing is obeyed either way, and M ≥ the rows asks for the exact GP.
+        for inputs in [Direction, VectorOverField] {
+            assert_eq!(inducing_points(Some(64), inputs, limit + 1), Some(64));
+            let exact = GpOptions {
+                inducing: inducing_points(Some(limit + 1), inputs, limit + 1),
+                ..GpOptions::default()
+            };
+            assert_eq!(exact.sparse_inducing(limit + 1), None);
+        }
+    }
 
     #[test]
     fn a_model_file_without_gp_inputs_reads_the_direction_as_before() {

@@ -21,7 +21,8 @@ pub use gpr::{
 };
 pub use hybrid::{
     HybridCalibrator, HybridInputs, HybridModel, AUTO_KERNEL as HYBRID_AUTO_KERNEL,
-    FIELD_SPREAD_RATIO, KERNEL_WITHOUT_REFERENCE as HYBRID_KERNEL_WITHOUT_REFERENCE,
+    DIRECTION_EXACT_LIMIT as HYBRID_DIRECTION_EXACT_LIMIT, FIELD_SPREAD_RATIO,
+    KERNEL_WITHOUT_REFERENCE as HYBRID_KERNEL_WITHOUT_REFERENCE,
     KERNEL_WITH_REFERENCE as HYBRID_KERNEL_WITH_REFERENCE,
 };
 pub use linear9::{Linear9Calibrator, Linear9Model};
@@ -196,15 +197,24 @@ impl Model {
         }
     }
 
+    /// The GP of the methods that have one.
+    fn gp(&self) -> Option<&gpr::FittedGp> {
+        match self {
+            Model::Gpr(m) => Some(&m.gp),
+            Model::Hybrid(m) => Some(&m.gp),
+            _ => None,
+        }
+    }
+
+    /// The inducing points of a sparse GP (`None` for an exact GP or none).
+    pub fn inducing(&self) -> Option<usize> {
+        self.gp()?.inducing()
+    }
+
     /// What moving a sparse GP's inducing points did (`--optimize-inducing`), and how
     /// many there are.
     pub fn inducing_optimization(&self) -> Option<(usize, &gp::InducingOptimization)> {
-        let gp = match self {
-            Model::Gpr(m) => &m.gp,
-            Model::Hybrid(m) => &m.gp,
-            _ => return None,
-        };
-        match gp {
+        match self.gp()? {
             gpr::FittedGp::Sparse(g) => g.inducing_optimization().map(|o| (g.n_inducing(), o)),
             gpr::FittedGp::Exact(_) => None,
         }
@@ -212,11 +222,7 @@ impl Model {
 
     /// Log marginal likelihood of the GP, for methods with one.
     pub fn lml(&self) -> Option<f64> {
-        match self {
-            Model::Gpr(m) => Some(m.gp.log_marginal_likelihood()),
-            Model::Hybrid(m) => Some(m.gp.log_marginal_likelihood()),
-            _ => None,
-        }
+        Some(self.gp()?.log_marginal_likelihood())
     }
 
     /// The method's parameters as the model file stores them.

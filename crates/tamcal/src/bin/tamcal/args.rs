@@ -294,7 +294,8 @@ pub struct FitArgs {
     #[arg(long, value_enum, default_value = "ellipsoid")]
     pub base: HybridBase,
     /// Sparse GP with M inducing points (default: exact up to 2000 training rows, 256
-    /// inducing points above).
+    /// inducing points above; for a hybrid whose GP reads the direction alone, as it does
+    /// in a steady field, above 1000).
     #[arg(long, value_name = "M")]
     pub inducing: Option<usize>,
     /// Move the sparse GP's inducing points to maximise its bound (slower: every point's

@@ -1,6 +1,8 @@
 //! Each command: read its files, call the library, print or write what it made.
 
-use tamcal::calibrate::{Model, TrainingData};
+use tamcal::calibrate::{
+    HybridInputs, Model, TrainingData, EXACT_LIMIT, HYBRID_DIRECTION_EXACT_LIMIT,
+};
 use tamcal::dataset::{
     reference_lookalike, Dataset, OptionNames, ReferenceColumn, RowRange, VectorColumns,
 };
@@ -265,6 +267,17 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         log.info(&format!(
             "GP kernel {}, the hybrid's where the training rows {rows}; --kernel chooses another",
             model.kernel().unwrap_or_default().replace("const*", "")
+        ));
+    }
+    if let (Some(m), None) = (model.inducing(), a.inducing) {
+        log.info(&format!(
+            "GP sparse, with {m} inducing points (the default above {} training rows); --inducing M chooses another number (M ≥ the rows: exact)",
+            match &model {
+                Model::Hybrid(h) if h.gp_inputs == HybridInputs::Direction => {
+                    HYBRID_DIRECTION_EXACT_LIMIT
+                }
+                _ => EXACT_LIMIT,
+            }
         ));
     }
     if let Some((m, o)) = model.inducing_optimization() {
