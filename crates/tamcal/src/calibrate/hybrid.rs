@@ -57,9 +57,9 @@ pub enum HybridInputs {
 /// rows of another seed: the sparse fit's RMSE came within 0.022 % of the exact fit's,
 /// and never more than 0.003 % above it, in 1.5–4.8 times less time at 1 200 rows and
 /// 3.1–9.8 times at 1 800 (`cargo run --release --example sparse_hybrid`); and so on
-/// 1 800 rows of either HMC5883L recording (4.7 s → 0.7 s). Over direction and field strength the same points are spread over a shell: on
-/// a survey of a K3 = 0.02 sensor the sparse fit was 0.7–6 % worse (BENCHMARKS.md,
-/// nineteenth session).
+/// 1 800 rows of either HMC5883L recording (4.7 s → 0.7 s). Over direction and field
+/// strength the same points are spread over a shell: on a survey of a K3 = 0.02 sensor
+/// the sparse fit was 0.7–6 % worse (BENCHMARKS.md, nineteenth session).
 pub const DIRECTION_EXACT_LIMIT: usize = 1000;
 
 /// The inducing points of the hybrid's GP on `n` rows: those `given` by `--inducing`, else
