@@ -20,6 +20,11 @@ pub fn significant(v: f64, digits: i32) -> String {
     format!("{v:.decimals$}")
 }
 
+/// The root mean square of `v` (NaN for none).
+pub fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
 /// The population variance of `v` (0 for none).
 pub fn variance(v: &[f64]) -> f64 {
     if v.is_empty() {

@@ -51,20 +51,6 @@ impl EllipsoidModel {
         mul_vec(&self.matrix, &sub(r, &self.offset))
     }
 
-    /// |Aû| at a reading, û the direction of its correction A(Bs − b): noise of σ on each
-    /// axis of the reading comes out as σ·|Aû| on the corrected magnitude, to first order
-    /// (d|B̂| = ûᵀA·dBs, A symmetric), where the raw magnitude |Bs| keeps σ whatever the
-    /// offset. The ratio of the two noises is this gain, not |B̂|/|Bs|, which a hard-iron
-    /// offset as large as the field makes twice too small.
-    pub fn magnitude_noise_gain(&self, r: &Vec3) -> f64 {
-        let corrected = self.apply(r);
-        let length = norm(&corrected);
-        if !(length > 0.0) {
-            return f64::NAN;
-        }
-        norm(&mul_vec(&self.matrix, &corrected.map(|c| c / length)))
-    }
-
     /// The parameters fitted: A's six entries and b, or for a sphere b and one gain (or,
     /// without a reference, the field strength in its place).
     pub fn parameter_count(&self) -> usize {
@@ -387,9 +373,9 @@ mod tests {
     }
 
     #[test]
-    fn the_magnitude_noise_gain_is_the_length_of_the_corrected_magnitude_s_gradient() {
-        // Isotropic noise of σ moves |A(Bs − b)| by σ times the length of its gradient,
-        // which central differences give independently of the closed form |Aû|.
+    fn the_magnitude_noise_gain_of_an_ellipsoid_is_a_closed_form() {
+        // d|A(Bs − b)| = ûᵀA·dBs, û the corrected direction and A symmetric, so noise of σ
+        // on each axis becomes σ·|Aû|, which the central differences must reproduce.
         let model = EllipsoidModel {
             offset: [30.0, -12.0, 80.0],
             matrix: [[0.83, 0.04, -0.02], [0.04, 1.11, 0.07], [-0.02, 0.07, 0.95]],
@@ -398,28 +384,24 @@ mod tests {
             residual_rms: 0.3,
             stderr: None,
         };
-        let magnitude = |r: &Vec3| norm(&model.apply(r));
-        for u in sphere_points(20) {
-            let r: Vec3 = std::array::from_fn(|i| 45.0 * u[i] + model.offset[i] + 10.0);
-            let h = 1e-5;
-            let gradient: Vec3 = std::array::from_fn(|i| {
-                let (mut up, mut down) = (r, r);
-                up[i] += h;
-                down[i] -= h;
-                (magnitude(&up) - magnitude(&down)) / (2.0 * h)
-            });
-            // Central differences err by h²·|∇³|, ~1e-12 here; rounding by ε·|B̂|/h ~1e-10.
-            let gain = model.magnitude_noise_gain(&r);
-            assert!(
-                (gain - norm(&gradient)).abs() < 1e-8,
-                "{gain} vs {gradient:?}"
-            );
+        let readings: Vec<Vec3> = sphere_points(20)
+            .iter()
+            .map(|u| std::array::from_fn(|i| 45.0 * u[i] + model.offset[i] + 10.0))
+            .collect();
+        let gains = super::super::magnitude_noise_gains(&model, &readings).unwrap();
+        for (r, gain) in readings.iter().zip(gains) {
+            let corrected = model.apply(r);
+            let u = corrected.map(|c| c / norm(&corrected));
+            let closed = norm(&mul_vec(&model.matrix, &u));
+            // Rounding in the differences: about 2e-10 relative (see the function).
+            assert!((gain - closed).abs() < 1e-8, "{gain} vs {closed}");
         }
         // A = aI scales any noise by a, whatever the offset.
         let sphere = EllipsoidModel {
             matrix: [[0.8, 0.0, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 0.8]],
             ..model
         };
-        assert!((sphere.magnitude_noise_gain(&[500.0, 3.0, -4.0]) - 0.8).abs() < 1e-15);
+        let gains = super::super::magnitude_noise_gains(&sphere, &[[500.0, 3.0, -4.0]]).unwrap();
+        assert!((gains[0] - 0.8).abs() < 1e-8, "{gains:?}");
     }
 }

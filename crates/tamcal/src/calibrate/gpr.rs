@@ -17,14 +17,14 @@ use gp::{
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
-use super::hybrid::HybridCalibrator;
+use super::hybrid::{relative_noise_gain, HybridCalibrator};
 use super::{
-    check_training, constant_value, magnitudes, Calibrator, Corrected, Correction, Fitted, Method,
-    Model, TrainingData,
+    check_training, constant_value, magnitude_noise_gains, magnitudes, Calibrator, Corrected,
+    Correction, Fitted, Method, Model, TrainingData,
 };
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
-use crate::metrics::{significant, variance};
+use crate::metrics::{rms, significant, variance};
 
 /// Random restarts of an exact fit of at most [`RESTARTS_LIMIT`] rows unless asked
 /// otherwise.
@@ -54,9 +54,9 @@ pub struct GpOptions {
     /// 50 s with three on two cores).
     pub restarts: Option<usize>,
     pub seed: u64,
-    /// Lower bound of the noise standard deviation in the data's units: `None` to estimate
-    /// it from the training rows (see `residual_by_direction`), `Some(0.0)` for no bound
-    /// (the unconstrained fit).
+    /// Lower bound of the noise standard deviation, the readings' noise in their units:
+    /// `None` to estimate it from the training rows (see `residual_by_direction`; the
+    /// hybrid has no bound then), `Some(0.0)` for no bound (the unconstrained fit).
     pub sensor_noise: Option<f64>,
     pub robust: bool,
     /// Inducing points of a sparse GP: `None` for exact up to [`EXACT_LIMIT`] training
@@ -267,8 +267,8 @@ pub struct SensorNoise {
     #[serde(default = "ellipsoid_residual_source")]
     pub estimate_source: SensorNoiseSource,
     /// The ellipsoid fit's RMS residual, taken back through the fit to the readings' noise
-    /// (the residual is that noise times |Aû|, A the ellipsoid's matrix and û the corrected
-    /// direction): the noise, and whatever of the sensor's error the ellipsoid cannot
+    /// (the residual is that noise times the fit's gain, [`super::magnitude_noise_gains`]):
+    /// the noise, and whatever of the sensor's error the ellipsoid cannot
     /// describe (absent in files written before this field, where `estimate` is it, in
     /// the reference's units).
     #[serde(default)]
@@ -429,8 +429,8 @@ const MIN_RESIDUAL_DOF_SHARE: f64 = 0.1;
 /// `hybrid`'s fit: an ellipsoid, then a GP over direction of the relative magnitude
 /// residual. The GP's residual sum of squares over the degrees of freedom the two leave,
 /// n − tr S − p (S the GP's smoother, p the ellipsoid's parameters), estimates the
-/// relative noise variance ([`gp::GaussianProcess::smoother_residual`]). Over the RMS of
-/// |Aû|/b_ref (A the ellipsoid's matrix, û the corrected direction) it is the noise of the
+/// relative noise variance ([`gp::GaussianProcess::smoother_residual`]). Over the
+/// ellipsoid's relative noise gain ([`relative_noise_gain`]) it is the noise of the
 /// readings, and so of |Bs|.
 ///
 /// Why this and not the ellipsoid's residual: that residual holds the noise and every
@@ -479,22 +479,8 @@ fn residual_by_direction(readings: &[Vec3], reference: &[f64], options: &GpOptio
     if !(dof >= MIN_RESIDUAL_DOF_SHARE * g.n_train() as f64) {
         return None;
     }
-    let Ok(Model::Ellipsoid(base)) = h.base_model() else {
-        return None;
-    };
-    // Row i's relative residual has the variance σ²·(|Aû|/b_ref)², so their mean square is
-    // σ² times the mean of that square.
-    let gain = rms(readings
-        .iter()
-        .zip(&reference)
-        .map(|(r, b)| base.magnitude_noise_gain(r) / b));
+    let gain = relative_noise_gain(&h.base_model().ok()?, &readings, &reference).ok()?;
     Some((residual.sum_of_squares / dof).sqrt() / gain).filter(|s| s.is_finite() && *s > 0.0)
-}
-
-/// The root mean square of `values`.
-fn rms(values: impl ExactSizeIterator<Item = f64>) -> f64 {
-    let n = values.len() as f64;
-    (values.map(|v| v * v).sum::<f64>() / n).sqrt()
 }
 
 /// The estimates of the sensor's noise on a set of training rows, from which `gpr` takes
@@ -534,18 +520,15 @@ impl GprCalibrator {
         // The ellipsoid residual includes whatever the linear model cannot describe, so it
         // overstates the noise of a non-linear sensor; it stays the estimate only where the
         // part of it that varies by direction cannot be taken out. It is the noise of the
-        // corrected magnitude, the noise of the readings times |Aû| at each
-        // (`EllipsoidModel::magnitude_noise_gain`); the GP's target moves with |Bs|, whose
-        // noise is the readings' own.
+        // corrected magnitude, the noise of the readings times the fit's gain at each
+        // (`magnitude_noise_gains`); the GP's target moves with |Bs|, whose noise is the
+        // readings' own.
         let ellipsoid_residual = if data.readings.len() >= 12 {
             fit_ellipsoid(data.readings, Some(reference), false, o.robust)
                 .ok()
-                .map(|f| {
-                    let gain = rms(data
-                        .readings
-                        .iter()
-                        .map(|r| f.model.magnitude_noise_gain(r)));
-                    f.model.residual_rms / gain
+                .and_then(|f| {
+                    let gains = magnitude_noise_gains(&f.model, data.readings).ok()?;
+                    Some(f.model.residual_rms / rms(&gains))
                 })
                 .filter(|s| s.is_finite() && *s > 0.0)
         } else {

@@ -19,12 +19,12 @@ use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING};
 use super::linear9::fit_linear9;
 use super::{
-    check_training, distinct_rows, Calibrator, Corrected, Correction, Fitted, Method, Model,
-    TrainingData,
+    check_training, distinct_rows, magnitude_noise_gains, Calibrator, Corrected, Correction,
+    Fitted, Method, Model, TrainingData,
 };
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
-use crate::metrics::variance;
+use crate::metrics::{rms, variance};
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
 ///
@@ -72,6 +72,19 @@ fn inducing_points(given: Option<usize>, inputs: HybridInputs, n: usize) -> Opti
         }
         given => given,
     }
+}
+
+/// The RMS over the rows of `base`'s magnitude noise gain ([`magnitude_noise_gains`]) over
+/// each row's reference: noise of σ on the readings is noise of σ times this on the
+/// hybrid's target, the relative magnitude error.
+pub(crate) fn relative_noise_gain(
+    base: &Model,
+    readings: &[Vec3],
+    reference: &[f64],
+) -> Result<f64> {
+    let gains = magnitude_noise_gains(base, readings)?;
+    let relative: Vec<f64> = gains.iter().zip(reference).map(|(g, b)| g / b).collect();
+    Ok(rms(&relative))
 }
 
 /// The spread of ln b_ref over the training rows, relative to the spread of the GP's
@@ -359,11 +372,14 @@ impl HybridCalibrator {
             .flat_map(|&i| gp_inputs.of(&vectors[i], field))
             .collect();
         let x = Inputs::new(dirs, 3)?;
-        let min_var = self
-            .gp
-            .sensor_noise
-            .filter(|s| *s > 0.0)
-            .map(|s| (s / field).powi(2));
+        // --sensor-noise is in the readings' units; the target is relative and corrected.
+        let min_var = match self.gp.sensor_noise.filter(|s| *s > 0.0) {
+            Some(s) => {
+                let reference: Vec<f64> = (0..data.readings.len()).map(reference).collect();
+                Some((s * relative_noise_gain(&base, data.readings, &reference)?).powi(2))
+            }
+            None => None,
+        };
         let n = target.len();
         let options = GpOptions {
             kernel: resolve_kernel(&self.gp.kernel, data.reference.is_some()).into(),
@@ -426,6 +442,44 @@ impl Calibrator for HybridCalibrator {
 mod tests {
     use super::*;
     use crate::simulate::{simulate, Field, Sensor};
+
+    #[test]
+    fn a_given_sensor_noise_is_taken_through_the_base_to_the_relative_target() {
+        // Readings in counts at 0.2 per nT against a reference in nT: the ellipsoid is
+        // A = 5I nT per count, so σ counts of noise are 5σ nT on the corrected magnitude,
+        // and 5σ/50 000 on the relative target. Reading the noise as nT would make the
+        // bound 5 times too small.
+        let sensor = Sensor {
+            scale: [0.2; 3],
+            nonorthogonality: [0.0; 3],
+            noise: 0.5,
+            ..Sensor::default()
+        };
+        let rows = simulate(&sensor, Field::Constant(50_000.0), 200, 2);
+        let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+        let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+        let data = TrainingData {
+            readings: &x,
+            reference: Some(&r),
+        };
+        let calibrator = HybridCalibrator {
+            gp: GpOptions {
+                sensor_noise: Some(0.5),
+                ..HybridCalibrator::default().gp
+            },
+            ..HybridCalibrator::default()
+        };
+        let params = calibrator.fit(&data).unwrap().model.params();
+        let gp = &params["gp"]["exact"];
+        let bound =
+            gp["noise_bounds"][0].as_f64().unwrap().sqrt() * gp["target_scale"].as_f64().unwrap();
+        let expected = 5.0 * 0.5 / 50_000.0;
+        // The fitted A is 5I to within its standard errors, about 1e-4 relative here.
+        assert!(
+            (bound / expected - 1.0).abs() < 1e-3,
+            "{bound} vs {expected}"
+        );
+    }
 
     #[test]
     fn a_hybrid_reading_the_direction_is_sparse_from_fewer_rows_than_one_reading_the_field() {

@@ -429,6 +429,39 @@ pub fn magnitudes(readings: &[Vec3]) -> Vec<f64> {
     readings.iter().map(norm).collect()
 }
 
+/// How much `model`'s correction scales, on the corrected magnitude, noise of the same σ
+/// on every axis of each reading: to first order σ becomes σ·|∇|B̂|| there, the length of
+/// the corrected magnitude's gradient, here by central differences. The raw magnitude
+/// |Bs| keeps σ whatever the offset, so this is what takes a noise measured on corrected
+/// magnitudes back to the readings' noise (not |B̂|/|Bs|, which a hard-iron offset as large
+/// as the field makes twice too small).
+///
+/// The step is 1e-6 of the mean |Bs|: the truncation error, of order the step squared
+/// over |B̂|², is then far below the rounding error, about ε/1e-6 ≈ 2e-10 relative.
+pub fn magnitude_noise_gains(model: &dyn Correction, readings: &[Vec3]) -> Result<Vec<f64>> {
+    let mean = readings.iter().map(norm).sum::<f64>() / readings.len().max(1) as f64;
+    let h = 1e-6 * mean;
+    let mut gradients = vec![[0.0; 3]; readings.len()];
+    for axis in 0..3 {
+        let moved = |step: f64| -> Result<Vec<f64>> {
+            let shifted: Vec<Vec3> = readings
+                .iter()
+                .map(|r| {
+                    let mut r = *r;
+                    r[axis] += step;
+                    r
+                })
+                .collect();
+            Ok(model.correct(&shifted)?.magnitude)
+        };
+        let (up, down) = (moved(h)?, moved(-h)?);
+        for (g, (u, d)) in gradients.iter_mut().zip(up.iter().zip(&down)) {
+            g[axis] = (u - d) / (2.0 * h);
+        }
+    }
+    Ok(gradients.iter().map(norm).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -287,7 +287,7 @@ pub struct FitArgs {
     pub data_args: DataArgs,
     #[command(flatten)]
     pub search: SearchArgs,
-    /// Lower bound of the GP noise σ in the data's units (default: estimated from the residual of an ellipsoid fit, less its part that varies by direction; 0: no bound).
+    /// Lower bound of the GP noise σ: the readings' noise, in their units (gpr's default: estimated from the residual of an ellipsoid fit, less its part that varies by direction; the hybrid's: no bound; 0: no bound).
     #[arg(long)]
     pub sensor_noise: Option<f64>,
     /// Parametric base of the hybrid.
