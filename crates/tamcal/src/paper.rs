@@ -131,6 +131,13 @@ pub struct MethodSummary {
     pub transfer_rmse: Vec<(f64, f64)>,
 }
 
+/// Log likelihoods closer than this are one optimum: the optimiser stops within about
+/// 2e-6 of it (scipy's relative tolerance, 2.2e-9, at an LML of about 240). Where the
+/// noise bound is inactive the bounded and unconstrained fits end on the same optimum,
+/// and a count of which is higher by less would count rounding: it went from 4 to 6 of
+/// 10 seeds when the bound moved by 1e-10 relative.
+pub const LML_TIE: f64 = 1e-3;
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Protocol {
     pub seeds: Vec<u64>,
@@ -142,7 +149,8 @@ pub struct Protocol {
     /// Median p2p of the same perfect correction's magnitudes on the held-out rows.
     pub median_noise_floor_p2p: f64,
     pub methods: Vec<MethodSummary>,
-    /// Seeds on which the unconstrained fit reached a higher likelihood than the bounded.
+    /// Seeds on which the unconstrained fit reached a higher likelihood than the bounded,
+    /// by more than [`LML_TIE`].
     pub unconstrained_higher_lml: usize,
 }
 
@@ -374,7 +382,7 @@ pub fn run(
             }
             models.push(model);
         }
-        if lmls[1] > lmls[0] {
+        if lmls[1] > lmls[0] + LML_TIE {
             higher += 1;
         }
         if simulation.is_none() {

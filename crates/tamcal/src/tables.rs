@@ -150,7 +150,8 @@ pub fn paper(p: &PaperResults) -> String {
     let _ = writeln!(s, "{}", crate::paper::NOISE_KEPT_MEANING);
     let _ = writeln!(
         s,
-        "the unconstrained gpr fit has the higher likelihood on {} of {} seeds",
+        "the unconstrained gpr fit has a higher likelihood (by more than {}) on {} of {} seeds",
+        crate::paper::LML_TIE,
         pr.unconstrained_higher_lml,
         pr.seeds.len()
     );
