@@ -433,8 +433,9 @@ pub fn magnitudes(readings: &[Vec3]) -> Vec<f64> {
 /// on every axis of each reading: to first order σ becomes σ·|∇|B̂|| there, the length of
 /// the corrected magnitude's gradient, here by central differences. The raw magnitude
 /// |Bs| keeps σ whatever the offset, so this is what takes a noise measured on corrected
-/// magnitudes back to the readings' noise (not |B̂|/|Bs|, which a hard-iron offset as large
-/// as the field makes twice too small).
+/// magnitudes back to the readings' noise. The ratio of the magnitudes, |B̂| over |Bs|,
+/// would count a hard-iron offset as gain: one of 2.3 times the field makes it 2.4 times
+/// too small.
 ///
 /// The step is 1e-6 of the mean |Bs|: the truncation error, of order the step squared
 /// over |B̂|², is then far below the rounding error, about ε/1e-6 ≈ 2e-10 relative.
