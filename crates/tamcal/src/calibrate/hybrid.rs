@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cubic::fit_cubic;
 use super::ellipsoid::{fit_ellipsoid, rejected};
-use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING};
+use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING, EXACT_LIMIT};
 use super::linear9::fit_linear9;
 use super::{
     check_training, distinct_rows, magnitude_noise_gains, Calibrator, Corrected, Correction,
@@ -50,7 +50,7 @@ pub enum HybridInputs {
 
 /// Above this many training rows a hybrid whose GP reads the direction makes it sparse,
 /// with [`DEFAULT_INDUCING`] points, unless `--inducing` says otherwise; one that also
-/// reads the field strength stays exact up to [`EXACT_LIMIT`](super::EXACT_LIMIT), as
+/// reads the field strength stays exact up to [`EXACT_LIMIT`], as
 /// `gpr` does. On the sphere, a 2-D input, 256 points hold the smooth error of a sensor
 /// by direction. Measured on 1 200 and 1 800 rows of seven sensors (linear, cubic at two
 /// strengths, quintic, cross-axis, saturating, a local bump; seeds 1–3), scored on 2 000
@@ -62,16 +62,20 @@ pub enum HybridInputs {
 /// the sparse fit was 0.7–6 % worse (BENCHMARKS.md, nineteenth session).
 pub const DIRECTION_EXACT_LIMIT: usize = 1000;
 
-/// The inducing points of the hybrid's GP on `n` rows: those `given` by `--inducing`, else
-/// [`DEFAULT_INDUCING`] above [`DIRECTION_EXACT_LIMIT`] rows of directions, else what
-/// `gpr` has ([`GpOptions::inducing`]).
-fn inducing_points(given: Option<usize>, inputs: HybridInputs, n: usize) -> Option<usize> {
-    match given {
-        None if inputs == HybridInputs::Direction && n > DIRECTION_EXACT_LIMIT => {
-            Some(DEFAULT_INDUCING)
+impl HybridInputs {
+    /// Above this many training rows a GP reading these inputs is sparse by default.
+    pub fn exact_limit(self) -> usize {
+        match self {
+            HybridInputs::Direction => DIRECTION_EXACT_LIMIT,
+            HybridInputs::VectorOverField => EXACT_LIMIT,
         }
-        given => given,
     }
+}
+
+/// The inducing points of the hybrid's GP on `n` rows: those `given` by `--inducing`, else
+/// [`DEFAULT_INDUCING`] above the inputs' [`HybridInputs::exact_limit`].
+fn inducing_points(given: Option<usize>, inputs: HybridInputs, n: usize) -> Option<usize> {
+    given.or_else(|| (n > inputs.exact_limit()).then_some(DEFAULT_INDUCING))
 }
 
 /// The RMS over the rows of `base`'s magnitude noise gain ([`magnitude_noise_gains`]) over
@@ -490,8 +494,12 @@ mod tests {
             inducing_points(None, Direction, limit + 1),
             Some(DEFAULT_INDUCING)
         );
-        // Left to gpr's rule, which is exact up to EXACT_LIMIT.
+        // Exact up to EXACT_LIMIT, as gpr is.
         assert_eq!(inducing_points(None, VectorOverField, limit + 1), None);
+        assert_eq!(
+            inducing_points(None, VectorOverField, EXACT_LIMIT + 1),
+            GpOptions::default().sparse_inducing(EXACT_LIMIT + 1)
+        );
         let gpr = GpOptions::default();
         assert_eq!(gpr.sparse_inducing(limit + 1), None);
         // --inducing is obeyed either way, and M ≥ the rows asks for the exact GP.

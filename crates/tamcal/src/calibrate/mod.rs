@@ -211,6 +211,16 @@ impl Model {
         self.gp()?.inducing()
     }
 
+    /// Above this many training rows the model's GP is sparse unless `--inducing` says
+    /// otherwise (`None` for methods without one).
+    pub fn exact_limit(&self) -> Option<usize> {
+        match self {
+            Model::Gpr(_) => Some(EXACT_LIMIT),
+            Model::Hybrid(m) => Some(m.gp_inputs.exact_limit()),
+            _ => None,
+        }
+    }
+
     /// What moving a sparse GP's inducing points did (`--optimize-inducing`), and how
     /// many there are.
     pub fn inducing_optimization(&self) -> Option<(usize, &gp::InducingOptimization)> {

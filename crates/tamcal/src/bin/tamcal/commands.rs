@@ -1,8 +1,6 @@
 //! Each command: read its files, call the library, print or write what it made.
 
-use tamcal::calibrate::{
-    HybridInputs, Model, TrainingData, EXACT_LIMIT, HYBRID_DIRECTION_EXACT_LIMIT,
-};
+use tamcal::calibrate::{Model, TrainingData};
 use tamcal::dataset::{
     reference_lookalike, Dataset, OptionNames, ReferenceColumn, RowRange, VectorColumns,
 };
@@ -269,15 +267,9 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             model.kernel().unwrap_or_default().replace("const*", "")
         ));
     }
-    if let (Some(m), None) = (model.inducing(), a.inducing) {
+    if let (Some(m), Some(limit), None) = (model.inducing(), model.exact_limit(), a.inducing) {
         log.info(&format!(
-            "GP sparse, with {m} inducing points (the default above {} training rows); --inducing M chooses another number (M ≥ the rows: exact)",
-            match &model {
-                Model::Hybrid(h) if h.gp_inputs == HybridInputs::Direction => {
-                    HYBRID_DIRECTION_EXACT_LIMIT
-                }
-                _ => EXACT_LIMIT,
-            }
+            "GP sparse, with {m} inducing points (the default above {limit} training rows); --inducing M chooses another number (M ≥ the rows: exact)"
         ));
     }
     if let Some((m, o)) = model.inducing_optimization() {
