@@ -1,6 +1,7 @@
 //! The operations the commands are made of: fit a dataset, evaluate a model, compare
 //! methods. Nothing here prints.
 
+use std::ops::Range;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -14,7 +15,7 @@ use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
 use crate::metrics::{significant, BeforeAfter, Metrics, RunningSpread};
-use crate::model_file::{ModelFile, TrainingSummary, FORMAT, VERSION};
+use crate::model_file::{readings_digest, ModelFile, TrainingSummary, FORMAT, VERSION};
 
 /// Everything that selects and configures a calibrator.
 #[derive(Clone, Debug)]
@@ -187,6 +188,7 @@ pub fn fit_dataset(
                 .map(|r| r.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
             magnitude_min: training_magnitudes.map(|r| r.0),
             magnitude_max: training_magnitudes.map(|r| r.1),
+            readings_digest: Some(readings_digest(&train.readings)),
         },
         coverage: fitted.coverage.clone(),
         training_metrics,
@@ -353,6 +355,57 @@ pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evalu
         before: ba.before,
         after: ba.after,
     })
+}
+
+/// The rows `tested` shares with `trained`, and how many of `tested` they are, in words
+/// ("all 16", "10 of the 26").
+fn shared_rows(trained: &Range<usize>, tested: &Range<usize>) -> Option<(Range<usize>, String)> {
+    let shared = trained.start.max(tested.start)..trained.end.min(tested.end);
+    if shared.is_empty() {
+        return None;
+    }
+    let count = if shared.len() == tested.len() {
+        format!("all {}", tested.len())
+    } else {
+        format!("{} of the {}", shared.len(), tested.len())
+    };
+    Some((shared, count))
+}
+
+/// The warning due when the rows `evaluated` of `ds` include the model's own training
+/// rows: scores on them are in-sample, and flatter most the model that learnt its
+/// training reference.
+pub fn in_sample_warning(
+    training: &TrainingSummary,
+    ds: &Dataset,
+    evaluated: Range<usize>,
+) -> Option<String> {
+    let trained = training.rows_in(ds)?;
+    let (shared, count) = shared_rows(&trained, &evaluated)?;
+    let elsewhere = if trained.end < ds.len() {
+        format!("--rows {}:", trained.end)
+    } else if trained.start > 0 {
+        format!("--rows :{}", trained.start)
+    } else {
+        "another recording of the sensor".to_string()
+    };
+    Some(format!(
+        "{}: {count} rows evaluated (rows {}:{}) are ones the model was fitted on: their scores are in-sample and flatter it; score rows it was not fitted on ({elsewhere}) to see what it does on new readings",
+        ds.path, shared.start, shared.end,
+    ))
+}
+
+/// The warning due when a comparison's test rows of DATA include training rows.
+pub fn shared_test_rows_warning(
+    path: &str,
+    trained: Range<usize>,
+    tested: Range<usize>,
+) -> Option<String> {
+    let (shared, count) = shared_rows(&trained, &tested)?;
+    Some(format!(
+        "{path}: {count} test rows (rows {}:{}) are training rows too: their scores are in-sample and flatter every method",
+        shared.start, shared.end
+    ))
 }
 
 /// One method × kernel in a comparison.

@@ -281,6 +281,62 @@ fn rows_counted_from_the_end_or_by_share_select_the_same_rows_as_numbers() {
 }
 
 #[test]
+fn evaluate_and_compare_say_when_the_rows_scored_trained_the_model() {
+    let d = scratch("in_sample");
+    simulate_96(&d, 5, "sim.csv");
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "ellipsoid",
+            "--rows",
+            ":80",
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    let held_out = ok_stderr(&d, &["evaluate", "m.json", "sim.csv", "--rows", "80:"]);
+    assert!(!held_out.contains("in-sample"), "{held_out}");
+    let partly = ok_stderr(&d, &["evaluate", "m.json", "sim.csv", "--rows", "70:"]);
+    assert!(
+        partly.contains(
+            "sim.csv: 10 of the 26 rows evaluated (rows 70:80) are ones the model was fitted on"
+        ) && partly.contains("(--rows 80:)"),
+        "{partly}"
+    );
+    // Known by the readings, not the name: a copy under another name holds the training
+    // rows, and the same name holding other rows does not.
+    std::fs::copy(d.join("sim.csv"), d.join("copy.csv")).unwrap();
+    let copy = ok_stderr(&d, &["evaluate", "m.json", "copy.csv", "--rows", "10:20"]);
+    assert!(
+        copy.contains("copy.csv: all 10 rows evaluated (rows 10:20)"),
+        "{copy}"
+    );
+    simulate_96(&d, 6, "sim.csv");
+    let other = ok_stderr(&d, &["evaluate", "m.json", "sim.csv"]);
+    assert!(!other.contains("in-sample"), "{other}");
+
+    let compare = |test: &str| {
+        ok_stderr(
+            &d,
+            &[
+                "compare", "copy.csv", "--train", ":80", "--test", test, "--json",
+            ],
+        )
+    };
+    let shared = compare("70:");
+    assert!(
+        shared.contains("copy.csv: 10 of the 26 test rows (rows 70:80) are training rows too"),
+        "{shared}"
+    );
+    let apart = compare("80:");
+    assert!(!apart.contains("training rows too"), "{apart}");
+}
+
+#[test]
 fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model() {
     let d = scratch("reference_column_cli");
     simulate_96(&d, 2, "sim.csv");

@@ -440,10 +440,15 @@ fn warn_magnitude_mismatch(log: &Log, ds: &Dataset, file: &ModelFile) {
 
 pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     let (file, model) = load_model(&a.model)?;
-    let ds = a
+    let all = a
         .columns
-        .load(&a.data, &a.model, &file, &a.reference, log)?
-        .rows(a.rows)?;
+        .load(&a.data, &a.model, &file, &a.reference, log)?;
+    let ds = all.rows(a.rows)?;
+    if let Some(w) =
+        ops::in_sample_warning(&file.training, &all, a.rows.resolve(all.len(), &all.path)?)
+    {
+        log.warn(&w);
+    }
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         // A vector model fitted against a reference takes its field from it.
         let what = match (file.training.reference_min, file.training.reference_max) {
@@ -506,10 +511,22 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         (None, Some(r)) => (ds.rows(r)?, field),
         (None, None) => (train.clone(), field),
     };
-    if a.test.is_none() && other.test_file.is_none() {
-        log.warn(
+    match (a.test, &other.test_file) {
+        (None, None) => log.warn(
             "no --test or --test-file: scoring on the training rows, which flatters every method",
-        );
+        ),
+        (Some(test_rows), None) => {
+            if let Some(w) = ops::shared_test_rows_warning(
+                &ds.path,
+                a.train
+                    .unwrap_or(RowRange::ALL)
+                    .resolve(ds.len(), &ds.path)?,
+                test_rows.resolve(ds.len(), &ds.path)?,
+            ) {
+                log.warn(&w);
+            }
+        }
+        (_, Some(_)) => {}
     }
     let references =
         ops::comparison_references(&train, field, &test, test_field, other.test_file.is_some())?;
@@ -601,10 +618,15 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     warn_magnitude_mismatch(log, &eval, &file);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
+    if let Some(w) =
+        ops::in_sample_warning(&file.training, &ds, a.rows.resolve(ds.len(), &ds.path)?)
+    {
+        log.warn(&w);
+    }
     let train_range = a.train.or_else(|| {
-        (file.training.source == a.data)
-            .then(|| file.training.row_range.parse().ok())
-            .flatten()
+        file.training
+            .rows_in(&ds)
+            .and_then(|_| file.training.row_range.parse().ok())
     });
     let train = match train_range {
         Some(r) => {
