@@ -44,10 +44,8 @@ pub fn write_atomically(
         }
         _ => path,
     };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    check_output_path(path)?;
+    let dir = folder_of(path);
     let name = path
         .file_name()
         .ok_or_else(|| Error::Usage(format!("{shown}: not a file name")))?;
@@ -72,6 +70,32 @@ pub fn write_atomically(
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+/// Fails, saying what to do, where `path` cannot take an output file: it is a folder, or
+/// its folder is not there. Commands check before their work, so that a long fit does
+/// not end in an error and nothing saved.
+pub fn check_output_path(path: &Path) -> Result<()> {
+    let shown = path.display();
+    if path.is_dir() {
+        return Err(Error::Usage(format!(
+            "{shown} is a folder: give the output a file name (in that folder, if it is to go there)"
+        )));
+    }
+    let dir = folder_of(path);
+    if !dir.is_dir() {
+        return Err(Error::Usage(format!(
+            "{shown}: there is no folder {}: create it first, or write the output elsewhere",
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+fn folder_of(path: &Path) -> &Path {
+    path.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
 }
 
 /// Writes `text` to `path` atomically.

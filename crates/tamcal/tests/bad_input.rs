@@ -867,6 +867,7 @@ fn apply_s_output_reads_back_whole_when_a_first_field_starts_with_a_hash() {
 #[test]
 fn usage_errors_exit_2() {
     let d = scratch("usage");
+    std::fs::create_dir(d.join("folder")).unwrap();
     std::fs::write(d.join("a.csv"), GOOD.to_string() + &good_rows(40)).unwrap();
     for (args, needle) in [
         (
@@ -899,6 +900,15 @@ fn usage_errors_exit_2() {
             vec!["simulate", "--scale", "1,0,1", "-o", "m.json"],
             "every scale factor must be non-zero",
         ),
+        // Outputs that cannot be written (and see below: found before the fit).
+        (
+            vec!["fit", "a.csv", "-o", "models/m.json"],
+            "models/m.json: there is no folder models: create it first",
+        ),
+        (
+            vec!["fit", "a.csv", "-o", "folder"],
+            "folder is a folder: give the output a file name",
+        ),
     ] {
         let o = run(&d, &args);
         let err = String::from_utf8_lossy(&o.stderr);
@@ -908,6 +918,9 @@ fn usage_errors_exit_2() {
     }
     let o = run(&d, &["simulate", "--samples", "10"]);
     assert_eq!(o.status.code(), Some(2));
+    let o = run(&d, &["fit", "a.csv", "-o", "models/m.json"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("fitted"), "the fit ran first: {err}");
 }
 
 #[test]

@@ -5,7 +5,7 @@ use tamcal::dataset::{
     reference_lookalike, Dataset, OptionNames, ReferenceColumn, RowRange, VectorColumns,
 };
 use tamcal::error::{Error, Result};
-use tamcal::io::{write_atomically, write_text};
+use tamcal::io::{check_output_path, write_atomically, write_text};
 use tamcal::metrics::significant;
 use tamcal::model_file::ModelFile;
 use tamcal::ops::{self, FitSpec};
@@ -104,6 +104,15 @@ fn write_output(path: &std::path::Path, text: &str) -> Result<String> {
     }
 }
 
+/// Checks, before the work, that `path` can take the output, unless it is standard output.
+fn check_output(path: &std::path::Path) -> Result<()> {
+    if path.as_os_str() == "-" {
+        Ok(())
+    } else {
+        check_output_path(path)
+    }
+}
+
 fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
     print_out(&(serde_json::to_string_pretty(v).expect("serialisable") + "\n"))
 }
@@ -172,6 +181,7 @@ pub fn cmd_simulate(a: &SimulateArgs, log: &Log) -> Result<()> {
 }
 
 pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
+    check_output(&a.output)?;
     let ds = a.data_args.load(&a.data, log)?;
     let mut spec = FitSpec::with_method(a.method);
     if let Some(k) = &a.kernel {
