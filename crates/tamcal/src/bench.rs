@@ -295,7 +295,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
     // writing (and syncing) them took up to 1.7 × longer, the disk's work sharing the
     // two cores.
     if let Some(dir) = &o.data_dir {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        crate::io::create_folder(dir)?;
         for n in exact_sizes {
             let s = simulate(&Sensor::default(), Field::Constant(50_000.0), n, 1);
             crate::io::write_text(
@@ -307,7 +307,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
     let mut apply = Vec::new();
     if o.apply_rows > 0 {
         let dir = std::env::temp_dir().join(format!("tamcal-bench-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir.display().to_string(), e))?;
+        crate::io::create_folder(&dir)?;
         let input = dir.join("apply.csv");
         let result = apply_timings(o, &input, &dir, progress);
         let _ = std::fs::remove_dir_all(&dir);

@@ -92,6 +92,24 @@ pub fn check_output_path(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Fails, saying so, where a file is in the way of the folder `dir` that outputs are to
+/// go in ([`check_output_path`]'s counterpart for a folder of files).
+pub fn check_output_folder(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::Usage(format!(
+            "{} is a file, not a folder: give the folder the files are to go in",
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Creates the folder `dir`, and its parents, for outputs that are a folder of files.
+pub fn create_folder(dir: &Path) -> Result<()> {
+    check_output_folder(dir)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(&dir.display().to_string(), e))
+}
+
 fn folder_of(path: &Path) -> &Path {
     path.parent()
         .filter(|p| !p.as_os_str().is_empty())

@@ -501,7 +501,7 @@ figure {{ margin: 1.2em 0; }} figcaption {{ font-size: 0.9em; color: #555; }}\n\
 /// Writes `report.html` and every figure as `<name>.svg` into `dir`, each file whole or
 /// not at all.
 pub fn write_report(dir: &std::path::Path, html: &str, figures: &[Figure]) -> crate::Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(&dir.display().to_string(), e))?;
+    crate::io::create_folder(dir)?;
     for f in figures {
         crate::io::write_text(&dir.join(format!("{}.svg", f.name)), &f.svg)?;
     }

@@ -909,6 +909,10 @@ fn usage_errors_exit_2() {
             vec!["fit", "a.csv", "-o", "folder"],
             "folder is a folder: give the output a file name",
         ),
+        (
+            vec!["paper", "--out", "a.csv"],
+            "a.csv is a file, not a folder",
+        ),
     ] {
         let o = run(&d, &args);
         let err = String::from_utf8_lossy(&o.stderr);

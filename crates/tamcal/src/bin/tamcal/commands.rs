@@ -5,7 +5,7 @@ use tamcal::dataset::{
     reference_lookalike, Dataset, OptionNames, ReferenceColumn, RowRange, VectorColumns,
 };
 use tamcal::error::{Error, Result};
-use tamcal::io::{check_output_path, write_atomically, write_text};
+use tamcal::io::{check_output_folder, check_output_path, write_atomically, write_text};
 use tamcal::metrics::significant;
 use tamcal::model_file::ModelFile;
 use tamcal::ops::{self, FitSpec};
@@ -589,6 +589,9 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
 }
 
 pub fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
+    if let Some(dir) = &a.out {
+        check_output_folder(dir)?;
+    }
     let options = tamcal::paper::PaperOptions {
         seed: a.seed,
         seeds: a.seeds,
@@ -620,6 +623,7 @@ pub fn cmd_paper(a: &PaperArgs, log: &Log) -> Result<()> {
 }
 
 pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
+    check_output_folder(&a.out)?;
     let (file, model) = load_model(&a.model)?;
     let ds = a
         .columns
