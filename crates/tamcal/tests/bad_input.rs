@@ -233,6 +233,16 @@ fn bad_csv_files_name_the_place() {
         1,
         &["word.csv:22:2 (column `by`)", "`abc` is not a number"],
     );
+    // A number that f64 holds but whose square it does not (nor the ellipsoid's terms).
+    let mut text = GOOD.to_string() + &good_rows(20);
+    text += "1,2,3,-4e150\n";
+    fit_fails(
+        &d,
+        "huge.csv",
+        text.as_bytes(),
+        1,
+        &["huge.csv:22:4 (column `b_ref`)", "-4e150 is beyond ±1e100"],
+    );
     // Comment and empty lines among the rows (a logger's "# paused"): still the right
     // line, also for the first row after them, where the CSV reader alone is off.
     let rows = good_rows(20);

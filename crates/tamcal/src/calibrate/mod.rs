@@ -392,7 +392,7 @@ pub(crate) fn check_training(
         .iter()
         .flatten()
         .fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(1e-100..=1e100).contains(&largest) {
+    if !(1e-100..=crate::dataset::LARGEST_VALUE).contains(&largest) {
         return Err(Error::Unsupported(format!(
             "the readings reach {largest:e} at most: tamcal squares them, which 64-bit floating point holds only for values between 1e-100 and 1e100; give them in another unit"
         )));

@@ -301,6 +301,11 @@ fn csv_error(
     }
 }
 
+/// The largest magnitude of a reading or a reference that tamcal computes with: it
+/// squares them (|B|², the ellipsoid's quadratic terms), and 64-bit floating point holds
+/// squares up to about 1e308. Any physical unit is far inside.
+pub const LARGEST_VALUE: f64 = 1e100;
+
 /// Parses one numeric field; the message says why a value is refused. With
 /// `decimal_comma` (a file separated by semicolons, tabs or spaces, where a comma cannot
 /// part fields) `1,5` is 1.5, as spreadsheets write numbers in much of the world.
@@ -953,9 +958,17 @@ impl RowCheck {
     fn check_row(&self, record: &csv::StringRecord, line: u64) -> Result<([f64; 3], Option<f64>)> {
         self.check_width(record, line)?;
         let field = |i: usize| -> Result<f64> {
-            parse_number(&record[i], self.numbers.decimal_comma).map_err(|m| {
-                Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
-            })
+            parse_number(&record[i], self.numbers.decimal_comma)
+                .and_then(|v| {
+                    if v.abs() > LARGEST_VALUE {
+                        Err(format!("{v:e} is beyond ±1e100, the largest value tamcal computes with (it squares them): give the readings in another unit"))
+                    } else {
+                        Ok(v)
+                    }
+                })
+                .map_err(|m| {
+                    Error::input(&self.path, line, Some((i + 1, &self.layout.header[i])), m)
+                })
         };
         let vector = [
             field(self.layout.vector[0])?,
