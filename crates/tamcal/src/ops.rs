@@ -204,6 +204,37 @@ pub fn fit_dataset(
     Ok((file, model, fitted))
 }
 
+/// The training metrics on the rows a robust fit kept (`rejected`: indices into
+/// `train`, ascending), against the reference `fit_dataset` scored them on; `None` where
+/// no row was set aside or there is nothing to score against.
+pub fn kept_rows_metrics(
+    model: &Model,
+    train: &Dataset,
+    field: Option<f64>,
+    rejected: &[usize],
+) -> Result<Option<BeforeAfter>> {
+    if rejected.is_empty() {
+        return Ok(None);
+    }
+    let reference = match (train.reference(field)?, model.fitted_field()) {
+        (Some(r), _) => r,
+        (None, Some(f)) => vec![f; train.len()],
+        (None, None) => return Ok(None),
+    };
+    let (readings, reference): (Vec<Vec3>, Vec<f64>) = train
+        .readings
+        .iter()
+        .zip(reference)
+        .enumerate()
+        .filter(|(i, _)| rejected.binary_search(i).is_err())
+        .map(|(_, (x, r))| (*x, r))
+        .unzip();
+    if readings.is_empty() {
+        return Ok(None);
+    }
+    before_after(model, &readings, &reference).map(Some)
+}
+
 /// `evaluate --json`: exactly `{"rows", "before", "after"}`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {

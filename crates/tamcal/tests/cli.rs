@@ -337,6 +337,46 @@ fn evaluate_and_compare_say_when_the_rows_scored_trained_the_model() {
 }
 
 #[test]
+fn robust_fits_name_the_lines_they_set_aside_and_score_the_rows_kept() {
+    let d = scratch("robust_lines");
+    simulate_96(&d, 3, "sim.csv");
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    // After the comment and the header, 40 rows, a comment, then a spike on line 44.
+    lines.insert(42, "# bumped");
+    lines.insert(43, "46000,20000,-3000,50000,0,0,0");
+    std::fs::write(d.join("spiked.csv"), lines.join("\n") + "\n").unwrap();
+    let err = ok_stderr(
+        &d,
+        &[
+            "fit",
+            "spiked.csv",
+            "--method",
+            "ellipsoid",
+            "--robust",
+            "-o",
+            "m.json",
+        ],
+    );
+    assert!(
+        err.contains("--robust set aside 1 row as an outlier: line 44 of spiked.csv"),
+        "{err}"
+    );
+    assert_eq!(
+        read_json(d.join("m.json"))["rejected_rows"],
+        serde_json::json!([40])
+    );
+    // The score of the rows kept is what evaluate gives on the file without the spike.
+    let kept = err
+        .split(" (")
+        .find_map(|s| s.strip_suffix(" on the 96 rows kept); wrote m.json\n"))
+        .unwrap_or_else(|| panic!("no score of the rows kept in {err}"));
+    let e = json(&d, &["evaluate", "m.json", "sim.csv", "--json"]);
+    let rmse = e["after"]["rmse"].as_f64().unwrap();
+    assert_eq!(kept, tamcal::metrics::significant(rmse, 5), "{err}");
+}
+
+#[test]
 fn a_reference_column_of_another_name_is_used_by_fit_and_remembered_by_the_model() {
     let d = scratch("reference_column_cli");
     simulate_96(&d, 2, "sim.csv");

@@ -223,12 +223,22 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         log.note(n);
     }
     if !file.rejected_rows.is_empty() {
-        log.warn(&format!(
-            "--robust set aside {} rows (0-based data rows): {:?}",
-            file.rejected_rows.len(),
-            file.rejected_rows
-        ));
+        log.warn(&set_aside(&ds, &file.rejected_rows));
     }
+    let kept = ops::kept_rows_metrics(
+        &model,
+        &ds.rows(a.rows)?,
+        a.data_args.reference.field,
+        &fitted.rejected_rows,
+    )?
+    .map(|m| {
+        format!(
+            " ({} on the {} rows kept)",
+            significant(m.after.rmse, 5),
+            file.training.rows - fitted.rejected_rows.len()
+        )
+    })
+    .unwrap_or_default();
     let shown = write_output(&a.output, &file.to_json())?;
     let cov = 100.0 * file.coverage.fraction;
     let rows = match model.repeated_rows() {
@@ -240,7 +250,7 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     };
     match &file.training_metrics {
         Some(m) => log.info(&format!(
-            "fitted {} on {rows} (coverage {cov:.0} % of the sphere): training RMSE {} → {}; wrote {shown}",
+            "fitted {} on {rows} (coverage {cov:.0} % of the sphere): training RMSE {} → {}{kept}; wrote {shown}",
             file.method.name(),
             significant(m.before.rmse, 5),
             significant(m.after.rmse, 5),
@@ -304,6 +314,35 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),
     );
     Ok(())
+}
+
+/// What `--robust` set aside, by line of the file (the model file keeps the data rows).
+fn set_aside(ds: &Dataset, rows: &[usize]) -> String {
+    const SHOWN: usize = 10;
+    let lines: Vec<String> = rows
+        .iter()
+        .take(SHOWN)
+        .map(|&i| {
+            ds.lines
+                .get(i)
+                .map_or(format!("row {i}"), |l| l.to_string())
+        })
+        .collect();
+    let more = match rows.len().saturating_sub(SHOWN) {
+        0 => String::new(),
+        k => format!(" and {k} more"),
+    };
+    match rows.len() {
+        1 => format!(
+            "--robust set aside 1 row as an outlier: line {} of {}",
+            lines[0], ds.path
+        ),
+        n => format!(
+            "--robust set aside {n} rows as outliers: lines {}{more} of {}",
+            lines.join(", "),
+            ds.path
+        ),
+    }
 }
 
 /// The model's parameters with long arrays (training points, weights, factors) replaced
