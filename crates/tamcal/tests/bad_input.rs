@@ -1071,6 +1071,25 @@ fn data_that_cannot_support_a_fit_says_what_to_do() {
             &["another unit"],
         );
     }
+    // gpr without a reference: the way with one, and the methods that need none.
+    std::fs::write(
+        d.join("no_ref.csv"),
+        "bx,by,bz\n".to_string() + &good_rows(30).replace(",50\n", "\n"),
+    )
+    .unwrap();
+    let o = run(
+        &d,
+        &["fit", "no_ref.csv", "--method", "gpr", "-o", "g.json"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    for needle in [
+        "gpr needs a reference",
+        "--field F",
+        "--method hybrid or ellipsoid",
+    ] {
+        assert!(err.contains(needle), "`{needle}` not in {err}");
+    }
     let mut plane = GOOD.to_string();
     for i in 0..60 {
         let t = i as f64 * 0.1;

@@ -499,7 +499,7 @@ pub(crate) struct NoiseEstimate {
 
 fn reference_of<'a>(data: &TrainingData<'a>) -> Result<&'a [f64]> {
     data.reference.ok_or_else(|| {
-        Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data (or another, named with --reference-column NAME), or --field F in the data's units".into())
+        Error::Usage("gpr needs a reference magnitude: a `b_ref` column in the data (or another, named with --reference-column NAME), or --field F in the data's units; without one, --method hybrid or ellipsoid fits the field strength as it calibrates".into())
     })
 }
 
