@@ -334,6 +334,27 @@ fn evaluate_and_compare_say_when_the_rows_scored_trained_the_model() {
     );
     let apart = compare("80:");
     assert!(!apart.contains("training rows too"), "{apart}");
+    let test_file = |data: &str, test: &str| {
+        ok_stderr(
+            &d,
+            &[
+                "compare",
+                data,
+                "--train",
+                ":80",
+                "--test-file",
+                test,
+                "--json",
+            ],
+        )
+    };
+    let itself = test_file("copy.csv", "copy.csv");
+    assert!(
+        itself.contains("copy.csv: its rows 0:80 are the training rows"),
+        "{itself}"
+    );
+    let other = test_file("copy.csv", "sim.csv");
+    assert!(!other.contains("are the training rows"), "{other}");
 }
 
 #[test]

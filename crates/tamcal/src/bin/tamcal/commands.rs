@@ -7,7 +7,7 @@ use tamcal::dataset::{
 use tamcal::error::{Error, Result};
 use tamcal::io::{check_output_folder, check_output_path, write_atomically, write_text};
 use tamcal::metrics::significant;
-use tamcal::model_file::ModelFile;
+use tamcal::model_file::{readings_digest, ModelFile};
 use tamcal::ops::{self, FitSpec};
 use tamcal::simulate::{self, Field, Sensor};
 
@@ -575,7 +575,22 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
                 log.warn(&w);
             }
         }
-        (_, Some(_)) => {}
+        (_, Some(path)) => {
+            // The same rows under another name (or the same file): known by their readings.
+            let trained = a
+                .train
+                .unwrap_or(RowRange::ALL)
+                .resolve(ds.len(), &ds.path)?;
+            let same = test.len() >= trained.end
+                && readings_digest(&test.readings[trained.clone()])
+                    == readings_digest(&train.readings);
+            if same {
+                log.warn(&format!(
+                    "{path}: its rows {}:{} are the training rows: their scores are in-sample and flatter every method",
+                    trained.start, trained.end
+                ));
+            }
+        }
     }
     let references =
         ops::comparison_references(&train, field, &test, test_field, other.test_file.is_some())?;
