@@ -437,6 +437,34 @@ fn annotated<'h>(header: &'h [String], wanted: &str) -> Option<&'h str> {
     }
 }
 
+/// Triples of header names that differ only in one letter, x, y and z (`mag_x,mag_y,mag_z`,
+/// `MagX,MagY,MagZ`, `x (µT),y (µT),z (µT)`), in the header's order, joined by commas.
+fn xyz_triples(header: &[String]) -> Vec<String> {
+    let mut triples = Vec::new();
+    for name in header {
+        let chars: Vec<char> = name.chars().collect();
+        for (p, c) in chars.iter().enumerate() {
+            if !c.eq_ignore_ascii_case(&'x') {
+                continue;
+            }
+            let with = |axis: char| -> String {
+                let mut other = chars.clone();
+                other[p] = if c.is_ascii_uppercase() {
+                    axis.to_ascii_uppercase()
+                } else {
+                    axis
+                };
+                other.into_iter().collect()
+            };
+            let (y, z) = (with('y'), with('z'));
+            if header.contains(&y) && header.contains(&z) {
+                triples.push([name.as_str(), &y, &z].join(","));
+            }
+        }
+    }
+    triples
+}
+
 /// `text` as an option's value to type: quoted for the shell where it holds more than
 /// letters, digits and `,._-+`.
 fn for_the_shell(text: &str) -> String {
@@ -445,6 +473,24 @@ fn for_the_shell(text: &str) -> String {
         text.to_string()
     } else {
         format!("'{text}'")
+    }
+}
+
+/// Where the header has columns that look like a vector's under other names: what to
+/// give to take them.
+fn vector_lookalikes(header: &[String], columns_option: &str) -> Option<String> {
+    let triples = xyz_triples(header);
+    let has = header.join(",");
+    match triples.as_slice() {
+        [] => None,
+        [one] => Some(format!(
+            " (the header has: {has}; to take {one} as the vector, give {columns_option} {})",
+            for_the_shell(one)
+        )),
+        many => Some(format!(
+            " (the header has: {has}; the columns that look like a vector are {}: give {columns_option} with the one the sensor measured)",
+            many.join(" and ")
+        )),
     }
 }
 
@@ -637,6 +683,8 @@ impl<R: std::io::BufRead> DataReader<R> {
                             header.join(","),
                             options.columns
                         )
+                    } else if let Some(hint) = vector_lookalikes(&header, options.columns) {
+                        hint
                     } else if header.len() == 1
                         && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
                     {
