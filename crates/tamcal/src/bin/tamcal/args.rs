@@ -52,6 +52,9 @@ pub enum Command {
     Apply(ApplyArgs),
     /// Errors of the magnitude before and after calibration against the reference.
     ///
+    /// Score rows the model was not fitted on: on its own training rows (which it knows
+    /// by their readings, in any file) the scores flatter it, and it warns.
+    ///
     /// Example: tamcal evaluate model.json sim.csv --rows 80: --json
     Evaluate(EvaluateArgs),
     /// Fit every method and kernel on the same split and compare them (the paper's Table 3).
