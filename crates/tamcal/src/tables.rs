@@ -2,6 +2,8 @@
 
 use std::fmt::Write;
 
+use crate::calibrate::{EllipsoidMode, Model};
+use crate::linalg::Mat3;
 use crate::metrics::{significant, Metrics};
 use crate::ops::{Comparison, Evaluation};
 use crate::paper::{reference, PaperResults};
@@ -34,6 +36,99 @@ fn short(v: f64) -> String {
     } else {
         format!("{v:.3}")
     }
+}
+
+/// Values with `digits` significant digits each, all in e-notation where the largest is
+/// below 0.01 (cubic coefficients of 1e-3 would otherwise be mostly zeros), so that the
+/// values of one line read alike.
+fn values(v: &[f64], digits: i32) -> String {
+    let largest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let small = largest > 0.0 && largest < 0.01;
+    v.iter()
+        .map(|&x| {
+            if small {
+                format!("{x:.*e}", (digits - 1) as usize)
+            } else {
+                significant(x, digits)
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Three values, five significant digits each, and their standard errors where known.
+fn triple(v: [f64; 3], se: Option<[f64; 3]>) -> String {
+    match se {
+        Some(se) if se.iter().all(|x| x.is_finite()) => {
+            format!("{} (± {})", values(&v, 5), values(&se, 2))
+        }
+        _ => values(&v, 5),
+    }
+}
+
+/// N's three entries above its diagonal (xy, xz, yz).
+fn above_diagonal(n: &Mat3) -> [f64; 3] {
+    [n[0][1], n[0][2], n[1][2]]
+}
+
+/// The fitted parameters of a vector model, a hybrid's base included, one line each, as
+/// `fit` prints them: the ellipsoid's hard-iron offset and soft-iron matrix (what
+/// firmware takes, as magcal's `b` and `A`), or the terms of the paper's Eq. 13. None
+/// for `gpr`, which has no vector model.
+pub fn vector_parameters(model: &Model) -> Vec<String> {
+    match model {
+        Model::Ellipsoid(m) => {
+            let se = m.stderr.as_ref();
+            let rows = m.matrix.map(|r| r.map(|x| significant(x, 5)).join(", "));
+            let mut lines = vec![
+                format!(
+                    "hard-iron offset b: {}",
+                    triple(m.offset, se.map(|s| s.offset))
+                ),
+                format!(
+                    "soft-iron matrix A: [{}], corrected = A·(reading − b)",
+                    rows.join("; ")
+                ),
+            ];
+            if m.mode == EllipsoidMode::UnknownField {
+                lines.push(format!(
+                    "field strength fitted: {} (det A = 1)",
+                    significant(m.field, 6)
+                ));
+            }
+            lines
+        }
+        Model::Linear9(m) => {
+            let se = m.stderr.as_ref();
+            eq13_lines(
+                [m.offset, m.scale, above_diagonal(&m.nonorthogonality)],
+                se.map(|s| [s.offset, s.scale, above_diagonal(&s.nonorthogonality)]),
+            )
+        }
+        Model::Cubic(m) => {
+            let se = m.stderr.as_ref();
+            let mut lines = eq13_lines(
+                [m.offset, m.scale, above_diagonal(&m.nonorthogonality)],
+                se.map(|s| [s.offset, s.scale, above_diagonal(&s.nonorthogonality)]),
+            );
+            lines.push(format!("cubic c: {}", triple(m.cubic, se.map(|s| s.cubic))));
+            lines
+        }
+        Model::Hybrid(m) => m
+            .base_model()
+            .map(|base| vector_parameters(&base))
+            .unwrap_or_default(),
+        Model::Gpr(_) => Vec::new(),
+    }
+}
+
+/// Eq. 13's offset z, scale S and non-orthogonality N (above its diagonal).
+fn eq13_lines(values: [[f64; 3]; 3], se: Option<[[f64; 3]; 3]>) -> Vec<String> {
+    ["offset z", "scale S", "non-orthogonality N xy, xz, yz"]
+        .iter()
+        .enumerate()
+        .map(|(k, name)| format!("{name}: {}", triple(values[k], se.map(|s| s[k]))))
+        .collect()
 }
 
 pub fn evaluation(e: &Evaluation) -> String {

@@ -820,6 +820,57 @@ fn optimize_inducing_moves_a_sparse_gp_s_points_and_says_what_it_gained() {
 }
 
 #[test]
+fn fit_prints_the_vector_parameters_it_saved() {
+    let d = scratch("printed_parameters");
+    simulate_96_with(&d, 2, "sim.csv", &["--nonlinear", "2e-3"]);
+    // The three numbers after `label: ` on the line that has it.
+    let printed = |err: &str, label: &str| -> Vec<f64> {
+        let line = err
+            .lines()
+            .find_map(|l| l.trim().strip_prefix(label))
+            .unwrap_or_else(|| panic!("no `{label}` in {err}"));
+        line.split(" (±")
+            .next()
+            .unwrap()
+            .split(", ")
+            .map(|x| x.trim().parse().unwrap())
+            .collect()
+    };
+    let saved = |key: &str| -> Vec<f64> {
+        read_json(d.join("m.json"))["params"][key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    for (method, label, key) in [
+        ("ellipsoid", "hard-iron offset b: ", "offset"),
+        ("linear9", "scale S: ", "scale"),
+        ("cubic", "cubic c: ", "cubic"),
+    ] {
+        let err = ok_stderr(&d, &["fit", "sim.csv", "--method", method, "-o", "m.json"]);
+        let (shown, kept) = (printed(&err, label), saved(key));
+        assert_eq!(shown.len(), 3, "{err}");
+        for (s, k) in shown.iter().zip(&kept) {
+            // Five significant digits: within half a unit of the fifth.
+            assert!((s - k).abs() <= 5e-5 * k.abs(), "{method}: {s} vs {k}");
+        }
+    }
+    let hybrid = ok_stderr(
+        &d,
+        &["fit", "sim.csv", "--method", "hybrid", "-o", "m.json"],
+    );
+    assert!(
+        hybrid.contains("  its ellipsoid base:\n    hard-iron offset b: ")
+            && hybrid.contains("    soft-iron matrix A: ["),
+        "{hybrid}"
+    );
+    let gpr = ok_stderr(&d, &["fit", "sim.csv", "-o", "m.json"]);
+    assert!(!gpr.contains("offset"), "{gpr}");
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");

@@ -257,6 +257,17 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         )),
         None => log.info(&format!("fitted {} on {rows}; wrote {shown}", file.method.name())),
     }
+    let parameters = tamcal::tables::vector_parameters(&model);
+    let indent = match (&model, parameters.is_empty()) {
+        (tamcal::calibrate::Model::Hybrid(m), false) => {
+            log.info(&format!("  its {} base:", m.base_method.name()));
+            "    "
+        }
+        _ => "  ",
+    };
+    for line in parameters {
+        log.info(&format!("{indent}{line}"));
+    }
     if let tamcal::calibrate::Model::Gpr(g) = &model {
         let bound = match g.sensor_noise.sigma {
             Some(s) => format!(
