@@ -389,8 +389,9 @@ fn robust_fits_name_the_lines_they_set_aside_and_score_the_rows_kept() {
     );
     // The score of the rows kept is what evaluate gives on the file without the spike.
     let kept = err
-        .split(" (")
-        .find_map(|s| s.strip_suffix(" on the 96 rows kept); wrote m.json\n"))
+        .lines()
+        .flat_map(|l| l.split(" ("))
+        .find_map(|s| s.strip_suffix(" on the 96 rows kept); wrote m.json"))
         .unwrap_or_else(|| panic!("no score of the rows kept in {err}"));
     let e = json(&d, &["evaluate", "m.json", "sim.csv", "--json"]);
     let rmse = e["after"]["rmse"].as_f64().unwrap();
