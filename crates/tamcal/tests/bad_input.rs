@@ -233,6 +233,23 @@ fn bad_csv_files_name_the_place() {
         1,
         &["word.csv:22:2 (column `by`)", "`abc` is not a number"],
     );
+    // A row of units under the header is named as such.
+    let text = "t,bx,by,bz,b_ref\ns,uT,uT,uT,uT\n".to_string()
+        + &good_rows(20)
+            .lines()
+            .map(|l| format!("0,{l}\n"))
+            .collect::<String>();
+    fit_fails(
+        &d,
+        "units.csv",
+        text.as_bytes(),
+        1,
+        &[
+            "units.csv:2:2 (column `bx`)",
+            "the first row under the header holds no numbers in bx, by, bz (uT, uT, uT): is it a row of units?",
+            "--skip-bad-rows",
+        ],
+    );
     // A number that f64 holds but whose square it does not (nor the ellipsoid's terms).
     let mut text = GOOD.to_string() + &good_rows(20);
     text += "1,2,3,-4e150\n";

@@ -981,6 +981,7 @@ impl RowCheck {
         match self.check_row(record, line) {
             Ok(row) => Ok(Some(row)),
             Err(e) => {
+                let e = if first { self.units_row(record, e) } else { e };
                 self.skip_or(e, skipped)?;
                 Ok(None)
             }
@@ -1039,6 +1040,30 @@ impl RowCheck {
             None => None,
         };
         Ok((vector, reference))
+    }
+
+    /// The first row's error, saying so where that row holds words in every vector
+    /// column: a row of units (`uT,uT,uT`) or of descriptions under the header, as some
+    /// loggers and spreadsheets write.
+    fn units_row(&self, record: &csv::StringRecord, e: Error) -> Error {
+        let fields = self
+            .layout
+            .vector
+            .map(|i| record.get(i).unwrap_or("").trim());
+        let words = fields
+            .iter()
+            .all(|f| !f.is_empty() && parse_number(f, self.numbers.decimal_comma).is_err());
+        match e {
+            Error::Input { location, message } if words => Error::Input {
+                location,
+                message: format!(
+                    "{message}: the first row under the header holds no numbers in {} ({}): is it a row of units?",
+                    self.layout.vector.map(|i| self.layout.header[i].as_str()).join(", "),
+                    fields.join(", ")
+                ),
+            },
+            other => other,
+        }
     }
 
     /// For a file named by the caller, the first record may be a header line after all
