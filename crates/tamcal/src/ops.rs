@@ -204,18 +204,21 @@ pub fn fit_dataset(
     Ok((file, model, fitted))
 }
 
-/// The training metrics on the rows a robust fit kept (`rejected`: indices into
-/// `train`, ascending), against the reference `fit_dataset` scored them on; `None` where
-/// no row was set aside or there is nothing to score against.
+/// The training metrics on the rows a robust fit kept, of the rows `range` of `ds` it was
+/// fitted on (`rejected`: indices into those rows, ascending), against the reference
+/// `fit_dataset` scored them on; `None` where no row was set aside or there is nothing to
+/// score against.
 pub fn kept_rows_metrics(
     model: &Model,
-    train: &Dataset,
+    ds: &Dataset,
+    range: RowRange,
     field: Option<f64>,
     rejected: &[usize],
 ) -> Result<Option<BeforeAfter>> {
     if rejected.is_empty() {
         return Ok(None);
     }
+    let train = ds.rows(range)?;
     let reference = match (train.reference(field)?, model.fitted_field()) {
         (Some(r), _) => r,
         (None, Some(f)) => vec![f; train.len()],
@@ -403,15 +406,14 @@ fn shared_rows(trained: &Range<usize>, tested: &Range<usize>) -> Option<(Range<u
     Some((shared, count))
 }
 
-/// The warning due when the rows `evaluated` of `ds` include the model's own training
-/// rows: scores on them are in-sample, and flatter most the model that learnt its
-/// training reference.
+/// The warning due when the rows `evaluated` of `ds` include `trained`, the model's own
+/// training rows there ([`TrainingSummary::rows_in`]): scores on them are in-sample, and
+/// flatter most the model that learnt its training reference.
 pub fn in_sample_warning(
-    training: &TrainingSummary,
     ds: &Dataset,
+    trained: Range<usize>,
     evaluated: Range<usize>,
 ) -> Option<String> {
-    let trained = training.rows_in(ds)?;
     let (shared, count) = shared_rows(&trained, &evaluated)?;
     let elsewhere = if trained.end < ds.len() {
         format!("--rows {}:", trained.end)

@@ -98,6 +98,16 @@ impl std::str::FromStr for RowRange {
     }
 }
 
+impl From<Range<usize>> for RowRange {
+    /// The rows `start..end`, as numbers.
+    fn from(r: Range<usize>) -> Self {
+        RowRange {
+            start: Some(RowBound::Row(r.start)),
+            end: Some(RowBound::Row(r.end)),
+        }
+    }
+}
+
 impl std::fmt::Display for RowRange {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let s = self.start.map(|v| v.to_string()).unwrap_or_default();

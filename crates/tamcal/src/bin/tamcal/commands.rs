@@ -227,7 +227,8 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
     }
     let kept = ops::kept_rows_metrics(
         &model,
-        &ds.rows(a.rows)?,
+        &ds,
+        a.rows,
         a.data_args.reference.field,
         &fitted.rejected_rows,
     )?
@@ -504,10 +505,11 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
         .columns
         .load(&a.data, &a.model, &file, &a.reference, log)?;
     let ds = all.rows(a.rows)?;
-    if let Some(w) =
-        ops::in_sample_warning(&file.training, &all, a.rows.resolve(all.len(), &all.path)?)
-    {
-        log.warn(&w);
+    if let Some(trained) = file.training.rows_in(&all) {
+        let evaluated = a.rows.resolve(all.len(), &all.path)?;
+        if let Some(w) = ops::in_sample_warning(&all, trained, evaluated) {
+            log.warn(&w);
+        }
     }
     if let (None, None, Some(f)) = (a.reference.field, &ds.b_ref, model.fitted_field()) {
         // A vector model fitted against a reference takes its field from it.
@@ -697,16 +699,14 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     warn_magnitude_mismatch(log, &eval, &file);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
-    if let Some(w) =
-        ops::in_sample_warning(&file.training, &ds, a.rows.resolve(ds.len(), &ds.path)?)
-    {
-        log.warn(&w);
+    let trained = file.training.rows_in(&ds);
+    if let Some(trained) = &trained {
+        let evaluated = a.rows.resolve(ds.len(), &ds.path)?;
+        if let Some(w) = ops::in_sample_warning(&ds, trained.clone(), evaluated) {
+            log.warn(&w);
+        }
     }
-    let train_range = a.train.or_else(|| {
-        file.training
-            .rows_in(&ds)
-            .and_then(|_| file.training.row_range.parse().ok())
-    });
+    let train_range = a.train.or_else(|| trained.map(RowRange::from));
     let train = match train_range {
         Some(r) => {
             let t = ds.rows(r)?;
