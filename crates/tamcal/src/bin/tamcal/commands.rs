@@ -546,7 +546,11 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
 
 pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let ds = a.data_args.load(&a.data, log)?;
-    let train = ds.rows(a.train.unwrap_or(RowRange::ALL))?;
+    let trained = a
+        .train
+        .unwrap_or(RowRange::ALL)
+        .resolve(ds.len(), &ds.path)?;
+    let train = ds.rows(trained.clone().into())?;
     let field = a.data_args.reference.field;
     let other = &a.other;
     let (test, test_field) = match (&other.test_file, a.test) {
@@ -580,9 +584,7 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         (Some(test_rows), None) => {
             if let Some(w) = ops::shared_test_rows_warning(
                 &ds.path,
-                a.train
-                    .unwrap_or(RowRange::ALL)
-                    .resolve(ds.len(), &ds.path)?,
+                trained.clone(),
                 test_rows.resolve(ds.len(), &ds.path)?,
             ) {
                 log.warn(&w);
@@ -590,10 +592,6 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
         }
         (_, Some(path)) => {
             // The same rows under another name (or the same file): known by their readings.
-            let trained = a
-                .train
-                .unwrap_or(RowRange::ALL)
-                .resolve(ds.len(), &ds.path)?;
             let same = test.len() >= trained.end
                 && readings_digest(&test.readings[trained.clone()])
                     == readings_digest(&train.readings);
