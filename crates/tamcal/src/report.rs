@@ -888,6 +888,9 @@ pub struct ModelReportInput<'a> {
     /// Rows every method is fitted on for the comparison (`None`: no comparison).
     pub train: Option<(&'a crate::dataset::Dataset, Vec<f64>)>,
     pub unit: &'a str,
+    /// Where the evaluated rows include the model's training rows, the warning that says
+    /// so ([`crate::ops::in_sample_warning`]): the report keeps it beside its scores.
+    pub in_sample: Option<&'a str>,
 }
 
 /// The report of `tamcal report MODEL DATA --out DIR`; also returns the evaluation whose
@@ -908,7 +911,7 @@ pub fn model_report(
     let mut sections = vec![Section {
         heading: "Evaluation".into(),
         html: format!(
-            "<p>Model <code>{}</code> ({}{}), fitted on {} rows of <code>{}</code> (rows {}, reference: {}), evaluated on {} rows of <code>{}</code>.</p>\n{}",
+            "<p>Model <code>{}</code> ({}{}), fitted on {} rows of <code>{}</code> (rows {}, reference: {}), evaluated on {} rows of <code>{}</code>.</p>\n{}{}",
             escape(r.model_path),
             r.file.method.name(),
             r.file.kernel.as_ref().map_or(String::new(), |k| format!(", kernel {k}")),
@@ -918,6 +921,7 @@ pub fn model_report(
             escape(&r.file.training.reference),
             r.eval.len(),
             escape(&r.eval.path),
+            r.in_sample.map_or(String::new(), |w| format!("<p><strong>In-sample:</strong> {}.</p>\n", escape(w))),
             table(&METRIC_HEADER, &[metrics_row("before", &eval.before), metrics_row("after", &eval.after)])
         ),
         figures: vec![f1, f2],

@@ -115,6 +115,22 @@ fn model_report_figures_and_tables() {
     let data = &html[html.find("id=\"data\">").unwrap() + 10..html.rfind("</script>").unwrap()];
     let v: serde_json::Value = serde_json::from_str(data.trim()).unwrap();
     assert_eq!(v, e);
+    // Held-out rows are not called in-sample; rows that trained the model are, in the
+    // report as on stderr.
+    assert!(!html.contains("In-sample"));
+    let err = ok_stderr(
+        &d,
+        &[
+            "report", "m.json", "sim.csv", "--rows", "70:", "--out", "rep2",
+        ],
+    );
+    let html = std::fs::read_to_string(d.join("rep2/report.html")).unwrap();
+    let said = "10 of the 26 rows evaluated (rows 70:80) are ones the model was fitted on";
+    assert!(err.contains(said), "{err}");
+    assert!(
+        html.contains("<strong>In-sample:</strong> sim.csv: ") && html.contains(said),
+        "no in-sample note in the report"
+    );
 }
 
 #[test]

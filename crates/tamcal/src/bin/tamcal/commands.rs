@@ -698,11 +698,14 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let trained = file.training.rows_in(&ds);
-    if let Some(trained) = &trained {
-        let evaluated = a.rows.resolve(ds.len(), &ds.path)?;
-        if let Some(w) = ops::in_sample_warning(&ds, trained.clone(), evaluated) {
-            log.warn(&w);
+    let in_sample = match &trained {
+        Some(trained) => {
+            ops::in_sample_warning(&ds, trained.clone(), a.rows.resolve(ds.len(), &ds.path)?)
         }
+        None => None,
+    };
+    if let Some(w) = &in_sample {
+        log.warn(w);
     }
     let train_range = a.train.or_else(|| trained.map(RowRange::from));
     let train = match train_range {
@@ -735,6 +738,7 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
         eval_reference: &eval_reference,
         train: train.as_ref().map(|(t, r)| (t, r.clone())),
         unit: &a.unit,
+        in_sample: in_sample.as_deref(),
     })?;
     bar.finish_and_clear();
     tamcal::report::write_report(&a.out, &html, &figures)?;
