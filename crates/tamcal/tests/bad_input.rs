@@ -456,19 +456,12 @@ fn names_with_units_get_the_columns_option_that_takes_them() {
     }
     // Names of another pattern, one letter apart (x, y, z): the columns to give, or the
     // choice where two triples look like a vector; the suggestion works as typed.
-    std::fs::write(
-        d.join("mag.csv"),
-        "mag_x,mag_y,mag_z,b_ref\n".to_string() + &good_rows(30),
-    )
-    .unwrap();
-    let o = run(
+    fit_fails(
         &d,
-        &["fit", "mag.csv", "--method", "ellipsoid", "-o", "m.json"],
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("to take mag_x,mag_y,mag_z as the vector, give --columns mag_x,mag_y,mag_z)"),
-        "{err}"
+        "mag.csv",
+        ("mag_x,mag_y,mag_z,b_ref\n".to_string() + &good_rows(30)).as_bytes(),
+        1,
+        &["to take mag_x,mag_y,mag_z as the vector, give --columns mag_x,mag_y,mag_z)"],
     );
     ok(
         &d,
@@ -483,19 +476,12 @@ fn names_with_units_get_the_columns_option_that_takes_them() {
             "m.json",
         ],
     );
-    std::fs::write(
-        d.join("two.csv"),
-        "t,MagX,MagY,MagZ,tx,ty,tz\n1,2,3,4,5,6,7\n",
-    )
-    .unwrap();
-    let o = run(
+    fit_fails(
         &d,
-        &["fit", "two.csv", "--method", "ellipsoid", "-o", "m.json"],
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("the columns that look like a vector are MagX,MagY,MagZ and tx,ty,tz"),
-        "{err}"
+        "two.csv",
+        b"t,MagX,MagY,MagZ,tx,ty,tz\n1,2,3,4,5,6,7\n",
+        1,
+        &["the columns that look like a vector are MagX,MagY,MagZ and tx,ty,tz"],
     );
     // A reference with a unit is not taken for b_ref, and the warning says how to take it.
     std::fs::write(d.join("ref.csv"), format!("bx,by,bz,b_ref (uT)\n{rows}")).unwrap();
