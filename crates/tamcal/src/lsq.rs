@@ -4,15 +4,28 @@
 //! The parametric calibrators have at most a dozen parameters, so the Jacobian is taken
 //! by central differences (relative accuracy ~1e-10, far below any noise in the data) and
 //! the normal equations are solved densely.
+//!
+//! A recording's rows are taken moments apart as the sensor turns, so neighbouring rows
+//! share their errors (the real HMC5883L files: lag-1 autocorrelation 0.65 and 0.87).
+//! s²(JᵀJ)⁻¹ takes them as independent and then understates the parameters' spread,
+//! there by 3 to 14 times. Where the residuals are plainly correlated in row order, the
+//! covariance comes from blocks of consecutive rows instead ([`BLOCKS`]).
+
+use serde::{Deserialize, Serialize};
 
 use crate::linalg::{inverse_spd, solve_spd};
 
 #[derive(Clone, Debug)]
 pub struct LsqFit {
     pub params: Vec<f64>,
-    /// Row-major p×p covariance of the parameters, s²(JᵀWJ)⁻¹ with s² = Σwr²/(m−p);
-    /// `None` when JᵀWJ is singular or m ≤ p.
+    /// Row-major p×p covariance of the parameters: s²(JᵀWJ)⁻¹ with s² = Σwr²/(m−p), or
+    /// where the residuals are correlated and the rows are enough, the sandwich from
+    /// blocks of consecutive rows (`blocks`); `None` when JᵀWJ is singular or m ≤ p.
     pub covariance: Option<Vec<f64>>,
+    /// Lag-1 autocorrelation of the kept rows' residuals in row order.
+    pub lag1_autocorrelation: f64,
+    /// The number of blocks `covariance` comes from, where it does.
+    pub blocks: Option<usize>,
     /// Residuals at the solution.
     pub residuals: Vec<f64>,
     /// Weights used in the last pass (all 1 unless robust).
@@ -33,9 +46,21 @@ impl LsqFit {
     /// √(RSS/(kept − p)): the residuals' RMS with the parameters' degrees of freedom
     /// taken out, an estimate of the noise where the model is right.
     pub fn residual_rms(&self) -> f64 {
-        let kept = self.weights.iter().filter(|&&w| w > 0.0).count();
-        let dof = kept.saturating_sub(self.params.len()).max(1);
+        let dof = self.kept().saturating_sub(self.params.len()).max(1);
         (self.kept_rss() / dof as f64).sqrt()
+    }
+
+    /// What the fit found of its rows' correlation, where the kept rows' residuals are
+    /// plainly correlated in row order (see [`CORRELATED_Z`]).
+    pub fn correlated_rows(&self) -> Option<CorrelatedRows> {
+        rows_correlated(self.lag1_autocorrelation, self.kept()).then_some(CorrelatedRows {
+            lag1_autocorrelation: self.lag1_autocorrelation,
+            blocks: self.blocks,
+        })
+    }
+
+    fn kept(&self) -> usize {
+        self.weights.iter().filter(|&&w| w > 0.0).count()
     }
 
     /// Standard errors of the parameters (NaN where unknown).
@@ -44,6 +69,36 @@ impl LsqFit {
         match &self.covariance {
             Some(c) => (0..p).map(|i| c[i * p + i].max(0.0).sqrt()).collect(),
             None => vec![f64::NAN; p],
+        }
+    }
+}
+
+/// A fit's rows whose residuals are correlated in row order, and how its standard errors
+/// took that into account.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CorrelatedRows {
+    /// Of the residuals, in row order.
+    pub lag1_autocorrelation: f64,
+    /// The blocks of consecutive rows the standard errors come from; `None` on fewer than
+    /// [`BLOCKS`] × [`BLOCK_ROWS`] rows, where they take the rows as independent.
+    pub blocks: Option<usize>,
+}
+
+impl CorrelatedRows {
+    /// What the user should know of the standard errors.
+    pub fn note(&self) -> String {
+        let found = format!(
+            "the residuals are correlated from row to row (lag-1 autocorrelation {:.2}), as where rows are recorded moments apart while the sensor turns",
+            self.lag1_autocorrelation
+        );
+        match self.blocks {
+            Some(g) => format!(
+                "{found}: the standard errors come from {g} blocks of consecutive rows, since taking the rows as independent would understate them"
+            ),
+            None => format!(
+                "{found}: the standard errors take the rows as independent, and understate the uncertainty (from {} rows on, they come from blocks of consecutive rows)",
+                BLOCKS * BLOCK_ROWS
+            ),
         }
     }
 }
@@ -155,9 +210,17 @@ pub fn levenberg_marquardt(
     jacobian(&x, &mut jac, &mut rp, &mut rm);
     let (h, _) = normal(&jac, &r);
     let used = weights.iter().filter(|&&w| w > 0.0).count();
+    let lag1_autocorrelation = lag1_autocorrelation(&r, weights);
+    let blocks = (rows_correlated(lag1_autocorrelation, used) && used >= BLOCKS * BLOCK_ROWS)
+        .then_some(BLOCKS);
     let covariance = if used > p && c.is_finite() {
-        let s2 = c / (used - p) as f64;
-        inverse_spd(&h, p).map(|inv| inv.into_iter().map(|v| v * s2).collect())
+        inverse_spd(&h, p).map(|inv| match blocks {
+            Some(g) => block_sandwich(&inv, &jac, &r, weights, g),
+            None => {
+                let s2 = c / (used - p) as f64;
+                inv.into_iter().map(|v| v * s2).collect()
+            }
+        })
     } else {
         None
     };
@@ -167,7 +230,81 @@ pub fn levenberg_marquardt(
         residuals: r,
         weights: weights.to_vec(),
         iterations,
+        lag1_autocorrelation,
+        blocks,
     }
+}
+
+/// Residuals whose lag-1 autocorrelation exceeds this many of its standard errors for
+/// independent rows (1/√m) are taken as correlated: the one-sided 0.13 % point. A
+/// negative one makes s²(JᵀJ)⁻¹ err on the safe side, and is left to it.
+pub const CORRELATED_Z: f64 = 3.0;
+
+/// Blocks of consecutive rows for the covariance of correlated rows. Fewer blocks are
+/// longer, and leave less of the correlation across their edges; more make the estimate
+/// less noisy (its variance's relative error is about √(2/G), 0.32 here). On the
+/// HMC5883L files the standard errors from G = 10, 20 and 40 differ without a trend
+/// (most by under 30 %, the noise of so few blocks); at 200 they are up to half as
+/// large, the blocks (20–40 rows) being shorter than the correlation. On simulated rows
+/// with AR(1) noise (the example `correlated_rows`), G = 20 gives 0.72–0.97 of the
+/// estimates' actual spread at ρ = 0.5–0.97, where s²(JᵀJ)⁻¹ gives 0.14–0.59.
+pub const BLOCKS: usize = 20;
+
+/// Rows each block needs, at least, for the blocks to be used: with fewer the blocks are
+/// shorter than the correlation they are there to hold.
+pub const BLOCK_ROWS: usize = 10;
+
+fn rows_correlated(lag1: f64, rows: usize) -> bool {
+    lag1 * (rows as f64).sqrt() > CORRELATED_Z
+}
+
+/// Σ uᵢuᵢ₊₁ / Σ uᵢ², uᵢ = wᵢrᵢ, over the kept rows in their order.
+fn lag1_autocorrelation(r: &[f64], w: &[f64]) -> f64 {
+    let u: Vec<f64> = r
+        .iter()
+        .zip(w)
+        .filter(|(_, w)| **w > 0.0)
+        .map(|(r, w)| w * r)
+        .collect();
+    let ss: f64 = u.iter().map(|v| v * v).sum();
+    if !(ss > 0.0) {
+        return 0.0;
+    }
+    u.windows(2).map(|p| p[0] * p[1]).sum::<f64>() / ss
+}
+
+/// The cluster-robust covariance (JᵀWJ)⁻¹ M (JᵀWJ)⁻¹ with the kept rows cut into `g`
+/// runs of consecutive rows: M = Σ_g s_g s_gᵀ, s_g = Σ_{i∈g} wᵢrᵢJᵢ, times the usual
+/// small-sample factor G/(G−1)·(m−1)/(m−p). Errors shared within a run add up in its
+/// s_g, which is what s²(JᵀWJ)⁻¹ leaves out.
+fn block_sandwich(bread: &[f64], jac: &[f64], r: &[f64], w: &[f64], g: usize) -> Vec<f64> {
+    let p = bread.len().isqrt();
+    let kept: Vec<usize> = (0..r.len()).filter(|&i| w[i] > 0.0).collect();
+    let m = kept.len();
+    let mut meat = vec![0.0; p * p];
+    for b in 0..g {
+        let mut s = vec![0.0; p];
+        for &i in &kept[b * m / g..(b + 1) * m / g] {
+            for (a, j) in s.iter_mut().zip(&jac[i * p..(i + 1) * p]) {
+                *a += w[i] * r[i] * j;
+            }
+        }
+        for a in 0..p {
+            for c in 0..p {
+                meat[a * p + c] += s[a] * s[c];
+            }
+        }
+    }
+    let factor = g as f64 / (g - 1) as f64 * (m - 1) as f64 / (m - p) as f64;
+    let product = |x: &[f64], y: &[f64]| -> Vec<f64> {
+        (0..p * p)
+            .map(|ac| (0..p).map(|k| x[ac / p * p + k] * y[k * p + ac % p]).sum())
+            .collect()
+    };
+    product(&product(bread, &meat), bread)
+        .into_iter()
+        .map(|v| v * factor)
+        .collect()
 }
 
 /// Robust scale: 1.4826 × the median absolute residual (consistent with σ for Gaussian
@@ -299,6 +436,87 @@ mod tests {
         let s = (rss / 8.0).sqrt();
         assert!((fit.params[1] - slope).abs() < 1e-10);
         assert!((fit.stderr()[1] - s / sxx.sqrt()).abs() < 1e-8);
+    }
+
+    /// A straight line with AR(1) errors, eᵢ = ρeᵢ₋₁ + √(1 − ρ²)·zᵢ, seed by seed.
+    fn ar1_line(m: usize, rho: f64, seed: u64) -> LsqFit {
+        use rand::{rngs::StdRng, RngExt, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut e = 0.0;
+        let y: Vec<f64> = (0..m)
+            .map(|i| {
+                let z: f64 = rng.sample(rand_distr::StandardNormal);
+                e = if i == 0 {
+                    z
+                } else {
+                    rho * e + (1.0 - rho * rho).sqrt() * z
+                };
+                2.0 + 0.5 * (i as f64 / m as f64) + e
+            })
+            .collect();
+        let f = |x: &[f64], out: &mut [f64]| {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = x[0] + x[1] * (i as f64 / m as f64) - y[i];
+            }
+        };
+        levenberg_marquardt(&f, m, &[0.0, 0.0], &[1.0, 1.0], &vec![1.0; m])
+    }
+
+    #[test]
+    fn block_covariance_matches_the_closed_form_for_correlated_errors() {
+        // For errors of covariance Σᵢⱼ = ρ^|i−j| the slope's variance is exactly
+        // [(XᵀX)⁻¹XᵀΣX(XᵀX)⁻¹]₁₁, computed here in O(m²); s²(XᵀX)⁻¹ gives about
+        // (1 − ρ)/(1 + ρ) of it, 0.053 at ρ = 0.9.
+        let (m, rho) = (2000, 0.9_f64);
+        let t: Vec<f64> = (0..m).map(|i| i as f64 / m as f64).collect();
+        let tm = t.iter().sum::<f64>() / m as f64;
+        let sxx: f64 = t.iter().map(|v| (v - tm).powi(2)).sum();
+        // The slope is Σ wᵢyᵢ with wᵢ = (tᵢ − t̄)/Sxx, so its variance is wᵀΣw.
+        let w: Vec<f64> = t.iter().map(|v| (v - tm) / sxx).collect();
+        let mut exact = 0.0;
+        for i in 0..m {
+            for j in 0..m {
+                exact += w[i] * w[j] * rho.powi((i as i32 - j as i32).abs());
+            }
+        }
+        let (mut blocked, mut independent) = (0.0, 0.0);
+        let seeds = 40;
+        for seed in 0..seeds {
+            let fit = ar1_line(m, rho, seed);
+            assert_eq!(fit.blocks, Some(BLOCKS), "seed {seed}");
+            assert!(fit.correlated_rows().is_some());
+            blocked += fit.covariance.as_ref().unwrap()[3] / seeds as f64;
+            independent += (fit.kept_rss() / (m - 2) as f64) / sxx / seeds as f64;
+        }
+        // The block estimate's mean over 40 seeds (0.84 of the exact variance here): each
+        // seed's has a relative error of about √(2/20) = 0.32, so the mean's is 0.05. It
+        // falls short because a block's sum misses the correlation across its edges: of
+        // the long-run 19 per row that AR(1) at ρ = 0.9 has, a block of 100 rows holds
+        // 1900 − 2ρ/(1 − ρ)² = 1720, 0.905 of it; and the fitted line takes up some of
+        // the errors' slow part, which is most of their variance at this ρ.
+        let ratio = blocked / exact;
+        assert!(
+            (0.7..1.1).contains(&ratio),
+            "block / exact variance {ratio}"
+        );
+        assert!(independent / exact < 0.1, "{}", independent / exact);
+    }
+
+    #[test]
+    fn independent_errors_keep_the_classical_covariance() {
+        // At ρ = 0 the lag-1 autocorrelation is about N(0, 1/m): above 3/√m on 0.13 % of
+        // seeds, so none of 40 should take the blocks.
+        for seed in 0..40 {
+            let fit = ar1_line(2000, 0.0, seed);
+            assert!(fit.lag1_autocorrelation.abs() < 4.0 / 2000f64.sqrt());
+            assert_eq!(fit.blocks, None, "seed {seed}");
+            assert!(fit.correlated_rows().is_none());
+        }
+        // On fewer rows than 20 blocks of 10 the rows are noted as correlated, with the
+        // classical covariance.
+        let short = ar1_line(150, 0.9, 1);
+        assert_eq!(short.blocks, None);
+        assert_eq!(short.correlated_rows().unwrap().blocks, None);
     }
 
     #[test]

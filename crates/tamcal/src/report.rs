@@ -592,14 +592,17 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
                 ]);
             }
             if let Some(f) = m.f_statistic {
-                let verdict = if f < crate::calibrate::CUBIC_SIGNIFICANT_F {
+                let verdict = if f < m.f_points().0 {
                     "not told from noise"
                 } else {
                     "significant"
                 };
+                let blocks = se
+                    .and_then(|s| s.correlated_rows?.blocks)
+                    .map_or(String::new(), |g| format!(", from {g} blocks of rows"));
                 rows.push(vec![
                     "F of the cubic terms".into(),
-                    format!("{} ({verdict})", num(f)),
+                    format!("{} ({verdict}{blocks})", num(f)),
                 ]);
             }
         }
@@ -1103,6 +1106,7 @@ mod tests {
                 scale: [1e-5; 3],
                 nonorthogonality: [[0.0, 4e-6, 5e-6], [0.0, 0.0, 6e-6], [0.0; 3]],
                 cubic: [2e-5; 3],
+                correlated_rows: None,
             }),
             mode: EllipsoidMode::Reference,
             field: 50_000.0,

@@ -11,6 +11,7 @@ mod common;
 
 use tamcal::calibrate::{
     magnitudes, Correction, Fitted, HybridInputs, Method, Model, TrainingData,
+    CUBIC_BLOCK_SIGNIFICANT_F,
 };
 use tamcal::dataset::{Dataset, VectorColumns};
 use tamcal::metrics::Metrics;
@@ -397,6 +398,31 @@ fn the_two_hmc5883l_recordings_differ_by_a_swap_of_their_y_and_z_columns() {
     let swapped = largest_difference(&full, &matrix("hmc5883l-tilt-sphere.csv", "bx,bz,by"));
     assert!(own > 0.1, "own order: {own}");
     assert!(swapped < 0.1 * own, "swapped: {swapped} against {own}");
+}
+
+#[test]
+fn the_hmc5883l_rows_are_correlated_and_their_cubic_terms_not_told_from_noise() {
+    // Rows logged at 75 Hz repeat each other's errors. Taken as independent, the 8 190
+    // full-sphere rows gave the cubic terms ± 0.001 and F = 172 (the tilt file, y and z
+    // swapped back: ± 0.002, F = 18), and the two files' c seemed to disagree; from
+    // 20 blocks of consecutive rows the errors are 5–7 times wider and F is that of noise.
+    for (name, columns) in [
+        ("hmc5883l-full-sphere.csv", "bx,by,bz"),
+        ("hmc5883l-tilt-sphere.csv", "bx,bz,by"),
+    ] {
+        let (_, model) = fit_real_columns(name, &columns.parse().unwrap(), Method::Cubic);
+        let correlated = model.correlated_rows().expect(name);
+        assert!(
+            correlated.lag1_autocorrelation > 0.5,
+            "{name}: {correlated:?}"
+        );
+        assert_eq!(correlated.blocks, Some(tamcal::lsq::BLOCKS));
+        let Model::Cubic(m) = model else { panic!() };
+        let f = m.f_statistic.unwrap();
+        assert!(f < CUBIC_BLOCK_SIGNIFICANT_F, "{name}: F = {f}");
+        let se = m.stderr.unwrap().cubic;
+        assert!(se.iter().all(|s| *s > 0.004), "{name}: ± {se:?}");
+    }
 }
 
 #[test]

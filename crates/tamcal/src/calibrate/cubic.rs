@@ -22,8 +22,8 @@ use super::{
     ParametricOptions, TrainingData,
 };
 use crate::error::{Error, Result};
-use crate::linalg::{mul_vec, norm, Mat3, Vec3};
-use crate::lsq;
+use crate::linalg::{inverse, mul_vec, norm, Mat3, Vec3};
+use crate::lsq::{self, CorrelatedRows};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CubicStderr {
@@ -32,6 +32,10 @@ pub struct CubicStderr {
     /// Standard errors of N's (xy, xz, yz) entries in place, zero elsewhere.
     pub nonorthogonality: Mat3,
     pub cubic: Vec3,
+    /// Where the residuals were correlated in row order: by how much, and whether the
+    /// standard errors above come from blocks of consecutive rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correlated_rows: Option<CorrelatedRows>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -91,12 +95,49 @@ fn f_statistic(linear_rss: f64, cubic_rss: f64, rows: usize) -> f64 {
     ((linear_rss - cubic_rss) / 3.0) / (cubic_rss / left).max(f64::MIN_POSITIVE)
 }
 
+/// The F statistic of the cubic terms where their covariance V comes from G blocks of
+/// consecutive rows: Hotelling's T² = cᵀV⁻¹c on G − 1 degrees of freedom, taken to
+/// F(3, G − 3) as T²·(G − 3)/(3(G − 1)). Compare with [`BLOCK_SIGNIFICANT_F`].
+fn block_f_statistic(covariance: &[f64], c: &[f64], g: usize) -> f64 {
+    let v: Mat3 =
+        std::array::from_fn(|i| std::array::from_fn(|j| covariance[(9 + i) * PARAMETERS + 9 + j]));
+    let c: Vec3 = [c[0], c[1], c[2]];
+    let t2 = match inverse(&v) {
+        Some(inv) => {
+            let vc = mul_vec(&inv, &c);
+            c[0] * vc[0] + c[1] * vc[1] + c[2] * vc[2]
+        }
+        None => return f64::NAN,
+    };
+    t2 * (g as f64 - 3.0) / (3.0 * (g as f64 - 1.0))
+}
+
+/// [`SIGNIFICANT_F`] and [`STRONG_F`] for an F from [`lsq::BLOCKS`] = 20 blocks: the 5 %
+/// and 0.1 % points of F(3, 17), where F(3, ∞) has 2.61 and 5.43. Measured on a linear
+/// sensor with AR(1) noise on a slow spiral over the sphere, 2 000 rows: the F from
+/// s²(JᵀJ)⁻¹ reached 6 on 60 % of 200 seeds (ρ = 0.9); the F from blocks reached 3.20 on
+/// 10.5 % of 400 and 8.73 on 0.5 % (ρ = 0.5, 0.9 and 0.97 alike), about twice the nominal
+/// rates, as the blocks understate the covariance by 10–20 %.
+pub const BLOCK_SIGNIFICANT_F: f64 = 3.20;
+/// See [`BLOCK_SIGNIFICANT_F`].
+pub const BLOCK_STRONG_F: f64 = 8.73;
+
 impl CubicModel {
+    /// The points at which this model's F statistic is significant and strong: those of
+    /// F(3, ∞) or, where F comes from blocks of rows, of F(3, 17).
+    pub fn f_points(&self) -> (f64, f64) {
+        match self.stderr.as_ref().and_then(|s| s.correlated_rows?.blocks) {
+            Some(_) => (BLOCK_SIGNIFICANT_F, BLOCK_STRONG_F),
+            None => (SIGNIFICANT_F, STRONG_F),
+        }
+    }
+
     /// For a hybrid on another base, whose GP reads the direction alone: the note where
     /// this model's cubic terms are plainly there, for that GP learns their effect in
     /// the training field only.
     pub fn transfer_note(&self) -> Option<String> {
-        let f = self.f_statistic.filter(|f| *f >= STRONG_F)?;
+        let strong = self.f_points().1;
+        let f = self.f_statistic.filter(|f| *f >= strong)?;
         let [x, y, z] = self.cubic;
         Some(format!(
             "the sensor has a cubic error on its axes (F = {f:.0} for the cubic terms; c = {x:.3e}, {y:.3e}, {z:.3e}): what it does to the magnitude grows with the field strength, which the hybrid's GP learns at this one; for use in other fields, fit with --base cubic"
@@ -105,9 +146,10 @@ impl CubicModel {
 
     /// The note where the cubic terms are not told from noise.
     pub fn insignificance_note(&self) -> Option<String> {
-        let f = self.f_statistic.filter(|f| *f < SIGNIFICANT_F)?;
+        let significant = self.f_points().0;
+        let f = self.f_statistic.filter(|f| *f < significant)?;
         Some(format!(
-            "the cubic terms are not told from noise (F = {f:.2}, below {SIGNIFICANT_F}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
+            "the cubic terms are not told from noise (F = {f:.2}, below {significant}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
         ))
     }
 }
@@ -257,12 +299,17 @@ pub(crate) fn fit_cubic(
             scale: [se[3], se[4], se[5]],
             nonorthogonality: [[0.0, se[6], se[7]], [0.0, 0.0, se[8]], [0.0, 0.0, 0.0]],
             cubic: [se[9], se[10], se[11]],
+            correlated_rows: lsq.correlated_rows(),
         }),
         mode: linear.mode,
         field,
         residual_rms: lsq.residual_rms(),
-        f_statistic: (!robust && m >= PARAMETERS + F_MIN_DOF)
-            .then(|| f_statistic(linear_rss, lsq.kept_rss(), m)),
+        f_statistic: (!robust && m >= PARAMETERS + F_MIN_DOF).then(|| {
+            match (lsq.blocks, &lsq.covariance) {
+                (Some(g), Some(cov)) => block_f_statistic(cov, &p[9..12], g),
+                _ => f_statistic(linear_rss, lsq.kept_rss(), m),
+            }
+        }),
     };
     Ok(CubicFit {
         model,
@@ -284,8 +331,13 @@ impl Calibrator for CubicCalibrator {
         )?;
         debug_assert!(!low);
         let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;
+        let correlated = fit.model.stderr.as_ref().and_then(|s| s.correlated_rows);
         Ok(Fitted {
-            notes: fit.model.insignificance_note().into_iter().collect(),
+            notes: correlated
+                .map(|c| c.note())
+                .into_iter()
+                .chain(fit.model.insignificance_note())
+                .collect(),
             model: Model::Cubic(fit.model),
             coverage,
             warnings,
@@ -384,5 +436,75 @@ mod tests {
         assert!(loud <= 1, "{loud} of 40");
         // By hand: linear9 leaves 200 over 88 rows, the cubic 140; (60/3)/(140/76) = 10.86.
         assert!((f_statistic(200.0, 140.0, 88) - 20.0 / (140.0 / 76.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn correlated_rows_get_standard_errors_and_an_f_from_blocks() {
+        // A linear sensor turned along a slow spiral over the sphere (20 turns in 2 000
+        // rows), its noise AR(1) with ρ = 0.9, as a logger sampling faster than the
+        // noise changes. Taken as independent, the rows' s²(JᵀJ)⁻¹ gives about a quarter
+        // of the offsets' true spread, and F ≥ 6 on 60 % of seeds; the blocks give
+        // 0.85–0.90 of the spread (both measured on 200 seeds).
+        use rand::{rngs::StdRng, RngExt, SeedableRng};
+        let (m, rho, seeds) = (2000, 0.9_f64, 24);
+        let sensor = Sensor::default();
+        let path: Vec<Vec3> = (0..m)
+            .map(|t| {
+                let s = (t as f64 + 0.5) / m as f64;
+                let z = 1.0 - 2.0 * s;
+                let phi = 2.0 * std::f64::consts::PI * 20.0 * s;
+                let r = (1.0 - z * z).sqrt();
+                [5e4 * r * phi.cos(), 5e4 * r * phi.sin(), 5e4 * z]
+            })
+            .collect();
+        let refs = vec![5e4; m];
+        let (mut offsets, mut stderrs) = (Vec::new(), Vec::new());
+        let mut loud = 0;
+        for seed in 0..seeds {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let mut e = [0.0; 3];
+            let readings: Vec<Vec3> = path
+                .iter()
+                .map(|bg| {
+                    let v = sensor.read(bg);
+                    std::array::from_fn(|a| {
+                        let z: f64 = rng.sample(rand_distr::StandardNormal);
+                        e[a] = rho * e[a] + (1.0 - rho * rho).sqrt() * z;
+                        v[a] + e[a]
+                    })
+                })
+                .collect();
+            let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
+            let model = &fit.model;
+            let se = model.stderr.as_ref().unwrap();
+            let correlated = se.correlated_rows.unwrap();
+            assert_eq!(correlated.blocks, Some(lsq::BLOCKS));
+            assert!(correlated.lag1_autocorrelation > 0.8);
+            offsets.push(model.offset[0]);
+            stderrs.push(se.offset[0]);
+            loud += usize::from(model.transfer_note().is_some());
+            // The F from independent rows, for contrast, on the first seed.
+            if seed == 0 {
+                let (linear, _) = fit_linear9(&readings, Some(&refs), false).unwrap();
+                let linear_rss = linear.residual_rms.powi(2) * (m - 9) as f64;
+                let cubic_rss = model.residual_rms.powi(2) * (m - PARAMETERS) as f64;
+                let independent = f_statistic(linear_rss, cubic_rss, m);
+                assert!(
+                    independent > model.f_statistic.unwrap(),
+                    "{independent} {:?}",
+                    model.f_statistic
+                );
+            }
+        }
+        let mean = offsets.iter().sum::<f64>() / seeds as f64;
+        let spread =
+            (offsets.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (seeds - 1) as f64).sqrt();
+        let stderr = (stderrs.iter().map(|v| v * v).sum::<f64>() / seeds as f64).sqrt();
+        // 24 seeds give the spread to about ±15 %: 0.6–1.4 holds the 0.85–0.90 measured,
+        // and rules out the classical quarter.
+        let ratio = stderr / spread;
+        assert!((0.6..1.4).contains(&ratio), "stderr / spread {ratio}");
+        // F ≥ 8.73 on 0.5 % of 400 such seeds: one of 24 at most.
+        assert!(loud <= 1, "{loud} of {seeds}");
     }
 }

@@ -9,7 +9,7 @@ use super::{
 use crate::coverage::sphere_centre;
 use crate::error::{Error, Result};
 use crate::linalg::{det, inverse, mul_vec, norm, solve_spd, sqrt_spd, sub, Mat3, Vec3};
-use crate::lsq::{self, LsqFit};
+use crate::lsq::{self, CorrelatedRows, LsqFit};
 
 /// What the ellipsoid was fitted against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -30,6 +30,10 @@ pub struct EllipsoidStderr {
     pub offset: Vec3,
     pub matrix: Mat3,
     pub field: Option<f64>,
+    /// Where the residuals were correlated in row order: by how much, and whether the
+    /// standard errors above come from blocks of consecutive rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correlated_rows: Option<CorrelatedRows>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -274,6 +278,7 @@ pub(crate) fn fit_ellipsoid(
             offset: [se[na], se[na + 1], se[na + 2]],
             matrix: se_a,
             field: field_se,
+            correlated_rows: lsq.correlated_rows(),
         }),
     };
     Ok(EllipsoidFit { model, lsq })
@@ -300,7 +305,12 @@ impl Calibrator for EllipsoidCalibrator {
         let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
         Ok(Fitted {
             rejected_rows: rejected(&fit.lsq),
-            notes: Vec::new(),
+            notes: fit
+                .lsq
+                .correlated_rows()
+                .map(|c| c.note())
+                .into_iter()
+                .collect(),
             model: Model::Ellipsoid(fit.model),
             coverage,
             warnings,

@@ -338,6 +338,10 @@ impl HybridCalibrator {
                 )))
             }
         };
+        notes.extend(
+            base.correlated_rows()
+                .map(|c| format!("the hybrid's base: {}", c.note())),
+        );
         let field = field_of(&base).expect("the base is parametric");
         let corrected = base.correct(data.readings)?;
         let vectors = corrected.vector.expect("parametric models give vectors");
@@ -362,11 +366,7 @@ impl HybridCalibrator {
             HybridInputs::Direction
         };
         // A cubic error the base does not model is one the GP learns at this field only.
-        if self.base != Method::Cubic
-            && gp_inputs == HybridInputs::Direction
-            && data.reference.is_some()
-            && !robust
-        {
+        if self.base != Method::Cubic && gp_inputs == HybridInputs::Direction && !robust {
             if let Ok(cubic) = fit_cubic(data.readings, data.reference, false) {
                 notes.extend(cubic.model.transfer_note());
             }
@@ -483,6 +483,28 @@ mod tests {
             (bound / expected - 1.0).abs() < 1e-3,
             "{bound} vs {expected}"
         );
+    }
+
+    #[test]
+    fn a_hybrid_without_a_reference_notes_a_cubic_sensor_and_not_a_linear_one() {
+        // F of the cubic terms: 1 000–3 100 at K3 = 1e-3 on 80 rows with a reference
+        // (`nonlinear_transfer`); the fitted field strength leaves as much to find.
+        for (k3, noted) in [(1e-3, true), (0.0, false)] {
+            let sensor = Sensor {
+                k3,
+                ..Sensor::default()
+            };
+            let rows = simulate(&sensor, Field::Constant(50_000.0), 200, 4);
+            let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+            let fitted = HybridCalibrator::default()
+                .fit(&TrainingData {
+                    readings: &x,
+                    reference: None,
+                })
+                .unwrap();
+            let note = fitted.notes.iter().any(|n| n.contains("--base cubic"));
+            assert_eq!(note, noted, "K3 = {k3}: {:?}", fitted.notes);
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_upper, inverse, mul, mul_vec, norm, transpose, Mat3, Vec3};
-use crate::lsq;
+use crate::lsq::{self, CorrelatedRows};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Linear9Stderr {
@@ -19,6 +19,10 @@ pub struct Linear9Stderr {
     pub scale: Vec3,
     /// Standard errors of N's (xy, xz, yz) entries in place, zero elsewhere.
     pub nonorthogonality: Mat3,
+    /// Where the residuals were correlated in row order: by how much, and whether the
+    /// standard errors above come from blocks of consecutive rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correlated_rows: Option<CorrelatedRows>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -130,6 +134,7 @@ pub(crate) fn fit_linear9(
             offset: [se[0], se[1], se[2]],
             scale: [se[3], se[4], se[5]],
             nonorthogonality: [[0.0, se[6], se[7]], [0.0, 0.0, se[8]], [0.0, 0.0, 0.0]],
+            correlated_rows: lsq.correlated_rows(),
         }),
         mode: if reference.is_some() {
             EllipsoidMode::Reference
@@ -153,12 +158,13 @@ impl Calibrator for Linear9Calibrator {
         debug_assert!(!low);
         let (model, rejected_rows) =
             fit_linear9(data.readings, data.reference, self.options.robust)?;
+        let notes = model.stderr.as_ref().and_then(|s| s.correlated_rows);
         Ok(Fitted {
             model: Model::Linear9(model),
             coverage,
             warnings,
             rejected_rows,
-            notes: Vec::new(),
+            notes: notes.map(|c| c.note()).into_iter().collect(),
         })
     }
 }

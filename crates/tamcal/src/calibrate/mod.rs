@@ -10,7 +10,8 @@ mod hybrid;
 mod linear9;
 
 pub use cubic::{
-    CubicCalibrator, CubicModel, CubicStderr, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F,
+    CubicCalibrator, CubicModel, CubicStderr, BLOCK_SIGNIFICANT_F as CUBIC_BLOCK_SIGNIFICANT_F,
+    BLOCK_STRONG_F as CUBIC_BLOCK_STRONG_F, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F,
     STRONG_F as CUBIC_STRONG_F,
 };
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
@@ -183,6 +184,18 @@ impl Model {
             Model::Linear9(m) => Some(m.field),
             Model::Cubic(m) => Some(m.field),
             Model::Hybrid(m) => m.base_field(),
+            Model::Gpr(_) => None,
+        }
+    }
+
+    /// Where a vector model's residuals were correlated in row order (a hybrid's: its
+    /// base's), what its standard errors made of it.
+    pub fn correlated_rows(&self) -> Option<crate::lsq::CorrelatedRows> {
+        match self {
+            Model::Ellipsoid(m) => m.stderr.as_ref()?.correlated_rows,
+            Model::Linear9(m) => m.stderr.as_ref()?.correlated_rows,
+            Model::Cubic(m) => m.stderr.as_ref()?.correlated_rows,
+            Model::Hybrid(m) => m.base_model().ok()?.correlated_rows(),
             Model::Gpr(_) => None,
         }
     }

@@ -1,0 +1,133 @@
+//! Standard errors and the cubic terms' F where neighbouring rows share their noise.
+//!
+//! The Table 1 sensor (σ = 1 nT, optionally with a cubic error K3) is turned along a slow
+//! spiral over the sphere, N rows in T turns, as a logger records a hand-turned sensor;
+//! its noise is AR(1) on each axis, eᵢ = ρeᵢ₋₁ + √(1 − ρ²)zᵢ. Over S seeds: the spread
+//! of `linear9`'s fitted offsets and of `cubic`'s cubic terms against the RMS of the
+//! standard errors the fits report (a ratio of 1 is right), and how often the cubic
+//! terms' F reaches the points of its notes. The same rows shuffled give the same fit
+//! but no correlation in row order, so the fits take them as independent: those
+//! numbers are what tamcal reported before it allowed for correlated rows.
+//!
+//! `cargo run --release --example correlated_rows -- N RHO S [T] [K3]`, e.g.
+//! `-- 2000 0.9 200`
+
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use rand_distr::StandardNormal;
+use tamcal::calibrate::{Calibrator, CubicCalibrator, Linear9Calibrator, Model, TrainingData};
+use tamcal::simulate::Sensor;
+
+fn arg<T: std::str::FromStr>(args: &[String], i: usize, default: Option<T>) -> T {
+    args.get(i)
+        .and_then(|v| v.parse().ok())
+        .or(default)
+        .unwrap_or_else(|| {
+            eprintln!("usage: correlated_rows N RHO SEEDS [TURNS] [K3]");
+            std::process::exit(2)
+        })
+}
+
+fn main() -> Result<(), tamcal::Error> {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = arg(&args, 1, None);
+    let rho: f64 = arg(&args, 2, None);
+    let seeds: u64 = arg(&args, 3, None);
+    let turns: f64 = arg(&args, 4, Some(20.0));
+    let k3: f64 = arg(&args, 5, Some(0.0));
+    let sensor = Sensor {
+        k3,
+        ..Sensor::default()
+    };
+    let field = 50_000.0;
+    let path: Vec<[f64; 3]> = (0..n)
+        .map(|t| {
+            let s = (t as f64 + 0.5) / n as f64;
+            let z = 1.0 - 2.0 * s;
+            let r = (1.0 - z * z).sqrt();
+            let phi = 2.0 * std::f64::consts::PI * turns * s;
+            [field * r * phi.cos(), field * r * phi.sin(), field * z]
+        })
+        .collect();
+    let reference = vec![field; n];
+    // Per row order (as recorded, shuffled): six series, linear9's offsets then cubic's
+    // c on each axis, of estimates and of standard errors; and the F values.
+    let mut estimates = vec![vec![vec![]; 6]; 2];
+    let mut stderrs = vec![vec![vec![]; 6]; 2];
+    let mut f_values = vec![vec![]; 2];
+    let mut blocked = 0;
+    for seed in 0..seeds {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut e = [0.0f64; 3];
+        let innovation = (1.0 - rho * rho).sqrt();
+        let recorded: Vec<[f64; 3]> = path
+            .iter()
+            .map(|bg| {
+                let v = sensor.read(bg);
+                std::array::from_fn(|a| {
+                    let z: f64 = rng.sample(StandardNormal);
+                    e[a] = rho * e[a] + innovation * z;
+                    v[a] + e[a]
+                })
+            })
+            .collect();
+        let mut shuffled = recorded.clone();
+        shuffled.shuffle(&mut rng);
+        for (order, readings) in [recorded, shuffled].iter().enumerate() {
+            let data = TrainingData {
+                readings,
+                reference: Some(&reference),
+            };
+            if let Model::Linear9(m) = Linear9Calibrator::default().fit(&data)?.model {
+                let se = m.stderr.expect("a determined fit");
+                for a in 0..3 {
+                    estimates[order][a].push(m.offset[a]);
+                    stderrs[order][a].push(se.offset[a]);
+                }
+            }
+            if let Model::Cubic(m) = CubicCalibrator::default().fit(&data)?.model {
+                let se = m.stderr.clone().expect("a determined fit");
+                if order == 0 {
+                    blocked += usize::from(se.correlated_rows.is_some_and(|c| c.blocks.is_some()));
+                }
+                for a in 0..3 {
+                    estimates[order][3 + a].push(m.cubic[a]);
+                    stderrs[order][3 + a].push(se.cubic[a]);
+                }
+                let (significant, strong) = m.f_points();
+                f_values[order].push((m.f_statistic.unwrap_or(f64::NAN), significant, strong));
+            }
+        }
+    }
+    println!("{n} rows, rho {rho}, {seeds} seeds; standard errors from blocks on {blocked}");
+    for (order, name) in ["as recorded", "shuffled (taken as independent)"]
+        .iter()
+        .enumerate()
+    {
+        let f = &f_values[order];
+        let share = |hit: &dyn Fn(&(f64, f64, f64)) -> bool| {
+            f.iter().filter(|v| hit(v)).count() as f64 / f.len() as f64
+        };
+        println!(
+            "{name}: F at or above its significant point on {:.3} of seeds, its strong point on {:.3}, 6 on {:.3}",
+            share(&|(f, s, _)| f >= s),
+            share(&|(f, _, s)| f >= s),
+            share(&|(f, _, _)| *f >= 6.0)
+        );
+        for (k, (est, se)) in estimates[order].iter().zip(&stderrs[order]).enumerate() {
+            let mean = est.iter().sum::<f64>() / est.len() as f64;
+            let spread = (est.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
+                / (est.len() - 1) as f64)
+                .sqrt();
+            let rms = (se.iter().map(|v| v * v).sum::<f64>() / se.len() as f64).sqrt();
+            let what = if k < 3 { "linear9 offset" } else { "cubic c" };
+            println!(
+                "  {what} {}: spread {spread:.4e}, RMS standard error {rms:.4e}, ratio {:.3}",
+                k % 3,
+                rms / spread
+            );
+        }
+    }
+    Ok(())
+}
