@@ -625,6 +625,20 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
         }
     }
+    // A hybrid's rows leave out its base's parameters, and so their errors.
+    if let (false, Some(c)) = (matches!(model, Model::Hybrid(_)), model.correlated_rows()) {
+        let how = match c.blocks {
+            Some(g) => format!("from {g} blocks of consecutive rows"),
+            None => "taking the rows as independent, which understates them".into(),
+        };
+        rows.push(vec![
+            "standard errors".into(),
+            format!(
+                "{how} (the residuals' lag-1 autocorrelation is {:.2})",
+                c.lag1_autocorrelation
+            ),
+        ]);
+    }
     if let Some((m, o)) = model.inducing_optimization() {
         rows.push(vec![
             format!("{m} inducing points moved: bound"),
@@ -1092,6 +1106,7 @@ fn upper_first(text: &str) -> String {
 mod tests {
     use super::*;
     use crate::calibrate::{CubicModel, CubicStderr, EllipsoidMode, Model};
+    use crate::lsq::CorrelatedRows;
 
     #[test]
     fn a_cubic_model_shows_eq_13_and_its_coefficients_with_their_errors() {
@@ -1113,7 +1128,7 @@ mod tests {
             residual_rms: 1.0,
             f_statistic: Some(1.5),
         };
-        let rows = parameter_rows(&Model::Cubic(model));
+        let rows = parameter_rows(&Model::Cubic(model.clone()));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
         assert_eq!(
             names,
@@ -1137,5 +1152,25 @@ mod tests {
         assert_eq!(rows[7][1], format!("{} ± {}", num(0.02), num(5e-6)));
         assert_eq!(rows[11][1], format!("{} ± {}", num(3e-3), num(2e-5)));
         assert_eq!(rows[12][1], format!("{} (not told from noise)", num(1.5)));
+        // Correlated rows: F is judged against F(3, 17), and the table says where the
+        // errors come from.
+        let mut model = model;
+        model.stderr.as_mut().unwrap().correlated_rows = Some(CorrelatedRows {
+            lag1_autocorrelation: 0.654,
+            blocks: Some(20),
+        });
+        model.f_statistic = Some(3.0);
+        let rows = parameter_rows(&Model::Cubic(model));
+        assert_eq!(
+            rows[12][1],
+            format!("{} (not told from noise, from 20 blocks of rows)", num(3.0))
+        );
+        assert_eq!(
+            rows[13],
+            [
+                "standard errors",
+                "from 20 blocks of consecutive rows (the residuals' lag-1 autocorrelation is 0.65)"
+            ]
+        );
     }
 }
