@@ -91,9 +91,11 @@ pub fn vector_parameters(model: &Model) -> Vec<String> {
                 ),
             ];
             if m.mode == EllipsoidMode::UnknownField {
+                let se = m.stderr.as_ref().and_then(|s| s.field);
                 lines.push(format!(
-                    "field strength fitted: {} (det A = 1)",
-                    significant(m.field, 6)
+                    "field strength fitted: {}{} (det A = 1)",
+                    significant(m.field, 6),
+                    se.map_or(String::new(), |s| format!(" ± {}", significant(s, 2)))
                 ));
             }
             lines

@@ -253,10 +253,13 @@ pub(crate) fn fit_ellipsoid(
             ));
         }
         let c = d.powf(-1.0 / 3.0);
+        field_se = lsq
+            .covariance
+            .as_ref()
+            .and_then(|cov| det_field_stderr(&a, c, cov, lsq.params.len()));
         a = a.map(|row| row.map(|v| v * c));
         se_a = se_a.map(|row| row.map(|v| v * c));
         field = c;
-        field_se = None;
     }
     if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || sqrt_spd(&a).is_none() {
         return Err(Error::Unsupported(
@@ -282,6 +285,24 @@ pub(crate) fn fit_ellipsoid(
         }),
     };
     Ok(EllipsoidFit { model, lsq })
+}
+
+/// The standard error of F = det(A)^(−1/3), A fitted against a magnitude of 1 with its six
+/// entries first among the `p` parameters of `covariance`: by the delta method, with
+/// ∂F/∂A = −(F/3)·A⁻¹ (A symmetric, so an entry off the diagonal counts twice).
+fn det_field_stderr(a: &Mat3, field: f64, covariance: &[f64], p: usize) -> Option<f64> {
+    let inv = inverse(a)?;
+    let mut gradient = [0.0; 6];
+    for i in 0..3 {
+        for j in i..3 {
+            let twice = if i == j { 1.0 } else { 2.0 };
+            gradient[SYM_INDEX[i][j]] = -field / 3.0 * twice * inv[i][j];
+        }
+    }
+    let variance: f64 = (0..36)
+        .map(|kl| gradient[kl / 6] * covariance[kl / 6 * p + kl % 6] * gradient[kl % 6])
+        .sum();
+    (variance >= 0.0).then(|| variance.sqrt())
 }
 
 /// Training rows a robust fit gave zero weight.
@@ -349,6 +370,84 @@ mod tests {
             for j in 0..3 {
                 assert!((fit.matrix[i][j] - f64::from(u8::from(i == j))).abs() < 1e-9);
             }
+        }
+    }
+
+    #[test]
+    fn the_fitted_field_s_standard_error_matches_root_n_its_spread_and_differences() {
+        // On an evenly covered sphere the field strength is the fit's constant term,
+        // orthogonal to the offset's degree-1 and the shape's degree-2 terms, so to first
+        // order its error is the mean of the magnitudes' noise, uᵢ·εᵢ: σ/√n. Here
+        // 0.5/√2000 = 0.0112; s² from 1 990 degrees of freedom is within 2 % of σ², and
+        // the first-order terms left out are of order σ/F = 1 %.
+        use rand::{rngs::StdRng, RngExt, SeedableRng};
+        let (n, sigma, b) = (2000, 0.5, [12.0, -7.0, 3.5]);
+        let mut rng = StdRng::seed_from_u64(7);
+        let readings: Vec<Vec3> = sphere_points(n)
+            .iter()
+            .map(|u| {
+                std::array::from_fn(|i| {
+                    let z: f64 = rng.sample(rand_distr::StandardNormal);
+                    50.0 * u[i] + b[i] + sigma * z
+                })
+            })
+            .collect();
+        let fit = fit_ellipsoid(&readings, None, false, false).unwrap();
+        assert_eq!(fit.model.mode, EllipsoidMode::UnknownField);
+        assert!(fit.lsq.correlated_rows().is_none());
+        let se = fit.model.stderr.unwrap().field.unwrap();
+        let expected = sigma / (n as f64).sqrt();
+        assert!(
+            (se / expected - 1.0).abs() < 0.05,
+            "{se} against {expected}"
+        );
+        assert!((fit.model.field - 50.0).abs() < 4.0 * expected);
+
+        // A sheared ellipsoid, where A⁻¹'s entries off the diagonal enter the gradient:
+        // against the spread of F over 100 seeds, which has a relative error of 7 %.
+        let m = [[1.2, 0.3, 0.1], [0.3, 0.9, 0.2], [0.1, 0.2, 1.1]];
+        let (mut fields, mut errors) = (Vec::new(), Vec::new());
+        for seed in 0..100 {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let readings: Vec<Vec3> = sphere_points(400)
+                .iter()
+                .map(|u| {
+                    let v = mul_vec(&m, &u.map(|c| 50.0 * c));
+                    std::array::from_fn(|i| {
+                        let z: f64 = rng.sample(rand_distr::StandardNormal);
+                        v[i] + b[i] + sigma * z
+                    })
+                })
+                .collect();
+            let fit = fit_ellipsoid(&readings, None, false, false).unwrap().model;
+            fields.push(fit.field);
+            errors.push(fit.stderr.unwrap().field.unwrap());
+        }
+        let mean = fields.iter().sum::<f64>() / 100.0;
+        let spread = (fields.iter().map(|f| (f - mean).powi(2)).sum::<f64>() / 99.0).sqrt();
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / 100.0).sqrt();
+        assert!(
+            (rms / spread - 1.0).abs() < 0.2,
+            "{rms} against a spread of {spread}"
+        );
+
+        // The gradient itself, entry by entry, against central differences of
+        // det(A)^(−1/3): a covariance with one unit variance on entry k gives |∂F/∂pₖ|.
+        let p = [0.021, 0.004, -0.002, 0.018, 0.006, 0.025];
+        let field = |p: &[f64]| det(&sym(p)).powf(-1.0 / 3.0);
+        for k in 0..6 {
+            let mut covariance = vec![0.0; 36];
+            covariance[k * 6 + k] = 1.0;
+            let analytic = det_field_stderr(&sym(&p), field(&p), &covariance, 6).unwrap();
+            let h = 1e-7;
+            let (mut up, mut down) = (p, p);
+            up[k] += h;
+            down[k] -= h;
+            let numeric = ((field(&up) - field(&down)) / (2.0 * h)).abs();
+            assert!(
+                (analytic / numeric - 1.0).abs() < 1e-6,
+                "entry {k}: {analytic} against {numeric}"
+            );
         }
     }
 
