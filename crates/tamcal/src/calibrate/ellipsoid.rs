@@ -253,12 +253,13 @@ pub(crate) fn fit_ellipsoid(
             ));
         }
         let c = d.powf(-1.0 / 3.0);
-        field_se = lsq
+        let normalised = lsq
             .covariance
             .as_ref()
-            .and_then(|cov| det_field_stderr(&a, c, cov, lsq.params.len()));
+            .and_then(|cov| unit_determinant_stderr(&a, c, cov, lsq.params.len()));
+        field_se = normalised.map(|(f, _)| f);
+        se_a = normalised.map_or(se_a.map(|row| row.map(|v| v * c)), |(_, m)| m);
         a = a.map(|row| row.map(|v| v * c));
-        se_a = se_a.map(|row| row.map(|v| v * c));
         field = c;
     }
     if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || sqrt_spd(&a).is_none() {
@@ -287,22 +288,48 @@ pub(crate) fn fit_ellipsoid(
     Ok(EllipsoidFit { model, lsq })
 }
 
-/// The standard error of F = det(A)^(−1/3), A fitted against a magnitude of 1 with its six
-/// entries first among the `p` parameters of `covariance`: by the delta method, with
-/// ∂F/∂A = −(F/3)·A⁻¹ (A symmetric, so an entry off the diagonal counts twice).
-fn det_field_stderr(a: &Mat3, field: f64, covariance: &[f64], p: usize) -> Option<f64> {
+/// Standard errors of F = det(A)^(−1/3) and of the unit-determinant matrix F·A, A fitted
+/// against a magnitude of 1 with its six entries first among the `p` parameters of
+/// `covariance`. By the delta method: ∂F/∂A = −(F/3)·A⁻¹ (A symmetric, so an entry off
+/// the diagonal counts twice), and ∂(F·aₖ)/∂aₗ = F·δₖₗ + aₖ·∂F/∂aₗ. The second term takes
+/// out of F·A the overall scale that F holds: on an evenly covered sphere, where the
+/// diagonal's errors have covariance ∝ I − J/5 (from the moments of uᵢ²), it leaves the
+/// diagonal √(5/6) of F times A's own error.
+fn unit_determinant_stderr(
+    a: &Mat3,
+    field: f64,
+    covariance: &[f64],
+    p: usize,
+) -> Option<(f64, Mat3)> {
     let inv = inverse(a)?;
-    let mut gradient = [0.0; 6];
+    let (mut gradient, mut entries) = ([0.0; 6], [0.0; 6]);
     for i in 0..3 {
         for j in i..3 {
             let twice = if i == j { 1.0 } else { 2.0 };
             gradient[SYM_INDEX[i][j]] = -field / 3.0 * twice * inv[i][j];
+            entries[SYM_INDEX[i][j]] = a[i][j];
         }
     }
-    let variance: f64 = (0..36)
-        .map(|kl| gradient[kl / 6] * covariance[kl / 6 * p + kl % 6] * gradient[kl % 6])
-        .sum();
-    (variance >= 0.0).then(|| variance.sqrt())
+    let cov = |k: usize, l: usize| covariance[k * p + l];
+    let quadratic = |u: &[f64; 6]| -> f64 {
+        (0..36)
+            .map(|kl| u[kl / 6] * cov(kl / 6, kl % 6) * u[kl % 6])
+            .sum()
+    };
+    let field_variance = quadratic(&gradient);
+    // Row k of the Jacobian of F·A.
+    let entry_variance = |k: usize| {
+        let row: [f64; 6] =
+            std::array::from_fn(|l| field * f64::from(u8::from(k == l)) + entries[k] * gradient[l]);
+        quadratic(&row)
+    };
+    if !(field_variance >= 0.0) {
+        return None;
+    }
+    let matrix = std::array::from_fn(|i| {
+        std::array::from_fn(|j| entry_variance(SYM_INDEX[i][j]).max(0.0).sqrt())
+    });
+    Some((field_variance.sqrt(), matrix))
 }
 
 /// Training rows a robust fit gave zero weight.
@@ -404,9 +431,11 @@ mod tests {
         assert!((fit.model.field - 50.0).abs() < 4.0 * expected);
 
         // A sheared ellipsoid, where A⁻¹'s entries off the diagonal enter the gradient:
-        // against the spread of F over 100 seeds, which has a relative error of 7 %.
+        // F's and the unit-determinant matrix's standard errors against the spread of
+        // those estimates over 100 seeds, which has a relative error of 7 %.
         let m = [[1.2, 0.3, 0.1], [0.3, 0.9, 0.2], [0.1, 0.2, 1.1]];
-        let (mut fields, mut errors) = (Vec::new(), Vec::new());
+        // F, A[0][0], A[0][1], A[1][2]: estimates and standard errors.
+        let (mut estimates, mut errors) = (vec![vec![]; 4], vec![vec![]; 4]);
         for seed in 0..100 {
             let mut rng = StdRng::seed_from_u64(seed);
             let readings: Vec<Vec3> = sphere_points(400)
@@ -420,34 +449,62 @@ mod tests {
                 })
                 .collect();
             let fit = fit_ellipsoid(&readings, None, false, false).unwrap().model;
-            fields.push(fit.field);
-            errors.push(fit.stderr.unwrap().field.unwrap());
+            let se = fit.stderr.unwrap();
+            for (k, (e, s)) in [
+                (fit.field, se.field.unwrap()),
+                (fit.matrix[0][0], se.matrix[0][0]),
+                (fit.matrix[0][1], se.matrix[0][1]),
+                (fit.matrix[1][2], se.matrix[1][2]),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                estimates[k].push(e);
+                errors[k].push(s);
+            }
         }
-        let mean = fields.iter().sum::<f64>() / 100.0;
-        let spread = (fields.iter().map(|f| (f - mean).powi(2)).sum::<f64>() / 99.0).sqrt();
-        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / 100.0).sqrt();
-        assert!(
-            (rms / spread - 1.0).abs() < 0.2,
-            "{rms} against a spread of {spread}"
-        );
+        for k in 0..4 {
+            let mean = estimates[k].iter().sum::<f64>() / 100.0;
+            let spread =
+                (estimates[k].iter().map(|f| (f - mean).powi(2)).sum::<f64>() / 99.0).sqrt();
+            let rms = (errors[k].iter().map(|e| e * e).sum::<f64>() / 100.0).sqrt();
+            assert!(
+                (rms / spread - 1.0).abs() < 0.2,
+                "{k}: {rms} against a spread of {spread}"
+            );
+        }
 
-        // The gradient itself, entry by entry, against central differences of
-        // det(A)^(−1/3): a covariance with one unit variance on entry k gives |∂F/∂pₖ|.
+        // The gradients themselves, entry by entry, against central differences of
+        // det(A)^(−1/3) and of det(A)^(−1/3)·A: a covariance with one unit variance on
+        // entry l gives |∂F/∂pₗ| and |∂(F·pₖ)/∂pₗ|.
         let p = [0.021, 0.004, -0.002, 0.018, 0.006, 0.025];
         let field = |p: &[f64]| det(&sym(p)).powf(-1.0 / 3.0);
-        for k in 0..6 {
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1e-3);
+        for l in 0..6 {
             let mut covariance = vec![0.0; 36];
-            covariance[k * 6 + k] = 1.0;
-            let analytic = det_field_stderr(&sym(&p), field(&p), &covariance, 6).unwrap();
+            covariance[l * 6 + l] = 1.0;
+            let (f_se, a_se) =
+                unit_determinant_stderr(&sym(&p), field(&p), &covariance, 6).unwrap();
             let h = 1e-7;
             let (mut up, mut down) = (p, p);
-            up[k] += h;
-            down[k] -= h;
+            up[l] += h;
+            down[l] -= h;
             let numeric = ((field(&up) - field(&down)) / (2.0 * h)).abs();
             assert!(
-                (analytic / numeric - 1.0).abs() < 1e-6,
-                "entry {k}: {analytic} against {numeric}"
+                close(f_se, numeric),
+                "F, entry {l}: {f_se} against {numeric}"
             );
+            for i in 0..3 {
+                for j in i..3 {
+                    let k = SYM_INDEX[i][j];
+                    let numeric = ((field(&up) * up[k] - field(&down) * down[k]) / (2.0 * h)).abs();
+                    assert!(
+                        close(a_se[i][j], numeric),
+                        "A[{i}][{j}], entry {l}: {} against {numeric}",
+                        a_se[i][j]
+                    );
+                }
+            }
         }
     }
 
