@@ -275,6 +275,18 @@ fn resolve_kernel(kernel: &str, has_reference: bool) -> &str {
     }
 }
 
+/// The coverage from which a hybrid on another base says where the cubic terms are
+/// plainly there. With one field, the cubic is told from the gain by its degree-3
+/// harmonic over the sphere; on part of it, other errors that vary along the path can
+/// take its place. The first 2 000 rows of the full-sphere HMC5883L file (coverage 50 %)
+/// gave F = 264 from blocks with c = 0.27–0.70 and scale factors of 1.03–2.2 (0.91–1.09
+/// on the whole file, F = 2.2): no sensor's. Its first 4 000 rows (81 %) gave no note,
+/// the first 6 000 (91 %) F = 11 with c within 0.008 of the whole file's. The cost: a
+/// simulated sensor with a real cubic error seen over half the sphere gets no note
+/// either (K3 = 1e-3, the upper half of 200 rows: F = 1 062), where its F was right; the
+/// README's advice on `--base cubic` stands for it.
+pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
+
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
     pub base: Method,
@@ -366,7 +378,13 @@ impl HybridCalibrator {
             HybridInputs::Direction
         };
         // A cubic error the base does not model is one the GP learns at this field only.
-        if self.base != Method::Cubic && gp_inputs == HybridInputs::Direction && !robust {
+        // On part of the sphere the cubic terms are not told from what else varies along
+        // the path (see TRANSFER_NOTE_COVERAGE), so the note waits for most of it.
+        if self.base != Method::Cubic
+            && gp_inputs == HybridInputs::Direction
+            && !robust
+            && coverage.fraction >= TRANSFER_NOTE_COVERAGE
+        {
             if let Ok(cubic) = fit_cubic(data.readings, data.reference, false) {
                 notes.extend(cubic.model.transfer_note());
             }
@@ -504,6 +522,24 @@ mod tests {
                 .unwrap();
             let note = fitted.notes.iter().any(|n| n.contains("--base cubic"));
             assert_eq!(note, noted, "K3 = {k3}: {:?}", fitted.notes);
+            // The upper half of the sphere alone: no note, whatever F says.
+            let upper: Vec<Vec3> = rows
+                .iter()
+                .filter(|s| s.truth[2] > 0.0)
+                .map(|s| s.measured)
+                .collect();
+            let fitted = HybridCalibrator::default()
+                .fit(&TrainingData {
+                    readings: &upper,
+                    reference: None,
+                })
+                .unwrap();
+            assert!(fitted.coverage.fraction < TRANSFER_NOTE_COVERAGE);
+            assert!(!fitted.notes.iter().any(|n| n.contains("--base cubic")));
+            // Where the gate, not F, keeps it back: F = 1 062 at K3 = 1e-3 (4.8 at 0).
+            let cubic = fit_cubic(&upper, None, false).unwrap().model;
+            let f = cubic.f_statistic.unwrap();
+            assert_eq!(f >= cubic.f_points().1, noted, "K3 = {k3}: F = {f}");
         }
     }
 
