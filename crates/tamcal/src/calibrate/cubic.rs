@@ -331,14 +331,16 @@ impl Calibrator for CubicCalibrator {
         )?;
         debug_assert!(!low);
         let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;
-        let correlated = fit.model.stderr.as_ref().and_then(|s| s.correlated_rows);
+        let insignificance = fit.model.insignificance_note();
+        let model = Model::Cubic(fit.model);
         Ok(Fitted {
-            notes: correlated
+            notes: model
+                .correlated_rows()
                 .map(|c| c.note())
                 .into_iter()
-                .chain(fit.model.insignificance_note())
+                .chain(insignificance)
                 .collect(),
-            model: Model::Cubic(fit.model),
+            model,
             coverage,
             warnings,
             rejected_rows: fit.rejected,

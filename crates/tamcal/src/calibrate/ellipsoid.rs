@@ -351,15 +351,15 @@ impl Calibrator for EllipsoidCalibrator {
         let (coverage, warnings, low) =
             check_training(data, 10, Method::Ellipsoid, self.options.allow_low_coverage)?;
         let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
+        let model = Model::Ellipsoid(fit.model);
         Ok(Fitted {
             rejected_rows: rejected(&fit.lsq),
-            notes: fit
-                .lsq
+            notes: model
                 .correlated_rows()
                 .map(|c| c.note())
                 .into_iter()
                 .collect(),
-            model: Model::Ellipsoid(fit.model),
+            model,
             coverage,
             warnings,
         })

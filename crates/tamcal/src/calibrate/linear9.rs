@@ -158,13 +158,17 @@ impl Calibrator for Linear9Calibrator {
         debug_assert!(!low);
         let (model, rejected_rows) =
             fit_linear9(data.readings, data.reference, self.options.robust)?;
-        let notes = model.stderr.as_ref().and_then(|s| s.correlated_rows);
+        let model = Model::Linear9(model);
         Ok(Fitted {
-            model: Model::Linear9(model),
+            notes: model
+                .correlated_rows()
+                .map(|c| c.note())
+                .into_iter()
+                .collect(),
+            model,
             coverage,
             warnings,
             rejected_rows,
-            notes: notes.map(|c| c.note()).into_iter().collect(),
         })
     }
 }

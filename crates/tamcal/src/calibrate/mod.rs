@@ -11,8 +11,7 @@ mod linear9;
 
 pub use cubic::{
     CubicCalibrator, CubicModel, CubicStderr, BLOCK_SIGNIFICANT_F as CUBIC_BLOCK_SIGNIFICANT_F,
-    BLOCK_STRONG_F as CUBIC_BLOCK_STRONG_F, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F,
-    STRONG_F as CUBIC_STRONG_F,
+    SIGNIFICANT_F as CUBIC_SIGNIFICANT_F, STRONG_F as CUBIC_STRONG_F,
 };
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::{hyperparameters as gpr_hyperparameters, NoiseEstimate};
