@@ -9,15 +9,24 @@
 //! but no correlation in row order, so the fits take them as independent: those
 //! numbers are what tamcal reported before it allowed for correlated rows.
 //!
-//! `cargo run --release --example correlated_rows -- N RHO S [T] [K3]`, e.g.
-//! `-- 2000 0.9 200`
+//! With a sixth argument `hybrid`, it also fits `ellipsoid` and `hybrid` on the rows as
+//! recorded and scores both on 2 000 rows of the same sensor at independent attitudes
+//! with independent noise (`simulate`, seed + 100): whether the hybrid's GP, which takes
+//! the rows as independent, learnt their shared noise.
+//!
+//! `cargo run --release --example correlated_rows -- N RHO S [T] [K3] [hybrid]`, e.g.
+//! `-- 2000 0.9 200` or `-- 1500 0.9 6 20 0 hybrid`
 
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
-use tamcal::calibrate::{Calibrator, CubicCalibrator, Linear9Calibrator, Model, TrainingData};
-use tamcal::simulate::Sensor;
+use tamcal::calibrate::{
+    Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator, HybridCalibrator,
+    Linear9Calibrator, Model, TrainingData,
+};
+use tamcal::metrics::Metrics;
+use tamcal::simulate::{simulate, Field, Sensor};
 
 fn arg<T: std::str::FromStr>(args: &[String], i: usize, default: Option<T>) -> T {
     args.get(i)
@@ -36,6 +45,7 @@ fn main() -> Result<(), tamcal::Error> {
     let seeds: u64 = arg(&args, 3, None);
     let turns: f64 = arg(&args, 4, Some(20.0));
     let k3: f64 = arg(&args, 5, Some(0.0));
+    let hybrid = args.get(6).is_some_and(|a| a == "hybrid");
     let sensor = Sensor {
         k3,
         ..Sensor::default()
@@ -72,6 +82,23 @@ fn main() -> Result<(), tamcal::Error> {
                 })
             })
             .collect();
+        if hybrid {
+            let data = TrainingData {
+                readings: &recorded,
+                reference: Some(&reference),
+            };
+            let test = simulate(&sensor, Field::Constant(field), 2000, seed + 100);
+            let x: Vec<[f64; 3]> = test.iter().map(|s| s.measured).collect();
+            let score = |model: &Model| -> Result<f64, tamcal::Error> {
+                Ok(Metrics::of(&model.correct(&x)?.magnitude, &vec![field; x.len()]).rmse)
+            };
+            let ellipsoid = score(&EllipsoidCalibrator::default().fit(&data)?.model)?;
+            let hybrid = score(&HybridCalibrator::default().fit(&data)?.model)?;
+            println!(
+                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %)",
+                100.0 * (hybrid / ellipsoid - 1.0)
+            );
+        }
         let mut shuffled = recorded.clone();
         shuffled.shuffle(&mut rng);
         for (order, readings) in [recorded, shuffled].iter().enumerate() {

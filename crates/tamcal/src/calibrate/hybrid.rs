@@ -350,10 +350,22 @@ impl HybridCalibrator {
                 )))
             }
         };
-        notes.extend(
-            base.correlated_rows()
-                .map(|c| format!("the hybrid's base: {}", c.note())),
-        );
+        // The GP's likelihood takes the rows as independent as well: with noise shared
+        // from row to row it can learn that noise as a function of the direction. On
+        // the Table 1 sensor turned along a slow spiral with AR(1) noise, 1 500 rows
+        // (`correlated_rows -- 1500 0.9 6 20 0 hybrid`), the hybrid scored 1.6–19 %
+        // worse than the ellipsoid on independent rows at ρ = 0.9, and within 0.5 % at
+        // ρ = 0.5; on the HMC5883L recordings' held-out blocks (`real_holdout`) it was
+        // 0.8–0.9 % better. Thinning the GP's rows to one per correlation time,
+        // (1 + ρ)/(1 − ρ), brought it to within 1.2 % of the ellipsoid at ρ = 0.9, but
+        // was mixed at 0.5 with a cubic error to learn (−0.5 to +4 %) and on the real
+        // files (4 % better on one, 2 % worse on the other). So the hybrid says so.
+        notes.extend(base.correlated_rows().map(|c| {
+            format!(
+                "the hybrid's base: {}; its GP takes the rows as independent too, and can learn noise they share as if it were the sensor's: judge the hybrid against ellipsoid on a held-out block of consecutive rows (fit --rows :70%, evaluate --rows 70%:)",
+                c.note()
+            )
+        }));
         let field = field_of(&base).expect("the base is parametric");
         let corrected = base.correct(data.readings)?;
         let vectors = corrected.vector.expect("parametric models give vectors");
