@@ -335,8 +335,7 @@ impl Calibrator for CubicCalibrator {
         let model = Model::Cubic(fit.model);
         Ok(Fitted {
             notes: model
-                .correlated_rows()
-                .map(|c| c.note())
+                .correlation_note()
                 .into_iter()
                 .chain(insignificance)
                 .collect(),

@@ -354,11 +354,7 @@ impl Calibrator for EllipsoidCalibrator {
         let model = Model::Ellipsoid(fit.model);
         Ok(Fitted {
             rejected_rows: rejected(&fit.lsq),
-            notes: model
-                .correlated_rows()
-                .map(|c| c.note())
-                .into_iter()
-                .collect(),
+            notes: model.correlation_note().into_iter().collect(),
             model,
             coverage,
             warnings,

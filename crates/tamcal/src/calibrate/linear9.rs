@@ -160,11 +160,7 @@ impl Calibrator for Linear9Calibrator {
             fit_linear9(data.readings, data.reference, self.options.robust)?;
         let model = Model::Linear9(model);
         Ok(Fitted {
-            notes: model
-                .correlated_rows()
-                .map(|c| c.note())
-                .into_iter()
-                .collect(),
+            notes: model.correlation_note().into_iter().collect(),
             model,
             coverage,
             warnings,

@@ -199,6 +199,11 @@ impl Model {
         }
     }
 
+    /// The note a vector model's fit gives where its rows were correlated.
+    pub fn correlation_note(&self) -> Option<String> {
+        self.correlated_rows().map(|c| c.note())
+    }
+
     /// Training rows that repeated an earlier one exactly, which the GP counted once
     /// (0 for methods without one).
     pub fn repeated_rows(&self) -> usize {
