@@ -625,8 +625,13 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
         }
     }
-    // A hybrid's rows leave out its base's parameters, and so their errors.
-    if let (false, Some(c)) = (matches!(model, Model::Hybrid(_)), model.correlated_rows()) {
+    // A hybrid's rows leave out its base's parameters, and so their errors (and its
+    // correlated_rows would rebuild the base from its JSON for nothing).
+    let correlated = match model {
+        Model::Hybrid(_) => None,
+        _ => model.correlated_rows(),
+    };
+    if let Some(c) = correlated {
         let how = match c.blocks {
             Some(g) => format!("from {g} blocks of consecutive rows"),
             None => "taking the rows as independent, which understates them".into(),
