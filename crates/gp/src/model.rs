@@ -7,6 +7,7 @@ use faer::linalg::cholesky::llt;
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
+use faer::prelude::Solve;
 use faer::{Mat, MatMut, MatRef, Par};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -1052,6 +1053,40 @@ pub fn median_pairwise_distance(x: &Inputs) -> f64 {
     }
 }
 
+/// That `blocks` are consecutive, non-empty ranges covering 0..n in order.
+pub(crate) fn check_blocks(blocks: &[Range<usize>], n: usize) -> Result<(), GpError> {
+    let mut next = 0;
+    for b in blocks {
+        if b.start != next || b.end <= b.start {
+            return Err(GpError::InvalidSettings(format!(
+                "blocks must be consecutive non-empty ranges from 0 to {n}; {b:?} follows row {next}"
+            )));
+        }
+        next = b.end;
+    }
+    if next != n {
+        return Err(GpError::InvalidSettings(format!(
+            "blocks end at row {next}, the training rows at {n}"
+        )));
+    }
+    Ok(())
+}
+
+/// `block` widened by `margin` rows either side, within 0..n.
+pub(crate) fn with_margin(block: &Range<usize>, margin: usize, n: usize) -> Range<usize> {
+    block.start.saturating_sub(margin)..(block.end + margin).min(n)
+}
+
+pub(crate) fn check_noise(noise: f64) -> Result<(), GpError> {
+    if noise > 0.0 && noise.is_finite() {
+        Ok(())
+    } else {
+        Err(GpError::InvalidSettings(format!(
+            "a noise variance must be positive and finite, not {noise}"
+        )))
+    }
+}
+
 impl GaussianProcess {
     /// Fits a GP to `targets` at `inputs`.
     pub fn fit(inputs: &Inputs, targets: &[f64], settings: &GpSettings) -> Result<Self, GpError> {
@@ -1266,6 +1301,97 @@ impl GaussianProcess {
                 * self.factor.alpha.iter().map(|a| a * a).sum::<f64>(),
             degrees_of_freedom: delta * trace,
         }
+    }
+
+    /// Leave-block-out predictions of the training targets, in target units: for each
+    /// noise variance σn² in `noise_variances` (on the normalised scale of
+    /// [`GaussianProcess::noise_variance`]) and each row, the mean of its target given
+    /// the targets outside its block and outside `margin` rows either side of it, with
+    /// this model's kernel. The blocks must be consecutive ranges that cover the
+    /// training rows in order. Where neighbouring rows share their noise, leave-one-out
+    /// sees a row's noise in its neighbours; leaving out a whole block of them does not,
+    /// but for the rows at its ends, which the margin is there to hide ("h-block"
+    /// cross-validation: Burman, Chow & Nolan 1994, Biometrika 81, 351–358).
+    ///
+    /// For the rows C left out, of K = K_f + σn²I, the residual is
+    /// y_C − μ_C = ([K⁻¹]_CC)⁻¹ α_C, the block form of Rasmussen & Williams (2006),
+    /// eq. 5.12; the block's rows are read off it. Costs one factorisation and one
+    /// inverse of K per noise variance, O(n³).
+    pub fn leave_blocks_out(
+        &self,
+        blocks: &[Range<usize>],
+        margin: usize,
+        noise_variances: &[f64],
+    ) -> Result<Vec<Vec<f64>>, GpError> {
+        let n = self.n_train();
+        check_blocks(blocks, n)?;
+        let kf = kernel_lower(&self.kernel, &self.train_x, 0.0);
+        let mut out = Vec::with_capacity(noise_variances.len());
+        for &noise in noise_variances {
+            check_noise(noise)?;
+            let (factor, _) = Factor::with_jitter_from(
+                &self.kernel,
+                &self.train_x,
+                &self.train_y,
+                noise,
+                &|d| {
+                    let mut l = take_scratch(n * n);
+                    l.copy_from_slice(&kf);
+                    for i in 0..n {
+                        l[i * n + i] += d;
+                    }
+                    l
+                },
+            )?;
+            let w = factor.inverse_lower();
+            let mut mean = vec![0.0; n];
+            for block in blocks {
+                let out = with_margin(block, margin, n);
+                let (s, c) = (out.start, out.len());
+                let sub = Mat::from_fn(c, c, |i, j| {
+                    let (r, c) = (s + i.max(j), s + i.min(j));
+                    w[c * n + r]
+                });
+                let rhs = Mat::from_fn(c, 1, |i, _| factor.alpha[s + i]);
+                let residual = sub
+                    .llt(faer::Side::Lower)
+                    .map_err(|_| GpError::NotPositiveDefinite { jitter: noise })?
+                    .solve(&rhs);
+                for i in block.clone() {
+                    let y = self.train_y[i] - residual[(i - s, 0)];
+                    mean[i] = y * self.target_scale + self.target_mean;
+                }
+            }
+            give_back(w);
+            out.push(mean);
+        }
+        give_back(kf);
+        Ok(out)
+    }
+
+    /// This model with the noise variance σn² (normalised scale) set to `noise` and its
+    /// kernel kept: refactorised, with the log marginal likelihood at the new σn². The
+    /// search's report is kept as it was.
+    pub fn with_noise_variance(&self, noise: f64) -> Result<Self, GpError> {
+        check_noise(noise)?;
+        let (factor, jitter) =
+            Factor::with_jitter(&self.kernel, &self.train_x, &self.train_y, noise)?;
+        let lml = factor.lml(&self.train_y);
+        Ok(GaussianProcess {
+            kernel: self.kernel.clone(),
+            noise_variance: noise,
+            noise_fitted: self.noise_fitted,
+            noise_bounds: self.noise_bounds,
+            jitter,
+            scaler: self.scaler.clone(),
+            target_mean: self.target_mean,
+            target_scale: self.target_scale,
+            train_x: self.train_x.clone(),
+            train_y: self.train_y.clone(),
+            lml,
+            report: self.report.clone(),
+            factor,
+        })
     }
 
     /// Posterior mean and full covariance at `x` (m × m: meant for modest m).

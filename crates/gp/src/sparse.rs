@@ -15,6 +15,9 @@
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::BlockStructure;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use std::ops::Range;
+
+use faer::prelude::Solve;
 use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -22,8 +25,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::model::{
-    dot, give_back, predict_in_batches, release_buffers, search, split_theta, take_scratch,
-    Prepared,
+    check_blocks, check_noise, dot, give_back, predict_in_batches, release_buffers, search,
+    split_theta, take_scratch, with_margin, Prepared,
 };
 use crate::optimize::{minimize, Termination};
 use crate::pairs::{by_dimension, cross_into, PairBlock, PairGradient};
@@ -773,6 +776,162 @@ impl SparseGp {
             gradient,
         )?;
         Ok((e.bound, e.gradient))
+    }
+
+    /// Leave-block-out predictions of the training targets `targets` at `inputs` (this
+    /// model's training data: a sparse model does not keep it), in target units: for each
+    /// noise variance σn² in `noise_variances` (normalised scale) and each row, the mean
+    /// of its target given the targets outside its block and outside `margin` rows
+    /// either side of it, with this model's kernel and inducing points. The blocks must
+    /// be consecutive ranges that cover the rows in order (see
+    /// [`crate::GaussianProcess::leave_blocks_out`]).
+    ///
+    /// The VFE mean is that of Bayesian linear regression on the features
+    /// φ(x) = L⁻¹k_m(x) (LLᵀ = Kmm), weights w ~ N(0, I): w = (σn²I + ΦᵀΦ)⁻¹Φᵀy. Leaving
+    /// out rows C takes Φ_CᵀΦ_C and Φ_Cᵀy_C from the sums, so each block and noise
+    /// costs one m × m factorisation beside the O(n m²) of the features, once. Inducing
+    /// points moved by the bound ([`SparseSettings::optimize_inducing`]) were moved with
+    /// every row's target in view.
+    pub fn leave_blocks_out(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+        blocks: &[Range<usize>],
+        margin: usize,
+        noise_variances: &[f64],
+    ) -> Result<Vec<Vec<f64>>, GpError> {
+        let m = self.inducing.len();
+        let n = inputs.len();
+        if inputs.dim() != self.inducing.dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.inducing.dim(),
+                got: inputs.dim(),
+            });
+        }
+        if targets.len() != n {
+            return Err(GpError::LengthMismatch {
+                inputs: n,
+                targets: targets.len(),
+            });
+        }
+        inputs.check_finite()?;
+        check_blocks(blocks, n)?;
+        let x = self.scaler.transform(inputs);
+        let y: Vec<f64> = targets
+            .iter()
+            .map(|v| (v - self.target_mean) / self.target_scale)
+            .collect();
+        // Φᵀ = L⁻¹Kmn, m × n.
+        let mut phi_t = vec![0.0; m * n];
+        phi_t
+            .par_chunks_mut(m * BLOCK)
+            .enumerate()
+            .for_each(|(b, cols)| {
+                let from = b * BLOCK;
+                cross_into(
+                    &self.kernel,
+                    &self.inducing,
+                    &x,
+                    from..from + cols.len() / m,
+                    cols,
+                );
+            });
+        let l = MatRef::from_column_major_slice(&self.l_kmm, m, m);
+        solve_lower_triangular_in_place(
+            l,
+            MatMut::from_column_major_slice_mut(&mut phi_t, m, n),
+            Par::rayon(0),
+        );
+        let phi_t = MatRef::from_column_major_slice(&phi_t, m, n);
+        let yv = MatRef::from_column_major_slice(&y, n, 1);
+        let gram_of = |r: &Range<usize>| {
+            let a = phi_t.subcols(r.start, r.len());
+            (a * a.transpose(), a * yv.subrows(r.start, r.len()))
+        };
+        let (gram, phi_y) = gram_of(&(0..n));
+        let parts: Vec<(Mat<f64>, Mat<f64>)> = blocks
+            .par_iter()
+            .map(|b| gram_of(&with_margin(b, margin, n)))
+            .collect();
+        let mut out = Vec::with_capacity(noise_variances.len());
+        for &noise in noise_variances {
+            check_noise(noise)?;
+            let predicted: Vec<Result<Vec<f64>, GpError>> = blocks
+                .par_iter()
+                .zip(&parts)
+                .map(|(r, (g, v))| {
+                    let a = Mat::from_fn(m, m, |i, j| {
+                        gram[(i, j)] - g[(i, j)] + if i == j { noise } else { 0.0 }
+                    });
+                    let w = a
+                        .llt(Side::Lower)
+                        .map_err(|_| GpError::NotPositiveDefinite { jitter: noise })?
+                        .solve(&phi_y - v);
+                    let mean = phi_t.subcols(r.start, r.len()).transpose() * &w;
+                    Ok((0..r.len())
+                        .map(|i| mean[(i, 0)] * self.target_scale + self.target_mean)
+                        .collect())
+                })
+                .collect();
+            let mut all = Vec::with_capacity(n);
+            for p in predicted {
+                all.extend(p?);
+            }
+            out.push(all);
+        }
+        Ok(out)
+    }
+
+    /// This model with the noise variance σn² (normalised scale) set to `noise`, its kernel
+    /// and inducing points kept, refitted on its training data `inputs`, `targets`: the
+    /// bound at the new σn². The search's report is kept as it was.
+    pub fn with_noise_variance(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+        noise: f64,
+    ) -> Result<Self, GpError> {
+        check_noise(noise)?;
+        if inputs.dim() != self.inducing.dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.inducing.dim(),
+                got: inputs.dim(),
+            });
+        }
+        if targets.len() != inputs.len() {
+            return Err(GpError::LengthMismatch {
+                inputs: inputs.len(),
+                targets: targets.len(),
+            });
+        }
+        inputs.check_finite()?;
+        let x = self.scaler.transform(inputs);
+        let y: Vec<f64> = targets
+            .iter()
+            .map(|v| (v - self.target_mean) / self.target_scale)
+            .collect();
+        let mut theta = self.kernel.theta();
+        theta.push(noise.ln());
+        let e = evaluate(
+            &self.kernel,
+            None,
+            &theta,
+            &x,
+            &y,
+            &self.inducing,
+            self.jitter,
+            Gradient::None,
+        )?;
+        release_buffers();
+        Ok(SparseGp {
+            noise_variance: noise,
+            bound: e.bound,
+            n_train: x.len(),
+            alpha: e.alpha,
+            l_kmm: col_major(&e.l_kmm),
+            l_b: col_major(&e.l_b),
+            ..self.clone()
+        })
     }
 
     /// Posterior mean and (if asked) variance at `x`: mean k*ᵀα, variance

@@ -415,6 +415,127 @@ fn leave_one_out_matches_refitting_without_each_point() {
 }
 
 #[test]
+fn leave_blocks_out_matches_refitting_without_each_block() {
+    // As leave-one-out above, for blocks of consecutive rows of unequal length, at two
+    // noise variances other than the model's own, on 230 rows: the factorisation and the
+    // inverse then take faer's path (above 200), the refits of 207–213 rows the crate's
+    // own. Rows are drawn in order along x so that each block is a stretch of the input.
+    let mut rng = StdRng::seed_from_u64(17);
+    let n = 230;
+    let rows: Vec<[f64; 2]> = (0..n)
+        .map(|i| [4.0 * i as f64 / n as f64 - 2.0, rng.random_range(-1.0..1.0)])
+        .collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| {
+            30.0 * (r[0].sin() + 0.5 * r[1]) - 7.0 + 2.0 * rng.sample::<f64, _>(StandardNormal)
+        })
+        .collect();
+    let kernel = || Kernel::constant(1.3).times(Kernel::rbf(0.8));
+    let mean = y.iter().sum::<f64>() / n as f64;
+    let std = (y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    let mut settings = fixed(kernel(), 0.05 * std * std);
+    settings.normalize_targets = true;
+    let model = GaussianProcess::fit(&Inputs::from_rows(&rows), &y, &settings).unwrap();
+    let blocks = [0..23, 23..70, 70..71, 71..150, 150..230];
+    let noises = [0.02, 0.4];
+    let z: Vec<f64> = y.iter().map(|v| (v - mean) / std).collect();
+    // With a margin the rows within 6 of a block are left out of its refit too (and the
+    // first and last blocks' margins run off the ends).
+    for margin in [0, 6] {
+        let got = model.leave_blocks_out(&blocks, margin, &noises).unwrap();
+        for (noise, got) in noises.iter().zip(&got) {
+            for b in &blocks {
+                let out = b.start.saturating_sub(margin)..b.end + margin;
+                let (others, zo): (Vec<[f64; 2]>, Vec<f64>) = (0..n)
+                    .filter(|j| !out.contains(j))
+                    .map(|j| (rows[j], z[j]))
+                    .unzip();
+                let refit = GaussianProcess::fit(
+                    &Inputs::from_rows(&others),
+                    &zo,
+                    &fixed(kernel(), *noise),
+                )
+                .unwrap();
+                let p = refit
+                    .predict(&Inputs::from_rows(&rows[b.clone()]), false)
+                    .unwrap();
+                for (i, pm) in b.clone().zip(&p.mean) {
+                    let want = pm * std + mean;
+                    // Two exact routes through systems of condition ≤ 1/σn² ≈ 1e3 times the
+                    // kernel's spread.
+                    assert!(
+                        (got[i] - want).abs() < 1e-8 * std,
+                        "margin {margin}, noise {noise}, row {i}: {} vs {want}",
+                        got[i]
+                    );
+                }
+            }
+        }
+    }
+    // Blocks must cover the rows in order.
+    // (a gap; ending short of the rows; an empty block)
+    let short = std::iter::once(0..100).collect::<Vec<_>>();
+    let bad: [&[std::ops::Range<usize>]; 3] = [&[0..100, 101..230], &short, &[0..0, 0..230]];
+    for b in bad {
+        assert!(model.leave_blocks_out(b, 0, &[0.1]).is_err(), "{b:?}");
+    }
+    assert!(model.leave_blocks_out(&blocks, 0, &[0.0]).is_err());
+}
+
+#[test]
+fn a_model_given_another_noise_is_the_fit_with_that_noise_held() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let rows: Vec<[f64; 1]> = (0..40).map(|_| [rng.random_range(-3.0..3.0)]).collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|r| r[0].sin() + 0.1 * rng.sample::<f64, _>(StandardNormal))
+        .collect();
+    let x = Inputs::from_rows(&rows);
+    let fitted = GaussianProcess::fit(&x, &y, &GpSettings::default()).unwrap();
+    let noise = 4.0 * fitted.noise_variance();
+    let renoised = fitted.with_noise_variance(noise).unwrap();
+    // The same kernel with that noise fixed, on the same scaled inputs and normalised
+    // targets (the fitted scaler and normaliser are the refit's too: same data).
+    let held = GaussianProcess::fit(
+        &x,
+        &y,
+        &GpSettings {
+            kernel: fitted.kernel().clone(),
+            noise: NoiseVariance::Fixed(noise * y_var(&y)),
+            optimize: false,
+            data_driven_start: false,
+            ..GpSettings::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(renoised.noise_variance(), noise);
+    let lml = held.log_marginal_likelihood();
+    assert!((renoised.log_marginal_likelihood() - lml).abs() < 1e-10 * lml.abs());
+    assert!(renoised.log_marginal_likelihood() < fitted.log_marginal_likelihood());
+    let q = Inputs::from_rows(&[[0.3], [2.9], [5.0]]);
+    let (a, b) = (
+        renoised.predict(&q, true).unwrap(),
+        held.predict(&q, true).unwrap(),
+    );
+    for i in 0..3 {
+        assert!((a.mean[i] - b.mean[i]).abs() < 1e-12, "{a:?} {b:?}");
+        let (va, vb) = (
+            a.variance.as_ref().unwrap()[i],
+            b.variance.as_ref().unwrap()[i],
+        );
+        assert!((va - vb).abs() < 1e-12, "{va} {vb}");
+    }
+    assert!(fitted.with_noise_variance(-1.0).is_err());
+}
+
+/// The variance normalize_targets divides by (population).
+fn y_var(y: &[f64]) -> f64 {
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64
+}
+
+#[test]
 fn smoother_residual_matches_the_fitted_values_and_the_kernel_eigenvalues() {
     // Two routes the closed forms do not take: the residual sum of squares from predict at
     // the training points, and n − tr S from the eigenvalues λ of the kernel matrix,

@@ -238,3 +238,118 @@ fn sparse_fit_on_2000_points_is_within_5_percent_of_exact() {
     assert!(err(&ps) < 0.02, "{}", err(&ps));
     assert!(sparse.bound() <= exact.log_marginal_likelihood() + 1e-6);
 }
+
+#[test]
+fn leave_blocks_out_is_the_conditional_mean_under_the_sparse_prior() {
+    // The VFE mean is that of a GP with covariance Qnn + σ²I. Here that matrix is formed
+    // whole, from the kernel and the model's own inducing points, and each block's mean
+    // is read off it as Q_BR (Q_RR + σ²I)⁻¹ y_R, R the rows outside the block and its
+    // margin: the function-space route, where the method takes the weight-space one. Targets are normalised by the model, so the
+    // conditional is taken on the normalised targets and mapped back.
+    use faer::prelude::Solve;
+    use faer::{Mat, Side};
+    let n = 150;
+    let (x, y) = data(n, 4);
+    let settings = GpSettings {
+        kernel: Kernel::from_spec("rbf").unwrap(),
+        input_scaling: gp::InputScaling::None,
+        ..GpSettings::default()
+    };
+    let model = SparseGp::fit(&x, &y, &settings, 25).unwrap();
+    let blocks = [0..40, 40..41, 41..100, 100..150];
+    let noises = [model.noise_variance(), 0.3];
+    let margin = 5;
+    let got = model
+        .leave_blocks_out(&x, &y, &blocks, margin, &noises)
+        .unwrap();
+    let z = model.inducing_points_scaled();
+    let k = model.kernel();
+    let m = z.len();
+    let kmm = Mat::from_fn(m, m, |a, b| {
+        k.eval(z.row(a), z.row(b), false) * if a == b { 1.0 + model.jitter() } else { 1.0 }
+    });
+    let knm = Mat::from_fn(n, m, |i, a| k.eval(x.row(i), z.row(a), false));
+    let q = &knm * kmm.llt(Side::Lower).unwrap().solve(knm.transpose());
+    let mean = y.iter().sum::<f64>() / n as f64;
+    let std = (y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    for (noise, got) in noises.iter().zip(&got) {
+        for b in &blocks {
+            let out = b.start.saturating_sub(margin)..b.end + margin;
+            let rest: Vec<usize> = (0..n).filter(|j| !out.contains(j)).collect();
+            let qrr = Mat::from_fn(rest.len(), rest.len(), |i, j| {
+                q[(rest[i], rest[j])] + if i == j { *noise } else { 0.0 }
+            });
+            let yr = Mat::from_fn(rest.len(), 1, |i, _| (y[rest[i]] - mean) / std);
+            let w = qrr.llt(Side::Lower).unwrap().solve(&yr);
+            for i in b.clone() {
+                let want = (0..rest.len())
+                    .map(|j| q[(i, rest[j])] * w[(j, 0)])
+                    .sum::<f64>()
+                    * std
+                    + mean;
+                // Both routes solve systems of condition up to 1/σn² (σn² near 1e-3 at the
+                // fitted noise) times that of Kmm.
+                assert!(
+                    (got[i] - want).abs() < 1e-6 * std,
+                    "noise {noise}, row {i}: {} vs {want}",
+                    got[i]
+                );
+            }
+        }
+    }
+    assert!(model
+        .leave_blocks_out(&x, &y, &blocks[1..], 0, &noises)
+        .is_err());
+}
+
+#[test]
+fn a_sparse_model_given_another_noise_is_the_fit_with_that_noise_held() {
+    let (x, y) = data(300, 6);
+    let fitted = SparseGp::fit(&x, &y, &GpSettings::default(), 40).unwrap();
+    let noise = 10.0 * fitted.noise_variance();
+    let renoised = fitted.with_noise_variance(&x, &y, noise).unwrap();
+    // The same kernel and the same k-means++ points (same data, same seed), the noise
+    // started where it is wanted and not searched.
+    let held = SparseGp::fit(
+        &x,
+        &y,
+        &GpSettings {
+            kernel: fitted.kernel().clone(),
+            noise: NoiseVariance::Fit {
+                initial: Some(noise * y_var(&y)),
+                bounds: None,
+            },
+            optimize: false,
+            data_driven_start: false,
+            ..GpSettings::default()
+        },
+        40,
+    )
+    .unwrap();
+    assert_eq!(
+        held.inducing_points_scaled(),
+        fitted.inducing_points_scaled()
+    );
+    assert!((held.noise_variance() / noise - 1.0).abs() < 1e-12);
+    assert!((renoised.bound() - held.bound()).abs() < 1e-9 * held.bound().abs());
+    assert!(renoised.bound() < fitted.bound());
+    let (q, _) = data(20, 7);
+    let (a, b) = (
+        renoised.predict(&q, true).unwrap(),
+        held.predict(&q, true).unwrap(),
+    );
+    for i in 0..20 {
+        assert!((a.mean[i] - b.mean[i]).abs() < 1e-10, "{a:?} {b:?}");
+        let (va, vb) = (
+            a.variance.as_ref().unwrap()[i],
+            b.variance.as_ref().unwrap()[i],
+        );
+        assert!((va - vb).abs() < 1e-10, "{va} {vb}");
+    }
+}
+
+/// The variance normalize_targets divides by (population).
+fn y_var(y: &[f64]) -> f64 {
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64
+}
