@@ -118,6 +118,49 @@ pub fn simulate(sensor: &Sensor, field: Field, samples: usize, seed: u64) -> Vec
         .collect()
 }
 
+/// `samples` readings of `sensor` in a field of `strength` as it is turned along a slow
+/// spiral from one pole to the other in `turns` turns, as a logger records a hand-turned
+/// sensor; its noise is AR(1) on each axis, eᵢ = ρeᵢ₋₁ + √(1 − ρ²)zᵢ, of standard
+/// deviation `sensor.noise`, so that neighbouring rows share it as they do in a recording
+/// taken faster than the noise changes. The rows of [`simulate`] are independent in
+/// every respect; these are not, and are what the allowances for correlated rows are
+/// measured on. The noise is drawn from `rng`, three numbers per row.
+pub fn along_spiral(
+    sensor: &Sensor,
+    strength: f64,
+    samples: usize,
+    turns: f64,
+    rho: f64,
+    rng: &mut StdRng,
+) -> Vec<Sample> {
+    let innovation = (1.0 - rho * rho).sqrt();
+    let mut e = [0.0f64; 3];
+    (0..samples)
+        .map(|t| {
+            let s = (t as f64 + 0.5) / samples as f64;
+            let z = 1.0 - 2.0 * s;
+            let r = (1.0 - z * z).sqrt();
+            let phi = 2.0 * std::f64::consts::PI * turns * s;
+            let truth = [
+                strength * r * phi.cos(),
+                strength * r * phi.sin(),
+                strength * z,
+            ];
+            let clean = sensor.read(&truth);
+            let measured = std::array::from_fn(|a| {
+                let z: f64 = rng.sample(StandardNormal);
+                e[a] = rho * e[a] + innovation * z;
+                clean[a] + sensor.noise * e[a]
+            });
+            Sample {
+                measured,
+                reference: strength,
+                truth,
+            }
+        })
+        .collect()
+}
+
 /// The samples as CSV text: `bx,by,bz,b_ref,tx,ty,tz`, after a `#` line saying what made them.
 pub fn to_csv(samples: &[Sample], comment: &str) -> String {
     let mut s = String::with_capacity(samples.len() * 96 + 128);

@@ -446,35 +446,19 @@ mod tests {
         // noise changes. Taken as independent, the rows' s²(JᵀJ)⁻¹ gives about a quarter
         // of the offsets' true spread, and F ≥ 6 on 60 % of seeds; the blocks give
         // 0.85–0.90 of the spread (both measured on 200 seeds).
-        use rand::{rngs::StdRng, RngExt, SeedableRng};
+        use rand::{rngs::StdRng, SeedableRng};
         let (m, rho, seeds) = (2000, 0.9_f64, 24);
         let sensor = Sensor::default();
-        let path: Vec<Vec3> = (0..m)
-            .map(|t| {
-                let s = (t as f64 + 0.5) / m as f64;
-                let z = 1.0 - 2.0 * s;
-                let phi = 2.0 * std::f64::consts::PI * 20.0 * s;
-                let r = (1.0 - z * z).sqrt();
-                [5e4 * r * phi.cos(), 5e4 * r * phi.sin(), 5e4 * z]
-            })
-            .collect();
         let refs = vec![5e4; m];
         let (mut offsets, mut stderrs) = (Vec::new(), Vec::new());
         let mut loud = 0;
         for seed in 0..seeds {
             let mut rng = StdRng::seed_from_u64(seed);
-            let mut e = [0.0; 3];
-            let readings: Vec<Vec3> = path
-                .iter()
-                .map(|bg| {
-                    let v = sensor.read(bg);
-                    std::array::from_fn(|a| {
-                        let z: f64 = rng.sample(rand_distr::StandardNormal);
-                        e[a] = rho * e[a] + (1.0 - rho * rho).sqrt() * z;
-                        v[a] + e[a]
-                    })
-                })
-                .collect();
+            let readings: Vec<Vec3> =
+                crate::simulate::along_spiral(&sensor, 5e4, m, 20.0, rho, &mut rng)
+                    .iter()
+                    .map(|s| s.measured)
+                    .collect();
             let fit = fit_cubic(&readings, Some(&refs), false).unwrap();
             let model = &fit.model;
             let se = model.stderr.as_ref().unwrap();
