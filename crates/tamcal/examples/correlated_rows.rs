@@ -12,28 +12,29 @@
 //! With a sixth argument `hybrid`, it also fits `ellipsoid` and `hybrid` on the rows as
 //! recorded and scores both on 2 000 rows of the same sensor at independent attitudes
 //! with independent noise (`simulate`, seed + 100): whether the hybrid's GP, which takes
-//! the rows as independent, learnt their shared noise.
+//! the rows as independent, learnt their shared noise. Each line also gives the noise
+//! the hybrid chose on held-out blocks (`BlockValidation`): the factor over the
+//! likelihood's, then factor:held-out RMS residual over the base's for each one tried.
 //!
 //! `cargo run --release --example correlated_rows -- N RHO S [T] [K3] [hybrid]`, e.g.
 //! `-- 2000 0.9 200` or `-- 1500 0.9 6 20 0 hybrid`
 
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
-use rand::{RngExt, SeedableRng};
-use rand_distr::StandardNormal;
+use rand::SeedableRng;
 use tamcal::calibrate::{
     Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator, HybridCalibrator,
     Linear9Calibrator, Model, TrainingData,
 };
 use tamcal::metrics::Metrics;
-use tamcal::simulate::{simulate, Field, Sensor};
+use tamcal::simulate::{along_spiral, simulate, Field, Sensor};
 
 fn arg<T: std::str::FromStr>(args: &[String], i: usize, default: Option<T>) -> T {
     args.get(i)
         .and_then(|v| v.parse().ok())
         .or(default)
         .unwrap_or_else(|| {
-            eprintln!("usage: correlated_rows N RHO SEEDS [TURNS] [K3]");
+            eprintln!("usage: correlated_rows N RHO SEEDS [TURNS] [K3] [hybrid]");
             std::process::exit(2)
         })
 }
@@ -51,15 +52,6 @@ fn main() -> Result<(), tamcal::Error> {
         ..Sensor::default()
     };
     let field = 50_000.0;
-    let path: Vec<[f64; 3]> = (0..n)
-        .map(|t| {
-            let s = (t as f64 + 0.5) / n as f64;
-            let z = 1.0 - 2.0 * s;
-            let r = (1.0 - z * z).sqrt();
-            let phi = 2.0 * std::f64::consts::PI * turns * s;
-            [field * r * phi.cos(), field * r * phi.sin(), field * z]
-        })
-        .collect();
     let reference = vec![field; n];
     // Per row order (as recorded, shuffled): six series, linear9's offsets then cubic's
     // c on each axis, of estimates and of standard errors; and the F values.
@@ -69,18 +61,9 @@ fn main() -> Result<(), tamcal::Error> {
     let mut blocked = 0;
     for seed in 0..seeds {
         let mut rng = StdRng::seed_from_u64(seed);
-        let mut e = [0.0f64; 3];
-        let innovation = (1.0 - rho * rho).sqrt();
-        let recorded: Vec<[f64; 3]> = path
+        let recorded: Vec<[f64; 3]> = along_spiral(&sensor, field, n, turns, rho, &mut rng)
             .iter()
-            .map(|bg| {
-                let v = sensor.read(bg);
-                std::array::from_fn(|a| {
-                    let z: f64 = rng.sample(StandardNormal);
-                    e[a] = rho * e[a] + innovation * z;
-                    v[a] + e[a]
-                })
-            })
+            .map(|s| s.measured)
             .collect();
         if hybrid {
             let data = TrainingData {
@@ -93,9 +76,21 @@ fn main() -> Result<(), tamcal::Error> {
                 Ok(Metrics::of(&model.correct(&x)?.magnitude, &vec![field; x.len()]).rmse)
             };
             let ellipsoid = score(&EllipsoidCalibrator::default().fit(&data)?.model)?;
-            let hybrid = score(&HybridCalibrator::default().fit(&data)?.model)?;
+            let fitted = HybridCalibrator::default().fit(&data)?.model;
+            let hybrid = score(&fitted)?;
+            let chosen = match &fitted {
+                Model::Hybrid(h) => h.block_validation.as_ref().map_or("none".into(), |v| {
+                    let held: Vec<String> = v
+                        .rms_by_factor
+                        .iter()
+                        .map(|(f, r)| format!("{f}:{:.3}", r / v.rms_base))
+                        .collect();
+                    format!("noise x{} ({})", v.noise_factor, held.join(" "))
+                }),
+                _ => unreachable!(),
+            };
             println!(
-                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %)",
+                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %); {chosen}",
                 100.0 * (hybrid / ellipsoid - 1.0)
             );
         }

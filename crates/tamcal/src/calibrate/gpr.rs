@@ -171,6 +171,38 @@ impl FittedGp {
         Ok((loo > 0.0).then(|| in_sample / loo))
     }
 
+    /// Leave-block-out predictions of the training targets `target` at `x` (the GP's
+    /// training data), one series per noise variance (normalised scale), each block's
+    /// `margin` rows either side left out too:
+    /// [`GaussianProcess::leave_blocks_out`], [`SparseGp::leave_blocks_out`].
+    pub fn leave_blocks_out(
+        &self,
+        x: &Inputs,
+        target: &[f64],
+        blocks: &[std::ops::Range<usize>],
+        margin: usize,
+        noise_variances: &[f64],
+    ) -> Result<Vec<Vec<f64>>, gp::GpError> {
+        match self {
+            FittedGp::Exact(g) => g.leave_blocks_out(blocks, margin, noise_variances),
+            FittedGp::Sparse(g) => g.leave_blocks_out(x, target, blocks, margin, noise_variances),
+        }
+    }
+
+    /// This GP with its noise variance (normalised scale) set to `noise`, refitted on its
+    /// training data `x`, `target` with the kernel kept.
+    pub fn with_noise_variance(
+        &self,
+        x: &Inputs,
+        target: &[f64],
+        noise: f64,
+    ) -> Result<Self, gp::GpError> {
+        Ok(match self {
+            FittedGp::Exact(g) => FittedGp::Exact(g.with_noise_variance(noise)?),
+            FittedGp::Sparse(g) => FittedGp::Sparse(g.with_noise_variance(x, target, noise)?),
+        })
+    }
+
     /// The log marginal likelihood (exact) or its variational lower bound (sparse).
     pub fn log_marginal_likelihood(&self) -> f64 {
         match self {

@@ -24,6 +24,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
+use crate::lsq::{CorrelatedRows, BLOCKS, BLOCK_ROWS};
 use crate::metrics::{rms, variance};
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
@@ -115,8 +116,12 @@ pub struct HybridModel {
     pub base: serde_json::Value,
     pub kernel: String,
     pub hyperparameters: BTreeMap<String, f64>,
-    /// Fitted noise of the relative error (dimensionless).
+    /// The GP's noise of the relative error (dimensionless): fitted, or where the rows
+    /// were correlated, chosen on held-out blocks ([`HybridModel::block_validation`]),
+    /// where it is a smoothing parameter more than an estimate of the sensor's noise.
     pub noise_std: f64,
+    /// At the hyperparameters kept: with [`HybridModel::block_validation`], at the chosen
+    /// noise, below the likelihood's maximum.
     pub log_marginal_likelihood: f64,
     /// The GP's RMS residual on its training rows over its leave-one-out RMS residual
     /// (exact GPs only): near 0 when it has fitted the training noise.
@@ -126,6 +131,9 @@ pub struct HybridModel {
     /// the GP counts once (see [`super::distinct_rows`]).
     #[serde(default)]
     pub repeated_rows: usize,
+    /// Where the rows were correlated: how the GP's noise was chosen on held-out blocks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub block_validation: Option<BlockValidation>,
     pub gp: FittedGp,
     #[serde(skip)]
     base_model: Option<Box<Model>>,
@@ -263,7 +271,8 @@ pub const KERNEL_WITH_REFERENCE: &str = "rbf+poly3+poly4";
 /// were the sensor's and carries to attitudes the rows did not have; an rbf falls back
 /// to zero there. Measured on held-out blocks of the full-sphere HMC5883L recording
 /// (`real_holdout`): 0.560 % with the rbf, 0.606 % with the polynomial terms, 0.565 %
-/// for the ellipsoid.
+/// for the ellipsoid; with the noise chosen on blocks of correlated rows
+/// ([`BlockValidation`]), 0.557 % and 0.566 %.
 pub const KERNEL_WITHOUT_REFERENCE: &str = "rbf";
 
 /// `kernel`, with [`AUTO_KERNEL`] resolved for training rows with or without a reference.
@@ -286,6 +295,203 @@ fn resolve_kernel(kernel: &str, has_reference: bool) -> &str {
 /// either (K3 = 1e-3, the upper half of 200 rows: F = 1 062), where its F was right; the
 /// README's advice on `--base cubic` stands for it.
 pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
+
+/// The hybrid's GP noise chosen on held-out blocks of consecutive rows, where the base
+/// found its rows correlated.
+///
+/// The GP's training rows, in their order, are cut into [`BLOCKS`] runs. For σn² the
+/// likelihood's times [`NOISE_STEP`]^k, k = 0 … [`NOISE_STEPS`], each run's targets are
+/// predicted from the rows outside it and its [`block_margin`] (in closed form, with the
+/// kernel as fitted), and the one-standard-error rule picks among them. A run's
+/// neighbours share its noise; rows recorded at other times do not, so what the GP learnt
+/// of shared noise does not help it there. Raising σn² shrinks the GP's correction, most
+/// in what few rows pin down (a local bump) and least in what many do (a cubic error over
+/// the sphere); at the largest factor the correction is nil, and the hybrid corrects as
+/// its base does.
+///
+/// Measured on the Table 1 sensor turned along a spiral with AR(1) noise, seeds 0–5,
+/// scored on 2 000 rows at independent attitudes with independent noise
+/// (`correlated_rows -- N RHO 6 TURNS K3 hybrid`), RMSE with the likelihood's noise →
+/// with the blocks' (the ellipsoid's score, for the linear sensor):
+/// - linear sensor: 1 500 rows in 20 turns, ρ = 0.9: 1.6–19 % worse than the ellipsoid →
+///   the ellipsoid's score on every seed (the largest factor); ρ = 0.5: −0.0 to +0.5 % →
+///   the same; 800 rows in 8 turns, ρ = 0.9: 20–29 % worse → the same.
+/// - K3 = 1e-3, 1 500 rows: 1.11–1.22 → 1.01–1.10 nT at ρ = 0.9, 1.02–1.08 → 0.99–1.04 at
+///   ρ = 0.5, 1.06–1.28 → 1.07–1.14 at ρ = 0.97; 800 rows: 1.27–1.38 → 1.11–1.20 at
+///   ρ = 0.9, 1.08–1.15 → 1.02–1.06 at ρ = 0.5.
+/// - K3 = 1e-3 with independent noise, whose unmodelled cubic alone makes the ellipsoid's
+///   residuals correlated along the path: within 0.25 % of the likelihood's fit.
+///
+/// On the HMC5883L recordings' held-out quarters (`real_holdout`) the hybrid went from
+/// 0.560 to 0.557 % on the full sphere, and from 1.030 to 1.038 % on the tilt file, the
+/// ellipsoid's score: there the blocks chose the largest factor on all four quarters,
+/// where the likelihood's GP had helped on two.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlockValidation {
+    pub blocks: usize,
+    /// Rows either side of each block left out with it ([`block_margin`]).
+    pub margin: usize,
+    /// The chosen σn² over the likelihood's.
+    pub noise_factor: f64,
+    /// (factor, RMS held-out residual of the target) for each factor tried; the target
+    /// is the relative magnitude error.
+    pub rms_by_factor: Vec<(f64, f64)>,
+    /// RMS of the target itself: what the base alone leaves on the same rows.
+    pub rms_base: f64,
+}
+
+impl BlockValidation {
+    /// Whether the largest factor was chosen, at which the GP corrects nothing: at no
+    /// noise tried did it predict the blocks better than its base by more than the blocks
+    /// can tell.
+    pub fn base_alone(&self) -> bool {
+        self.rms_by_factor
+            .last()
+            .is_some_and(|(f, _)| *f == self.noise_factor)
+    }
+
+    /// The held-out RMS residual at `factor` over the base's, if it was tried.
+    pub fn relative_rms(&self, factor: f64) -> Option<f64> {
+        self.rms_by_factor
+            .iter()
+            .find(|(f, _)| *f == factor)
+            .map(|(_, r)| r / self.rms_base)
+    }
+}
+
+/// The step between the noise variances tried on held-out blocks ([`BlockValidation`]).
+pub const NOISE_STEP: f64 = 4.0;
+/// The steps tried: at 4⁸ = 65 536 times the likelihood's noise, the GP's held-out
+/// residual was that of the base alone to 0.1 % on every fit measured.
+pub const NOISE_STEPS: i32 = 8;
+
+/// Rows either side of a held-out block that are left out with it: those within which
+/// the noise of rows with lag-1 autocorrelation ρ, taken as AR(1), is still correlated
+/// by 5 % or more (ρ^h ≥ 0.05). Without them the GP predicts a block's first and last
+/// rows from its neighbours' shared noise, along a path that also runs on in direction:
+/// on a spiral of 8 turns in 800 rows at ρ = 0.9, blocks without a margin rated the
+/// likelihood's noise best on three of six seeds, where the hybrid scored 21–22 % worse
+/// than the ellipsoid on independent rows. At most two blocks' rows either side, so that
+/// three quarters of the rows are left to predict each block from.
+pub fn block_margin(lag1: f64, n: usize) -> usize {
+    let cap = 2 * (n / BLOCKS);
+    if !(lag1 > 0.0) {
+        return 0;
+    }
+    if lag1 >= 1.0 {
+        return cap;
+    }
+    ((0.05f64.ln() / lag1.ln()).ceil() as usize).min(cap)
+}
+
+/// The note of a hybrid whose base found its rows correlated.
+fn correlated_note(c: &CorrelatedRows, v: Option<&BlockValidation>, base: Method) -> String {
+    let chosen = match v {
+        None => "its GP takes the rows as independent too, and can learn noise they share as if it were the sensor's: judge the hybrid against ellipsoid on a held-out block of consecutive rows (fit --rows :70%, evaluate --rows 70%:)".to_string(),
+        Some(v) if v.base_alone() => format!(
+            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others, and at no noise did it predict them measurably better than the base alone: it corrects nothing, and the hybrid corrects as --method {} does",
+            v.blocks,
+            base.name()
+        ),
+        Some(v) => format!(
+            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others: {} times the likelihood's, which leaves {:.1} % of the base's held-out residual (the likelihood's noise {:.1} %)",
+            v.blocks,
+            v.noise_factor,
+            100.0 * v.relative_rms(v.noise_factor).unwrap_or(f64::NAN),
+            100.0 * v.relative_rms(1.0).unwrap_or(f64::NAN),
+        ),
+    };
+    format!("the hybrid's base: {}; {chosen}", c.note())
+}
+
+/// Of candidates ordered from the least smoothing to the most, each with its squared
+/// residual on every held-out block, the index of the most smoothing one whose mean
+/// exceeds the lowest mean by at most one standard error of their paired per-block
+/// differences: the one-standard-error rule of cross-validation (Hastie, Tibshirani &
+/// Friedman, The Elements of Statistical Learning, 2nd ed., §7.10) on paired
+/// differences. Held-out blocks still share a little with the rows
+/// that predict them, which flatters the less smoothed fits; the rule leans the other
+/// way by no more than the blocks can tell apart. Measured with `correlated_rows` over
+/// seeds 0–5 (800 rows in 8 turns, 1 500 in 20, ρ = 0, 0.5, 0.9, K3 = 0 and 1e-3): the
+/// lowest mean alone left the hybrid 6.6 % worse than the ellipsoid on one seed of a
+/// linear sensor, and 1.38 nT where the others scored 1.11–1.15 on one of a cubic one;
+/// this rule gave the ellipsoid's score and 1.20 there, and was within 0.2 % of the
+/// lowest mean's mean RMSE on every other set-up. The rule on the best candidate's own
+/// per-block spread chose more smoothing still, and cost 1.2 % on 1 500 rows at
+/// ρ = 0.9.
+fn one_standard_error_choice(per_block: &[Vec<f64>]) -> usize {
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let lowest = (0..per_block.len())
+        .min_by(|&a, &b| mean(&per_block[a]).total_cmp(&mean(&per_block[b])))
+        .expect("one candidate at least");
+    (lowest..per_block.len())
+        .rev()
+        .find(|&k| {
+            let diff: Vec<f64> = per_block[k]
+                .iter()
+                .zip(&per_block[lowest])
+                .map(|(a, b)| a - b)
+                .collect();
+            let g = diff.len() as f64;
+            let m = mean(&diff);
+            let sd = (diff.iter().map(|d| (d - m).powi(2)).sum::<f64>() / (g - 1.0)).sqrt();
+            m <= sd / g.sqrt()
+        })
+        .unwrap_or(lowest)
+}
+
+/// Chooses the GP's noise variance by leaving out blocks of consecutive rows.
+fn noise_from_blocks(
+    gp: FittedGp,
+    x: &Inputs,
+    target: &[f64],
+    lag1: f64,
+) -> Result<(FittedGp, BlockValidation)> {
+    let n = target.len();
+    let blocks: Vec<std::ops::Range<usize>> = (0..BLOCKS)
+        .map(|b| b * n / BLOCKS..(b + 1) * n / BLOCKS)
+        .collect();
+    let margin = block_margin(lag1, n);
+    let fitted = gp.noise_variance();
+    let factors: Vec<f64> = (0..=NOISE_STEPS).map(|k| NOISE_STEP.powi(k)).collect();
+    let noises: Vec<f64> = factors.iter().map(|f| f * fitted).collect();
+    let predicted = gp.leave_blocks_out(x, target, &blocks, margin, &noises)?;
+    let rms_by_factor: Vec<(f64, f64)> = factors
+        .iter()
+        .zip(&predicted)
+        .map(|(f, p)| {
+            let r: Vec<f64> = p.iter().zip(target).map(|(p, t)| t - p).collect();
+            (*f, rms(&r))
+        })
+        .collect();
+    let per_block: Vec<Vec<f64>> = predicted
+        .iter()
+        .map(|p| {
+            blocks
+                .iter()
+                .map(|b| {
+                    b.clone().map(|i| (target[i] - p[i]).powi(2)).sum::<f64>() / b.len() as f64
+                })
+                .collect()
+        })
+        .collect();
+    let best = factors[one_standard_error_choice(&per_block)];
+    let gp = if best == 1.0 {
+        gp
+    } else {
+        gp.with_noise_variance(x, target, best * fitted)?
+    };
+    Ok((
+        gp,
+        BlockValidation {
+            blocks: BLOCKS,
+            margin,
+            noise_factor: best,
+            rms_by_factor,
+            rms_base: rms(target),
+        },
+    ))
+}
 
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
@@ -350,22 +556,7 @@ impl HybridCalibrator {
                 )))
             }
         };
-        // The GP's likelihood takes the rows as independent as well: with noise shared
-        // from row to row it can learn that noise as a function of the direction. On
-        // the Table 1 sensor turned along a slow spiral with AR(1) noise, 1 500 rows
-        // (`correlated_rows -- 1500 0.9 6 20 0 hybrid`), the hybrid scored 1.6–19 %
-        // worse than the ellipsoid on independent rows at ρ = 0.9, and within 0.5 % at
-        // ρ = 0.5; on the HMC5883L recordings' held-out blocks (`real_holdout`) it was
-        // 0.8–0.9 % better. Thinning the GP's rows to one per correlation time,
-        // (1 + ρ)/(1 − ρ), brought it to within 1.2 % of the ellipsoid at ρ = 0.9, but
-        // was mixed at 0.5 with a cubic error to learn (−0.5 to +4 %) and on the real
-        // files (4 % better on one, 2 % worse on the other). So the hybrid says so.
-        notes.extend(base.correlated_rows().map(|c| {
-            format!(
-                "the hybrid's base: {}; its GP takes the rows as independent too, and can learn noise they share as if it were the sensor's: judge the hybrid against ellipsoid on a held-out block of consecutive rows (fit --rows :70%, evaluate --rows 70%:)",
-                c.note()
-            )
-        }));
+        let correlated = base.correlated_rows();
         let field = field_of(&base).expect("the base is parametric");
         let corrected = base.correct(data.readings)?;
         let vectors = corrected.vector.expect("parametric models give vectors");
@@ -431,6 +622,22 @@ impl HybridCalibrator {
             Some(MIN_LENGTH),
             on_start,
         )?;
+        // The GP's likelihood takes the rows as independent: with noise shared from row
+        // to row it learns that noise as a function of the direction, and takes the
+        // noise for smaller than it is. Where the base found the rows correlated, the
+        // GP's noise is chosen instead by how well it predicts blocks of consecutive
+        // rows from the others, which share none of a block's noise (see BlockValidation).
+        let (gp, block_validation) = match correlated {
+            Some(CorrelatedRows {
+                blocks: Some(_),
+                lag1_autocorrelation,
+            }) if n >= BLOCKS * BLOCK_ROWS => {
+                let (gp, v) = noise_from_blocks(gp, &x, &target, lag1_autocorrelation)?;
+                (gp, Some(v))
+            }
+            _ => (gp, None),
+        };
+        notes.extend(correlated.map(|c| correlated_note(&c, block_validation.as_ref(), self.base)));
         let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {
@@ -450,6 +657,7 @@ impl HybridCalibrator {
             log_marginal_likelihood: gp.log_marginal_likelihood(),
             in_sample_over_leave_one_out: overfit,
             repeated_rows,
+            block_validation,
             gp,
             base_model: Some(Box::new(base)),
         };
@@ -475,6 +683,7 @@ impl Calibrator for HybridCalibrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calibrate::EllipsoidCalibrator;
     use crate::simulate::{simulate, Field, Sensor};
 
     #[test]
@@ -553,6 +762,154 @@ mod tests {
             let f = cubic.f_statistic.unwrap();
             assert_eq!(f >= cubic.f_points().1, noted, "K3 = {k3}: F = {f}");
         }
+    }
+
+    /// `h` as the likelihood alone would have left it: its GP at the likelihood's noise,
+    /// refitted on the training rows `readings` (all kept: none repeated or rejected).
+    fn with_likelihood_noise(h: &HybridModel, readings: &[Vec3], reference: f64) -> HybridModel {
+        let v = h.block_validation.as_ref().unwrap();
+        let base = h.base_model().unwrap();
+        let field = field_of(&base).unwrap();
+        let vectors = base.correct(readings).unwrap().vector.unwrap();
+        let dirs = vectors
+            .iter()
+            .flat_map(|v| h.gp_inputs.of(v, field))
+            .collect();
+        let target: Vec<f64> = vectors.iter().map(|v| norm(v) / reference - 1.0).collect();
+        let gp =
+            h.gp.with_noise_variance(
+                &Inputs::new(dirs, 3).unwrap(),
+                &target,
+                h.gp.noise_variance() / v.noise_factor,
+            )
+            .unwrap();
+        HybridModel {
+            gp,
+            block_validation: None,
+            ..h.clone()
+        }
+    }
+
+    #[test]
+    fn on_correlated_rows_the_gp_noise_chosen_on_held_out_blocks_beats_the_likelihoods() {
+        // 800 rows in 8 turns of a spiral, AR(1) noise with ρ = 0.9, scored on 2 000
+        // rows at independent attitudes with independent noise: the seeds of
+        // `correlated_rows -- 800 0.9 6 8 K3 hybrid` where the likelihood's noise did
+        // worst, and where the blocks without a margin, or with the lowest mean alone,
+        // chose it too. Measured RMSE: linear sensor (seed 2) 1.341 nT with the
+        // likelihood's noise, 1.111 for the ellipsoid; K3 = 1e-3 (seed 5) 1.382, and
+        // 1.202 with the blocks' choice.
+        use crate::simulate::along_spiral;
+        use rand::{rngs::StdRng, SeedableRng};
+        for (k3, seed) in [(0.0, 2), (1e-3, 5)] {
+            let sensor = Sensor {
+                k3,
+                ..Sensor::default()
+            };
+            let mut rng = StdRng::seed_from_u64(seed);
+            let rows = along_spiral(&sensor, 5e4, 800, 8.0, 0.9, &mut rng);
+            let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+            let r = vec![5e4; x.len()];
+            let data = TrainingData {
+                readings: &x,
+                reference: Some(&r),
+            };
+            let fitted = HybridCalibrator::default().fit(&data).unwrap();
+            assert!(fitted
+                .notes
+                .iter()
+                .any(|n| n.contains("blocks of consecutive rows from the others")));
+            let Model::Hybrid(h) = &fitted.model else {
+                unreachable!()
+            };
+            let v = h.block_validation.as_ref().unwrap();
+            let lag1 = fitted.model.correlated_rows().unwrap().lag1_autocorrelation;
+            assert_eq!(v.margin, block_margin(lag1, 800));
+            assert_eq!(v.rms_by_factor.len(), NOISE_STEPS as usize + 1);
+            let test = simulate(&sensor, Field::Constant(5e4), 2000, seed + 100);
+            let q: Vec<Vec3> = test.iter().map(|s| s.measured).collect();
+            let rmse = |m: &dyn Correction| {
+                let c = m.correct(&q).unwrap().magnitude;
+                (c.iter().map(|c| (c - 5e4).powi(2)).sum::<f64>() / c.len() as f64).sqrt()
+            };
+            let chosen = rmse(h);
+            let likelihood = rmse(&with_likelihood_noise(h, &x, 5e4));
+            // Differences of 12–18 %, against sampling noise of the scores well under 1 %
+            // (the same 2 000 rows score both).
+            assert!(
+                chosen < 0.95 * likelihood,
+                "K3 = {k3}: {chosen} vs {likelihood}"
+            );
+            let row = crate::report::parameter_rows(&fitted.model)
+                .into_iter()
+                .find(|r| r[0] == "noise chosen on held-out blocks")
+                .unwrap();
+            assert!(
+                row[1].starts_with(&format!(
+                    "{} × the likelihood's variance, on 20 blocks",
+                    v.noise_factor
+                )),
+                "{row:?}"
+            );
+            if k3 == 0.0 {
+                // Nothing to learn: the GP is smoothed until it corrects nothing.
+                assert!(v.base_alone(), "{v:?}");
+                let ellipsoid = EllipsoidCalibrator::default().fit(&data).unwrap().model;
+                let e = rmse(&ellipsoid);
+                assert!((chosen / e - 1.0).abs() < 1e-3, "{chosen} vs {e}");
+            }
+        }
+        // Independent rows: the likelihood's noise, unchanged.
+        let sensor = Sensor {
+            k3: 1e-3,
+            ..Sensor::default()
+        };
+        let rows = simulate(&sensor, Field::Constant(5e4), 300, 1);
+        let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+        let r = vec![5e4; x.len()];
+        let fitted = HybridCalibrator::default()
+            .fit(&TrainingData {
+                readings: &x,
+                reference: Some(&r),
+            })
+            .unwrap();
+        let Model::Hybrid(h) = &fitted.model else {
+            unreachable!()
+        };
+        assert!(h.block_validation.is_none());
+    }
+
+    #[test]
+    fn the_margin_is_where_ar1_noise_still_correlates_by_five_percent() {
+        // ρ^h ≥ 0.05 for h below ln 0.05 / ln ρ: 28.4 at ρ = 0.9, 6.95 at 0.65.
+        assert_eq!(block_margin(0.9, 2000), 29);
+        assert_eq!(block_margin(0.65, 2000), 7);
+        assert_eq!(block_margin(0.0, 2000), 0);
+        assert_eq!(block_margin(-0.3, 2000), 0);
+        // At most two blocks' rows: 2 · 400/20.
+        assert_eq!(block_margin(0.99, 400), 40);
+        assert_eq!(block_margin(1.0, 400), 40);
+    }
+
+    #[test]
+    fn one_standard_error_choice_worked_by_hand() {
+        // Four blocks. The lowest mean is candidate 1. Candidate 2 adds (0.1, 0.05, 0, 0):
+        // mean 3/80 = 0.0375, standard error √(44/192)·0.1/2 = 0.0239, too far. Candidate
+        // 3 adds (0.1, −0.05, 0, 0): mean 0.0125, standard error √(76/192)·0.1/2 =
+        // 0.0315, within. Candidate 4 is far worse.
+        let lowest = [0.5, 0.6, 0.4, 0.5];
+        let plus = |d: [f64; 4]| -> Vec<f64> { lowest.iter().zip(d).map(|(a, b)| a + b).collect() };
+        let per_block = vec![
+            vec![1.0; 4],
+            lowest.to_vec(),
+            plus([0.1, 0.05, 0.0, 0.0]),
+            plus([0.1, -0.05, 0.0, 0.0]),
+            vec![2.0, 1.0, 2.0, 1.0],
+        ];
+        assert_eq!(one_standard_error_choice(&per_block), 3);
+        assert_eq!(one_standard_error_choice(&per_block[..3]), 1);
+        // The most smoothing candidate, when it is the lowest.
+        assert_eq!(one_standard_error_choice(&[vec![2.0; 4], vec![1.0; 4]]), 1);
     }
 
     #[test]
