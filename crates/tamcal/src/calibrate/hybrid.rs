@@ -442,7 +442,7 @@ fn one_standard_error_choice(per_block: &[Vec<f64>]) -> usize {
 
 /// Chooses the GP's noise variance by leaving out blocks of consecutive rows.
 fn noise_from_blocks(
-    gp: FittedGp,
+    gp: &FittedGp,
     x: &Inputs,
     target: &[f64],
     lag1: f64,
@@ -477,7 +477,7 @@ fn noise_from_blocks(
         .collect();
     let best = factors[one_standard_error_choice(&per_block)];
     let gp = if best == 1.0 {
-        gp
+        gp.clone()
     } else {
         gp.with_noise_variance(x, target, best * fitted)?
     };
@@ -632,8 +632,17 @@ impl HybridCalibrator {
                 blocks: Some(_),
                 lag1_autocorrelation,
             }) if n >= BLOCKS * BLOCK_ROWS => {
-                let (gp, v) = noise_from_blocks(gp, &x, &target, lag1_autocorrelation)?;
-                (gp, Some(v))
+                match noise_from_blocks(&gp, &x, &target, lag1_autocorrelation) {
+                    Ok((chosen, v)) => (chosen, Some(v)),
+                    // Rounding in a nearly singular system, at most: the likelihood's
+                    // noise is still a fit, if a flattering one.
+                    Err(e) => {
+                        warnings.push(format!(
+                            "the hybrid's GP noise could not be chosen on held-out blocks ({e}): it keeps the likelihood's (see the note)"
+                        ));
+                        (gp, None)
+                    }
+                }
             }
             _ => (gp, None),
         };
