@@ -2,6 +2,10 @@
 //! example worked by hand, a dense textbook implementation with an explicit inverse, and
 //! hyperparameter recovery from data drawn from a known GP.
 
+#[path = "common/predictions.rs"]
+mod predictions;
+use predictions::{assert_same_prediction, population_variance};
+
 use gp::{GaussianProcess, GpSettings, InputScaling, Inputs, Kernel, NoiseVariance};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -502,7 +506,7 @@ fn a_model_given_another_noise_is_the_fit_with_that_noise_held() {
         &y,
         &GpSettings {
             kernel: fitted.kernel().clone(),
-            noise: NoiseVariance::Fixed(noise * y_var(&y)),
+            noise: NoiseVariance::Fixed(noise * population_variance(&y)),
             optimize: false,
             data_driven_start: false,
             ..GpSettings::default()
@@ -514,25 +518,12 @@ fn a_model_given_another_noise_is_the_fit_with_that_noise_held() {
     assert!((renoised.log_marginal_likelihood() - lml).abs() < 1e-10 * lml.abs());
     assert!(renoised.log_marginal_likelihood() < fitted.log_marginal_likelihood());
     let q = Inputs::from_rows(&[[0.3], [2.9], [5.0]]);
-    let (a, b) = (
-        renoised.predict(&q, true).unwrap(),
-        held.predict(&q, true).unwrap(),
+    assert_same_prediction(
+        &renoised.predict(&q, true).unwrap(),
+        &held.predict(&q, true).unwrap(),
+        1e-12,
     );
-    for i in 0..3 {
-        assert!((a.mean[i] - b.mean[i]).abs() < 1e-12, "{a:?} {b:?}");
-        let (va, vb) = (
-            a.variance.as_ref().unwrap()[i],
-            b.variance.as_ref().unwrap()[i],
-        );
-        assert!((va - vb).abs() < 1e-12, "{va} {vb}");
-    }
     assert!(fitted.with_noise_variance(-1.0).is_err());
-}
-
-/// The variance normalize_targets divides by (population).
-fn y_var(y: &[f64]) -> f64 {
-    let mean = y.iter().sum::<f64>() / y.len() as f64;
-    y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64
 }
 
 #[test]

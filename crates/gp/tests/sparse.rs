@@ -1,8 +1,13 @@
-//! The sparse (VFE) GP against the exact one, and its bound's gradient against finite
-//! differences.
+//! The sparse (VFE) GP against the exact one, its bound's gradient against finite
+//! differences, and its leave-block-out predictions against the dense conditional of
+//! its prior.
 
 mod common;
 use common::{data, truth};
+#[path = "common/predictions.rs"]
+mod predictions;
+use predictions::{assert_same_prediction, population_variance};
+
 use gp::{GaussianProcess, GpSettings, Inputs, Kernel, NoiseVariance, SparseGp, SparseSettings};
 
 #[test]
@@ -316,7 +321,7 @@ fn a_sparse_model_given_another_noise_is_the_fit_with_that_noise_held() {
         &GpSettings {
             kernel: fitted.kernel().clone(),
             noise: NoiseVariance::Fit {
-                initial: Some(noise * y_var(&y)),
+                initial: Some(noise * population_variance(&y)),
                 bounds: None,
             },
             optimize: false,
@@ -334,22 +339,9 @@ fn a_sparse_model_given_another_noise_is_the_fit_with_that_noise_held() {
     assert!((renoised.bound() - held.bound()).abs() < 1e-9 * held.bound().abs());
     assert!(renoised.bound() < fitted.bound());
     let (q, _) = data(20, 7);
-    let (a, b) = (
-        renoised.predict(&q, true).unwrap(),
-        held.predict(&q, true).unwrap(),
+    assert_same_prediction(
+        &renoised.predict(&q, true).unwrap(),
+        &held.predict(&q, true).unwrap(),
+        1e-10,
     );
-    for i in 0..20 {
-        assert!((a.mean[i] - b.mean[i]).abs() < 1e-10, "{a:?} {b:?}");
-        let (va, vb) = (
-            a.variance.as_ref().unwrap()[i],
-            b.variance.as_ref().unwrap()[i],
-        );
-        assert!((va - vb).abs() < 1e-10, "{va} {vb}");
-    }
-}
-
-/// The variance normalize_targets divides by (population).
-fn y_var(y: &[f64]) -> f64 {
-    let mean = y.iter().sum::<f64>() / y.len() as f64;
-    y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / y.len() as f64
 }
