@@ -1346,13 +1346,11 @@ impl GaussianProcess {
             let w = factor.inverse_lower();
             let mut mean = vec![0.0; n];
             for block in blocks {
-                let out = with_margin(block, margin, n);
-                let (s, c) = (out.start, out.len());
-                let sub = Mat::from_fn(c, c, |i, j| {
-                    let (r, c) = (s + i.max(j), s + i.min(j));
-                    w[c * n + r]
-                });
-                let rhs = Mat::from_fn(c, 1, |i, _| factor.alpha[s + i]);
+                let left_out = with_margin(block, margin, n);
+                let (s, len) = (left_out.start, left_out.len());
+                // [K⁻¹]_CC from the lower triangle (column-major: row r, column c at c·n + r).
+                let sub = Mat::from_fn(len, len, |i, j| w[(s + i.min(j)) * n + s + i.max(j)]);
+                let rhs = Mat::from_fn(len, 1, |i, _| factor.alpha[s + i]);
                 let residual = sub
                     .llt(faer::Side::Lower)
                     .map_err(|_| GpError::NotPositiveDefinite { jitter: noise })?

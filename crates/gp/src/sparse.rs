@@ -12,11 +12,11 @@
 //! contraction of ∂F/∂Kmn and ∂F/∂Kmm, which the θ gradient already forms, with each
 //! kernel's derivative in its first point: O(n m d) more per evaluation.
 
+use std::ops::Range;
+
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::BlockStructure;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
-use std::ops::Range;
-
 use faer::prelude::Solve;
 use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
 use rand::rngs::StdRng;
@@ -778,6 +778,33 @@ impl SparseGp {
         Ok((e.bound, e.gradient))
     }
 
+    /// `inputs` and `targets`, checked, on the model's scales: the inputs scaled, the
+    /// targets normalised.
+    fn training_data(
+        &self,
+        inputs: &Inputs,
+        targets: &[f64],
+    ) -> Result<(Inputs, Vec<f64>), GpError> {
+        if inputs.dim() != self.inducing.dim() {
+            return Err(GpError::DimensionMismatch {
+                expected: self.inducing.dim(),
+                got: inputs.dim(),
+            });
+        }
+        if targets.len() != inputs.len() {
+            return Err(GpError::LengthMismatch {
+                inputs: inputs.len(),
+                targets: targets.len(),
+            });
+        }
+        inputs.check_finite()?;
+        let y = targets
+            .iter()
+            .map(|v| (v - self.target_mean) / self.target_scale)
+            .collect();
+        Ok((self.scaler.transform(inputs), y))
+    }
+
     /// Leave-block-out predictions of the training targets `targets` at `inputs` (this
     /// model's training data: a sparse model does not keep it), in target units: for each
     /// noise variance σn² in `noise_variances` (normalised scale) and each row, the mean
@@ -800,27 +827,9 @@ impl SparseGp {
         margin: usize,
         noise_variances: &[f64],
     ) -> Result<Vec<Vec<f64>>, GpError> {
-        let m = self.inducing.len();
-        let n = inputs.len();
-        if inputs.dim() != self.inducing.dim() {
-            return Err(GpError::DimensionMismatch {
-                expected: self.inducing.dim(),
-                got: inputs.dim(),
-            });
-        }
-        if targets.len() != n {
-            return Err(GpError::LengthMismatch {
-                inputs: n,
-                targets: targets.len(),
-            });
-        }
-        inputs.check_finite()?;
+        let (x, y) = self.training_data(inputs, targets)?;
+        let (m, n) = (self.inducing.len(), x.len());
         check_blocks(blocks, n)?;
-        let x = self.scaler.transform(inputs);
-        let y: Vec<f64> = targets
-            .iter()
-            .map(|v| (v - self.target_mean) / self.target_scale)
-            .collect();
         // Φᵀ = L⁻¹Kmn, m × n.
         let mut phi_t = vec![0.0; m * n];
         phi_t
@@ -892,24 +901,7 @@ impl SparseGp {
         noise: f64,
     ) -> Result<Self, GpError> {
         check_noise(noise)?;
-        if inputs.dim() != self.inducing.dim() {
-            return Err(GpError::DimensionMismatch {
-                expected: self.inducing.dim(),
-                got: inputs.dim(),
-            });
-        }
-        if targets.len() != inputs.len() {
-            return Err(GpError::LengthMismatch {
-                inputs: inputs.len(),
-                targets: targets.len(),
-            });
-        }
-        inputs.check_finite()?;
-        let x = self.scaler.transform(inputs);
-        let y: Vec<f64> = targets
-            .iter()
-            .map(|v| (v - self.target_mean) / self.target_scale)
-            .collect();
+        let (x, y) = self.training_data(inputs, targets)?;
         let mut theta = self.kernel.theta();
         theta.push(noise.ln());
         let e = evaluate(
