@@ -624,20 +624,13 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             }
             rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
             if let Some(v) = &m.block_validation {
-                let what = if v.base_alone() {
-                    "the largest tried: the GP predicted them no better than the base alone, to within what the blocks can tell, and corrects nothing".to_string()
-                } else {
-                    format!(
-                        "{:.1} % of the base's held-out residual, against {:.1} % with the likelihood's noise",
-                        100.0 * v.relative_rms(v.noise_factor).unwrap_or(f64::NAN),
-                        100.0 * v.relative_rms(1.0).unwrap_or(f64::NAN)
-                    )
-                };
                 rows.push(vec![
                     "noise chosen on held-out blocks".into(),
                     format!(
-                        "{} × the likelihood's variance, on {} blocks of consecutive rows: {what}",
-                        v.noise_factor, v.blocks
+                        "{} × the likelihood's variance, on {} blocks of consecutive rows: {}",
+                        v.noise_factor,
+                        v.blocks,
+                        v.outcome()
                     ),
                 ]);
             }

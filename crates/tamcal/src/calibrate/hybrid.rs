@@ -350,6 +350,20 @@ impl BlockValidation {
             .is_some_and(|(f, _)| *f == self.noise_factor)
     }
 
+    /// What the chosen noise does on the held-out blocks, as the fit's note and the
+    /// report say it.
+    pub fn outcome(&self) -> String {
+        if self.base_alone() {
+            "at no noise tried did the GP predict the blocks measurably better than the base alone, so it corrects nothing".into()
+        } else {
+            format!(
+                "{:.1} % of the base's held-out residual, against {:.1} % with the likelihood's noise",
+                100.0 * self.relative_rms(self.noise_factor).unwrap_or(f64::NAN),
+                100.0 * self.relative_rms(1.0).unwrap_or(f64::NAN)
+            )
+        }
+    }
+
     /// The held-out RMS residual at `factor` over the base's, if it was tried.
     pub fn relative_rms(&self, factor: f64) -> Option<f64> {
         self.rms_by_factor
@@ -389,16 +403,16 @@ fn correlated_note(c: &CorrelatedRows, v: Option<&BlockValidation>, base: Method
     let chosen = match v {
         None => "its GP takes the rows as independent too, and can learn noise they share as if it were the sensor's: judge the hybrid against ellipsoid on a held-out block of consecutive rows (fit --rows :70%, evaluate --rows 70%:)".to_string(),
         Some(v) if v.base_alone() => format!(
-            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others, and at no noise did it predict them measurably better than the base alone: it corrects nothing, and the hybrid corrects as --method {} does",
+            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others: {}; the hybrid corrects as --method {} does",
             v.blocks,
+            v.outcome(),
             base.name()
         ),
         Some(v) => format!(
-            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others: {} times the likelihood's, which leaves {:.1} % of the base's held-out residual (the likelihood's noise {:.1} %)",
+            "its GP, which takes the rows as independent, had its noise chosen by predicting {} blocks of consecutive rows from the others: {} times the likelihood's, which leaves {}",
             v.blocks,
             v.noise_factor,
-            100.0 * v.relative_rms(v.noise_factor).unwrap_or(f64::NAN),
-            100.0 * v.relative_rms(1.0).unwrap_or(f64::NAN),
+            v.outcome()
         ),
     };
     format!("the hybrid's base: {}; {chosen}", c.note())
@@ -456,14 +470,6 @@ fn noise_from_blocks(
     let factors: Vec<f64> = (0..=NOISE_STEPS).map(|k| NOISE_STEP.powi(k)).collect();
     let noises: Vec<f64> = factors.iter().map(|f| f * fitted).collect();
     let predicted = gp.leave_blocks_out(x, target, &blocks, margin, &noises)?;
-    let rms_by_factor: Vec<(f64, f64)> = factors
-        .iter()
-        .zip(&predicted)
-        .map(|(f, p)| {
-            let r: Vec<f64> = p.iter().zip(target).map(|(p, t)| t - p).collect();
-            (*f, rms(&r))
-        })
-        .collect();
     let per_block: Vec<Vec<f64>> = predicted
         .iter()
         .map(|p| {
@@ -473,6 +479,19 @@ fn noise_from_blocks(
                     b.clone().map(|i| (target[i] - p[i]).powi(2)).sum::<f64>() / b.len() as f64
                 })
                 .collect()
+        })
+        .collect();
+    // Over all rows: the blocks' mean squares weighted by their rows.
+    let rms_by_factor: Vec<(f64, f64)> = factors
+        .iter()
+        .zip(&per_block)
+        .map(|(f, mse)| {
+            let ss: f64 = mse
+                .iter()
+                .zip(&blocks)
+                .map(|(m, b)| m * b.len() as f64)
+                .sum();
+            (*f, (ss / n as f64).sqrt())
         })
         .collect();
     let best = factors[one_standard_error_choice(&per_block)];
