@@ -24,7 +24,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
-use crate::lsq::{CorrelatedRows, BLOCKS, BLOCK_ROWS};
+use crate::lsq::{CorrelatedRows, BLOCKS};
 use crate::metrics::{rms, variance};
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
@@ -297,7 +297,7 @@ fn resolve_kernel(kernel: &str, has_reference: bool) -> &str {
 pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
 
 /// The hybrid's GP noise chosen on held-out blocks of consecutive rows, where the base
-/// found its rows correlated.
+/// found its rows correlated and they are at least [`BLOCKS`] × [`NOISE_BLOCK_ROWS`].
 ///
 /// The GP's training rows, in their order, are cut into [`BLOCKS`] runs. For σn² the
 /// likelihood's times [`NOISE_STEP`]^k, k = 0 … [`NOISE_STEPS`], each run's targets are
@@ -320,7 +320,9 @@ pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
 ///   ρ = 0.5, 1.06–1.28 → 1.07–1.14 at ρ = 0.97; 800 rows: 1.27–1.38 → 1.11–1.20 at
 ///   ρ = 0.9, 1.08–1.15 → 1.02–1.06 at ρ = 0.5.
 /// - K3 = 1e-3 with independent noise, whose unmodelled cubic alone makes the ellipsoid's
-///   residuals correlated along the path: within 0.25 % of the likelihood's fit.
+///   residuals correlated along the path: within 0.25 % of the likelihood's fit (0.8 %
+///   on average at 80 rows, 0.1–0.2 % at 120–160).
+/// - Fewer rows: see [`NOISE_BLOCK_ROWS`].
 ///
 /// On the HMC5883L recordings' held-out quarters (`real_holdout`) the hybrid went from
 /// 0.560 to 0.557 % on the full sphere, and from 1.030 to 1.038 % on the tilt file, the
@@ -378,6 +380,18 @@ pub const NOISE_STEP: f64 = 4.0;
 /// The steps tried: at 4⁸ = 65 536 times the likelihood's noise, the GP's held-out
 /// residual was that of the base alone to 0.1 % on every fit measured.
 pub const NOISE_STEPS: i32 = 8;
+
+/// Rows each held-out block needs, at least, for the GP's noise to be chosen on blocks.
+/// Unlike the base's standard errors (which need blocks longer than the correlation,
+/// [`crate::lsq::BLOCK_ROWS`]), a held-out block needs no length of its own: its
+/// [`block_margin`] keeps the rows that share its noise out of its prediction. Measured
+/// with `correlated_rows -- N RHO 12 4 K3 hybrid` (N = 60–160, ρ = 0.7 and 0.9, K3 = 0
+/// and 1e-3), where at first only 200 rows or more were validated on blocks: the linear
+/// sensor's hybrid went from 6.7–9.9 % worse than the ellipsoid on average to 0.4–3.8 %,
+/// and the cubic one's mean RMSE fell by 0.5–5 % on every set-up, though its worst seed
+/// rose at 60–120 rows and ρ = 0.9 (1.84 → 2.02 nT at 60, 1.54 → 1.63 at 120). Blocks of
+/// 2 rows (40–50 rows) changed the mean by under 1 %.
+pub const NOISE_BLOCK_ROWS: usize = 3;
 
 /// Rows either side of a held-out block that are left out with it: those within which
 /// the noise of rows with lag-1 autocorrelation ρ, taken as AR(1), is still correlated
@@ -648,9 +662,9 @@ impl HybridCalibrator {
         // rows from the others, which share none of a block's noise (see BlockValidation).
         let (gp, block_validation) = match correlated {
             Some(CorrelatedRows {
-                blocks: Some(_),
                 lag1_autocorrelation,
-            }) if n >= BLOCKS * BLOCK_ROWS => {
+                ..
+            }) if n >= BLOCKS * NOISE_BLOCK_ROWS => {
                 match noise_from_blocks(&gp, &x, &target, lag1_autocorrelation) {
                     Ok((chosen, v)) => (chosen, Some(v)),
                     // Rounding in a nearly singular system, at most: the likelihood's
@@ -905,6 +919,60 @@ mod tests {
             unreachable!()
         };
         assert!(h.block_validation.is_none());
+    }
+
+    #[test]
+    fn on_short_correlated_recordings_the_blocks_keep_the_gp_from_learning_their_noise() {
+        // 120 rows in 4 turns at ρ = 0.9, the linear sensor: below the base's 200 rows
+        // for block standard errors, but 20 blocks of 6. Seed 4 of `correlated_rows --
+        // 120 0.9 12 4 0 hybrid` is where the likelihood's noise did worst: 1.454 nT
+        // against the ellipsoid's 1.163 (25 % worse). 59 rows (seed 5: found correlated)
+        // are too few for blocks of 3, and keep the likelihood's noise and the advice to
+        // hold out a block.
+        use crate::simulate::along_spiral;
+        use rand::{rngs::StdRng, SeedableRng};
+        let sensor = Sensor::default();
+        let test = simulate(&sensor, Field::Constant(5e4), 2000, 104);
+        let q: Vec<Vec3> = test.iter().map(|s| s.measured).collect();
+        let rmse = |m: &dyn Correction| {
+            let c = m.correct(&q).unwrap().magnitude;
+            (c.iter().map(|c| (c - 5e4).powi(2)).sum::<f64>() / c.len() as f64).sqrt()
+        };
+        for (n, seed) in [(120, 4), (59, 5)] {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let rows = along_spiral(&sensor, 5e4, n, 4.0, 0.9, &mut rng);
+            let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+            let r = vec![5e4; n];
+            let data = TrainingData {
+                readings: &x,
+                reference: Some(&r),
+            };
+            let fitted = HybridCalibrator::default().fit(&data).unwrap();
+            let correlated = fitted.model.correlated_rows().unwrap();
+            assert_eq!(correlated.blocks, None, "no block standard errors");
+            let Model::Hybrid(h) = &fitted.model else {
+                unreachable!()
+            };
+            if n == 59 {
+                assert!(h.block_validation.is_none());
+                assert!(fitted.notes.iter().any(|n| n.contains("judge the hybrid")));
+                continue;
+            }
+            let v = h.block_validation.as_ref().unwrap();
+            assert_eq!(v.blocks, 20);
+            // At most two blocks of 6 rows, short of the 29 rows ρ = 0.9 asks for.
+            assert_eq!(v.margin, 12);
+            assert!(v.base_alone(), "{v:?}");
+            let chosen = rmse(h);
+            let likelihood = rmse(&with_likelihood_noise(h, &x, 5e4));
+            let ellipsoid = rmse(&EllipsoidCalibrator::default().fit(&data).unwrap().model);
+            assert!(
+                (chosen / ellipsoid - 1.0).abs() < 1e-3,
+                "{chosen} vs {ellipsoid}"
+            );
+            // 20 % apart, where the same 2 000 rows score both.
+            assert!(chosen < 0.9 * likelihood, "{chosen} vs {likelihood}");
+        }
     }
 
     #[test]
