@@ -54,18 +54,73 @@ pub fn cell_of(dir: &Vec3) -> usize {
 }
 
 /// Centre of the best-fitting sphere, |x|² = 2c·x + k by linear least squares, or the
-/// mean of the readings when the sphere is not determined.
+/// mean of the readings when the sphere is not determined. Readings whose distance from
+/// it is a gross error from the median distance ([`crate::lsq::GROSS_ERROR_SCALES`]) are
+/// left out, and the sphere refitted, until the rows kept stop changing. Without that,
+/// two readings of ten and eight times the field among 300 moved the centre so far that
+/// every other reading was seen in one direction from it (coverage 22 % of a full
+/// sphere).
 pub fn sphere_centre(readings: &[Vec3]) -> Vec3 {
-    let n = readings.len() as f64;
-    let mean: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
-    let spread = readings.iter().map(|r| norm(&sub(r, &mean))).sum::<f64>() / n;
-    if readings.len() < 4 || spread == 0.0 {
-        return mean;
+    // The first screen is from the per-axis median, which a few gross errors cannot
+    // move: from the least-squares centre, which they can, one reading 8 times further
+    // out than the rest was 5.4 robust standard deviations off, the others up to 2.3.
+    let mut centre: Vec3 = std::array::from_fn(|i| {
+        crate::lsq::median(&readings.iter().map(|r| r[i]).collect::<Vec<_>>())
+    });
+    let mut keep = vec![true; readings.len()];
+    for pass in 0..6 {
+        let d: Vec<f64> = readings.iter().map(|r| norm(&sub(r, &centre))).collect();
+        let median = crate::lsq::median(&d);
+        let s = crate::lsq::mad_scale(&d.iter().map(|v| v - median).collect::<Vec<_>>());
+        let next: Vec<bool> = d
+            .iter()
+            .map(|v| (v - median).abs() <= crate::lsq::GROSS_ERROR_SCALES * s)
+            .collect();
+        if pass > 0 && next == keep {
+            break;
+        }
+        match fitted_sphere_centre(readings, &next) {
+            Some(c) => centre = c,
+            None if pass == 0 => return mean_of(readings, &next),
+            None => break,
+        }
+        keep = next;
+    }
+    centre
+}
+
+fn mean_of(readings: &[Vec3], keep: &[bool]) -> Vec3 {
+    let kept = keep.iter().filter(|&&k| k).count().max(1) as f64;
+    std::array::from_fn(|i| {
+        readings
+            .iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(r, _)| r[i])
+            .sum::<f64>()
+            / kept
+    })
+}
+
+/// The least-squares sphere's centre through the rows kept, if determined.
+fn fitted_sphere_centre(readings: &[Vec3], keep: &[bool]) -> Option<Vec3> {
+    let kept = || {
+        readings
+            .iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(r, _)| r)
+    };
+    let n = kept().count();
+    let mean = mean_of(readings, keep);
+    let spread = kept().map(|r| norm(&sub(r, &mean))).sum::<f64>() / n.max(1) as f64;
+    if n < 4 || spread == 0.0 {
+        return None;
     }
     // Centred and scaled for conditioning.
     let mut ata = [0.0; 16];
     let mut atb = [0.0; 4];
-    for r in readings {
+    for r in kept() {
         let p: Vec3 = std::array::from_fn(|i| (r[i] - mean[i]) / spread);
         let row = [2.0 * p[0], 2.0 * p[1], 2.0 * p[2], 1.0];
         let b = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
@@ -78,9 +133,9 @@ pub fn sphere_centre(readings: &[Vec3]) -> Vec3 {
     }
     match solve_spd(&ata, &atb, 4) {
         Some(s) if s.iter().all(|v| v.is_finite()) && norm(&[s[0], s[1], s[2]]) < 1e3 => {
-            std::array::from_fn(|i| mean[i] + s[i] * spread)
+            Some(std::array::from_fn(|i| mean[i] + s[i] * spread))
         }
-        _ => mean,
+        _ => None,
     }
 }
 
@@ -178,5 +233,35 @@ mod tests {
         let upper: Vec<_> = full.iter().copied().filter(|p| p[2] > offset[2]).collect();
         assert_eq!(coverage(&upper, Some(offset)).fraction, 0.5);
         assert!(coverage(&ring, None).thickness < FLAT_BELOW);
+    }
+
+    #[test]
+    fn a_few_gross_errors_do_not_move_the_centre() {
+        // 300 readings over the whole sphere, radius 40 about `offset`; two of them read
+        // ten and minus eight times too large on x and y. Least squares alone put the
+        // centre so far out that the others were all seen in one direction (22 %). Left
+        // out, the centre is the sphere's to rounding.
+        let offset = [100.0, -50.0, 20.0];
+        let mut points: Vec<Vec3> = (0..300)
+            .map(|i| {
+                let z = 1.0 - (2.0 * i as f64 + 1.0) / 300.0;
+                let r = (1.0 - z * z).sqrt();
+                let phi = 2.399_963 * i as f64;
+                [
+                    offset[0] + 40.0 * r * phi.cos(),
+                    offset[1] + 40.0 * r * phi.sin(),
+                    offset[2] + 40.0 * z,
+                ]
+            })
+            .collect();
+        for (i, k) in [(10, 10.0), (200, -8.0)] {
+            points[i][0] *= k;
+            points[i][1] *= k;
+        }
+        let c = coverage(&points, None);
+        for i in 0..3 {
+            assert!((c.centre[i] - offset[i]).abs() < 1e-9, "{:?}", c.centre);
+        }
+        assert_eq!(c.fraction, 1.0);
     }
 }

@@ -310,18 +310,25 @@ fn block_sandwich(bread: &[f64], jac: &[f64], r: &[f64], w: &[f64], g: usize) ->
 /// Robust scale: 1.4826 × the median absolute residual (consistent with σ for Gaussian
 /// residuals, and unmoved by a few outliers).
 pub fn mad_scale(r: &[f64]) -> f64 {
-    let mut a: Vec<f64> = r.iter().map(|v| v.abs()).collect();
-    a.sort_by(f64::total_cmp);
-    let n = a.len();
-    if n == 0 {
+    if r.is_empty() {
         return 0.0;
     }
-    let med = if n % 2 == 1 {
-        a[n / 2]
+    1.4826 * median(&r.iter().map(|v| v.abs()).collect::<Vec<f64>>())
+}
+
+/// The median of the values that are not NaN (NaN if there are none).
+pub fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
     } else {
-        0.5 * (a[n / 2 - 1] + a[n / 2])
-    };
-    1.4826 * med
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
 }
 
 /// [`robust_fit`] where `robust`, else [`levenberg_marquardt`] with unit weights.
@@ -339,49 +346,82 @@ pub fn fit(
     }
 }
 
+/// Residuals beyond this many robust standard deviations ([`mad_scale`]) are gross
+/// errors: a spike, a glitch, a reading of something else. Gaussian noise reaches it
+/// with chance 1e-15; Tukey's weights are zero from 4.685 on, so nothing a robust fit
+/// would have kept is lost by treating these apart.
+pub const GROSS_ERROR_SCALES: f64 = 8.0;
+
 /// Iteratively reweighted least squares: a few passes with Huber weights (k = 1.345, 95 %
 /// efficiency for Gaussian data), then Tukey's biweight (c = 4.685), which gives rows
-/// beyond c·s weight zero: those are the rows set aside.
+/// beyond c·s weight zero: those are the rows set aside. The first weights come from the
+/// residuals at `x0`, not from a plain least-squares pass, and the Huber passes give
+/// gross errors ([`GROSS_ERROR_SCALES`]) no weight: Huber's weight 1.345/u still leaves
+/// a residual of u standard deviations the pull of 1.345·u rows, and a few spikes of
+/// twice the field on half a sphere (u ≈ 150) outweighed 500 good rows and took an
+/// ellipsoid's offset to 2 000 times the field, from which the Tukey passes never came
+/// back.
 pub fn robust_fit(
     residuals: &dyn Fn(&[f64], &mut [f64]),
     m: usize,
     x0: &[f64],
     scale: &[f64],
 ) -> LsqFit {
-    let mut fit = levenberg_marquardt(residuals, m, x0, scale, &vec![1.0; m]);
-    for pass in 0..8 {
-        let s = mad_scale(&fit.residuals).max(f64::MIN_POSITIVE);
-        let weights: Vec<f64> = fit
-            .residuals
-            .iter()
-            .map(|r| {
-                let u = r.abs() / s;
-                if pass < 3 {
-                    if u <= 1.345 {
-                        1.0
+    robust_fit_from(residuals, m, x0, scale, None)
+}
+
+/// [`robust_fit`] whose first pass takes `first_weights` where given (a caller that has
+/// already screened out gross errors, for one), instead of weights from the residuals at
+/// `x0`.
+pub fn robust_fit_from(
+    residuals: &dyn Fn(&[f64], &mut [f64]),
+    m: usize,
+    x0: &[f64],
+    scale: &[f64],
+    first_weights: Option<&[f64]>,
+) -> LsqFit {
+    let mut current = (x0.to_vec(), vec![0.0; m]);
+    residuals(x0, &mut current.1);
+    let mut fit = None;
+    for pass in 0..9 {
+        let r = &current.1;
+        let s = mad_scale(r).max(f64::MIN_POSITIVE);
+        let weights: Vec<f64> = match first_weights {
+            Some(w) if pass == 0 => w.to_vec(),
+            _ => r
+                .iter()
+                .map(|r| {
+                    let u = r.abs() / s;
+                    if pass < 4 {
+                        if u <= 1.345 {
+                            1.0
+                        } else if u <= GROSS_ERROR_SCALES {
+                            1.345 / u
+                        } else {
+                            0.0
+                        }
+                    } else if u < 4.685 {
+                        (1.0 - (u / 4.685).powi(2)).powi(2)
                     } else {
-                        1.345 / u
+                        0.0
                     }
-                } else if u < 4.685 {
-                    (1.0 - (u / 4.685).powi(2)).powi(2)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let next = levenberg_marquardt(residuals, m, &fit.params, scale, &weights);
-        let moved = next
+                })
+                .collect(),
+        };
+        let next = levenberg_marquardt(residuals, m, &current.0, scale, &weights);
+        let settled = next
             .params
             .iter()
-            .zip(&fit.params)
+            .zip(&current.0)
             .zip(scale)
             .all(|((a, b), s)| (a - b).abs() <= 1e-9 * a.abs().max(*s));
-        fit = next;
-        if pass >= 3 && moved {
+        current = (next.params.clone(), next.residuals.clone());
+        fit = Some(next);
+        if pass >= 4 && settled {
             break;
         }
     }
-    fit
+    fit.expect("at least one pass")
 }
 
 #[cfg(test)]

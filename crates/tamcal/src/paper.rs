@@ -11,6 +11,8 @@ use crate::metrics::Metrics;
 use crate::ops::{compare, comparison_specs, Comparison, FitSpec};
 use crate::simulate::{simulate, Field, Sample, Sensor};
 
+pub use crate::lsq::median;
+
 /// The paper's own numbers, for the tables.
 pub mod reference {
     pub const SIM_P2P_BEFORE: f64 = 1025.1;
@@ -265,20 +267,6 @@ pub const NOISE_KEPT_MEANING: &str = "noise kept: the slope of the held-out erro
 
 pub fn noise_kept((en, nn): (f64, f64)) -> f64 {
     en / nn
-}
-
-pub fn median(v: &[f64]) -> f64 {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-    if s.is_empty() {
-        return f64::NAN;
-    }
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    }
 }
 
 fn split(samples: &[Sample]) -> (Vec<Vec3>, Vec<f64>) {

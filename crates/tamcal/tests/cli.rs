@@ -1234,10 +1234,15 @@ fn compare_without_a_reference_scores_against_the_estimated_field_and_says_so() 
     assert!(err.contains("gpr rbf, gpr matern12"), "{err}");
     assert_eq!(err.matches("the reference is constant").count(), 1, "{err}");
     let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    // The field compared against is the one the ellipsoid fits: so an ellipsoid model
-    // fitted on the same rows, evaluated against its own field, scores the same. Not to
-    // the last bit: compare refits the ellipsoid with that field given as the reference,
-    // another route to the same least-squares solution (they differ by ~3e-10 here).
+    // The field compared against is the one the ellipsoid fits without a reference, to
+    // the 8 digits the warning gives; so an ellipsoid model fitted on the same rows,
+    // evaluated against its own field, scores nearly the same. Not exactly: compare
+    // refits the ellipsoid with that field F given as the reference, which minimises
+    // Σ(|A(x − b)| − F)² with A's scale free, where the fit without a reference minimises
+    // Σ(|A₁(x − b)| − F)² with det A₁ = 1 and F free. Written alike, the first is the
+    // second times (F/F′)², F′ its own field, so the two differ at second order in σ/F
+    // (σ the residual): by up to 11σ²/F on these rows. A wrong yardstick, such as the raw
+    // mean |B| (0.66 µT off), would be 10⁴ times that.
     ok(
         &d,
         &[
@@ -1261,12 +1266,25 @@ fn compare_without_a_reference_scores_against_the_estimated_field_and_says_so() 
         .iter()
         .find(|r| r["method"] == "ellipsoid")
         .unwrap();
+    let model = read_json(d.join("e.json"));
+    let (field, sigma) = (
+        model["params"]["field"].as_f64().unwrap(),
+        model["params"]["residual_rms"].as_f64().unwrap(),
+    );
+    let stated: f64 = err
+        .split("scored against F = ")
+        .nth(1)
+        .and_then(|t| t.split(',').next())
+        .and_then(|f| f.parse().ok())
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!((stated / field - 1.0).abs() < 1e-7, "{stated} vs {field}");
+    let tolerance = 20.0 * sigma * sigma / field;
     for m in ["mae", "rmse", "p2p", "max_abs"] {
         let (a, b) = (
             ellipsoid["after"][m].as_f64().unwrap(),
             e["after"][m].as_f64().unwrap(),
         );
-        assert!((a - b).abs() <= 1e-8 * b.abs().max(1.0), "{m}: {a} vs {b}");
+        assert!((a - b).abs() <= tolerance, "{m}: {a} vs {b}");
         assert_eq!(c["before"][m], e["before"][m], "{m}");
     }
 }
@@ -1538,7 +1556,7 @@ fn apply_and_evaluate_say_when_a_model_belongs_to_another_session() {
     assert!(!own.contains("warning"), "{own}");
     // Its own session: the spread falls from 8.5 µT to the training residual.
     assert!(own.contains("magnitude as read: mean 43.933263, standard deviation 8.5362"));
-    assert!(own.contains("corrected:         mean 44.603832, standard deviation 0.033726"));
+    assert!(own.contains("corrected:         mean 44.603798, standard deviation 0.033726"));
     assert!(
         other.contains("the corrected magnitude spreads more than the raw one (standard deviation 26.012 against 20.436)"),
         "{other}"

@@ -328,6 +328,7 @@ impl Calibrator for CubicCalibrator {
             PARAMETERS + 1,
             Method::Cubic,
             self.options.allow_low_coverage,
+            self.options.robust,
         )?;
         debug_assert!(!low);
         let fit = fit_cubic(data.readings, data.reference, self.options.robust)?;

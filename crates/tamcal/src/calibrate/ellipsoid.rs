@@ -143,6 +143,119 @@ pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Optio
     Some((b, a0))
 }
 
+/// Random subsets of rows the robust start tries ([`screened_algebraic_fit`]), and their
+/// size: all of a subset's rows are good with chance (1 − share)^20, 0.36 with 5 % of
+/// the rows gross errors and 0.12 with 10 %, so that 64 subsets all fail with chance
+/// 1e-12 and 2e-4.
+const START_SUBSETS: usize = 64;
+const START_SUBSET_ROWS: usize = 20;
+/// Rows, evenly spaced, on which each subset's ellipsoid is scored.
+const START_SCORE_ROWS: usize = 2000;
+
+/// Rows of a robust fit's start lie within this many robust standard deviations of
+/// their algebraic ellipsoid: the cut of Rousseeuw's reweighted least median of squares,
+/// which keeps 98.8 % of Gaussian rows. With the looser [`lsq::GROSS_ERROR_SCALES`] a
+/// reading moved by the field on one axis stayed in, and bent the start enough (half a
+/// sphere, noise 1.3 % of the field) for least squares to run off from it.
+const START_SCALES: f64 = 2.5;
+
+/// A robust start: the algebraic fit of the readings' core, which rows are in it (weights
+/// 1 and 0), and how many readings are gross errors ([`lsq::GROSS_ERROR_SCALES`]) from
+/// it. A least-median-of-squares search first (Rousseeuw 1984): of the algebraic
+/// ellipsoids through random subsets of rows, the one whose radial residuals have the
+/// smallest median, which outliers in under half the rows cannot move. Then the rows
+/// within [`START_SCALES`] of the residuals' robust spread are refitted, until the rows
+/// kept stop changing. Deterministic: the subsets come from a fixed seed.
+fn screened_algebraic_fit(readings: &[Vec3]) -> Option<((Vec3, Mat3), Vec<f64>, usize)> {
+    use rand::{rngs::StdRng, SeedableRng};
+    let n = readings.len();
+    // In the readings' units, as the fit's own residuals (see `fit_ellipsoid`): left
+    // relative to each ellipsoid, the least median picked, among subsets of a full sphere,
+    // an ellipsoid centred 70 times the field away, across whose surface the readings lay.
+    let radial =
+        |(b, a): &(Vec3, Mat3), r: &Vec3| (norm(&mul_vec(a, &sub(r, b))) - 1.0) / det(a).cbrt();
+    let scored: Vec<&Vec3> = (0..n.min(START_SCORE_ROWS))
+        .map(|k| &readings[k * n / n.min(START_SCORE_ROWS)])
+        .collect();
+    let median_square = |fit: &(Vec3, Mat3)| {
+        lsq::median(
+            &scored
+                .iter()
+                .map(|r| radial(fit, r).powi(2))
+                .collect::<Vec<_>>(),
+        )
+    };
+    let mut rng = StdRng::seed_from_u64(0);
+    let mut best = if n > 2 * START_SUBSET_ROWS {
+        (0..START_SUBSETS)
+            .filter_map(|_| {
+                let mut w = vec![0.0; n];
+                for i in rand::seq::index::sample(&mut rng, n, START_SUBSET_ROWS) {
+                    w[i] = 1.0;
+                }
+                algebraic_fit(readings, Some(&w))
+            })
+            .map(|fit| (median_square(&fit), fit))
+            .filter(|(m, _)| m.is_finite())
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, fit)| fit)
+    } else {
+        None
+    }
+    .or_else(|| algebraic_fit(readings, None))?;
+    // Each row's residual from `fit` in robust standard deviations.
+    let standardised = |fit: &(Vec3, Mat3)| -> Vec<f64> {
+        let u: Vec<f64> = readings.iter().map(|r| radial(fit, r)).collect();
+        let centre = lsq::median(&u);
+        let s = lsq::mad_scale(&u.iter().map(|v| v - centre).collect::<Vec<_>>());
+        u.iter().map(|v| (v - centre).abs() / s).collect()
+    };
+    let within = |z: &[f64], cut: f64| -> Vec<f64> {
+        z.iter().map(|z| f64::from(u8::from(*z <= cut))).collect()
+    };
+    let mut z = standardised(&best);
+    let mut keep = within(&z, START_SCALES);
+    for _ in 0..10 {
+        let Some(fit) = algebraic_fit(readings, Some(&keep)) else {
+            break;
+        };
+        best = fit;
+        z = standardised(&best);
+        let next = within(&z, START_SCALES);
+        let stable = next == keep;
+        keep = next;
+        if stable {
+            break;
+        }
+    }
+    let gross = z
+        .iter()
+        .filter(|z| !(**z <= lsq::GROSS_ERROR_SCALES))
+        .count();
+    Some((best, keep, gross))
+}
+
+/// How many readings lie so far off the ellipsoid the others outline that they are
+/// gross errors ([`lsq::GROSS_ERROR_SCALES`]); 0 where no ellipsoid is found.
+pub(crate) fn gross_outliers(readings: &[Vec3]) -> usize {
+    screened_algebraic_fit(readings).map_or(0, |(_, _, gross)| gross)
+}
+
+/// The error of a fit that found no ellipsoid, with what to do: where a plain fit failed
+/// and a few readings lie far off the ellipsoid of the others, those are the likelier
+/// cause than too few attitudes.
+fn not_an_ellipsoid(readings: &[Vec3], robust: bool, what: &str) -> Error {
+    let far = if robust { 0 } else { gross_outliers(readings) };
+    Error::Unsupported(if far > 0 {
+        format!(
+            "{what}; {far} of the {} readings lie far off the ellipsoid the others outline (spikes, or readings of something else): fit --robust sets such rows aside",
+            readings.len()
+        )
+    } else {
+        format!("{what}; rotate the sensor through more attitudes")
+    })
+}
+
 /// A start when the algebraic fit fails: the fitted sphere.
 fn sphere_start(readings: &[Vec3]) -> (Vec3, Mat3) {
     let c = sphere_centre(readings);
@@ -165,8 +278,15 @@ pub(crate) fn fit_ellipsoid(
     robust: bool,
 ) -> Result<EllipsoidFit> {
     let m = readings.len();
+    // A robust fit starts from the rows its screen kept: least squares on them first,
+    // from their algebraic ellipsoid, then reweighting on all rows.
+    let screened = (robust && !sphere_only)
+        .then(|| screened_algebraic_fit(readings))
+        .flatten();
     let (b0, a0) = if sphere_only {
         sphere_start(readings)
+    } else if let Some((start, _, _)) = &screened {
+        *start
     } else {
         algebraic_fit(readings, None).unwrap_or_else(|| sphere_start(readings))
     };
@@ -206,13 +326,21 @@ pub(crate) fn fit_ellipsoid(
             sym(&p[..6])
         }
     };
+    // Without a reference, A is fitted against a magnitude of 1 and scaled to det(A) = 1
+    // after. Its residuals are divided by det(A)^(1/3) so as to be in the readings' units:
+    // with A = aA₁, det(A₁) = 1, (a|A₁(x − b)| − 1)/a = |A₁(x − b)| − F, F = 1/a. Left
+    // relative, they shrink as the ellipsoid grows, so that any readings are fitted ever
+    // better by an ever larger ellipsoid far away: on half a sphere with noise of 1 % of
+    // the field, a robust fit followed that to an offset of 2 000 times the field.
+    let unknown_field = mode == EllipsoidMode::UnknownField;
     let residuals = |p: &[f64], out: &mut [f64]| {
         let a = amat(p);
         let b = [p[na], p[na + 1], p[na + 2]];
         let target_const = if free_field { p[na + 3] } else { 1.0 };
+        let units = if unknown_field { det(&a).cbrt() } else { 1.0 };
         for (i, (x, o)) in readings.iter().zip(out.iter_mut()).enumerate() {
             let t = reference.map_or(target_const, |r| r[i]);
-            *o = norm(&mul_vec(&a, &sub(x, &b))) - t;
+            *o = (norm(&mul_vec(&a, &sub(x, &b))) - t) / units;
         }
     };
     let a_scale = x0[..na]
@@ -225,7 +353,10 @@ pub(crate) fn fit_ellipsoid(
     if free_field {
         scale.push(spread.max(f64::MIN_POSITIVE));
     }
-    let lsq = lsq::fit(&residuals, m, &x0, &scale, robust);
+    let lsq = match &screened {
+        Some((_, keep, _)) => lsq::robust_fit_from(&residuals, m, &x0, &scale, Some(keep)),
+        None => lsq::fit(&residuals, m, &x0, &scale, robust),
+    };
     let p = &lsq.params;
     let mut a = amat(p);
     let b = [p[na], p[na + 1], p[na + 2]];
@@ -248,8 +379,10 @@ pub(crate) fn fit_ellipsoid(
     if mode == EllipsoidMode::UnknownField {
         let d = det(&a);
         if !(d > 0.0) {
-            return Err(Error::Unsupported(
-                "the readings do not determine an ellipsoid (the fitted shape is degenerate): rotate the sensor through more attitudes".into(),
+            return Err(not_an_ellipsoid(
+                readings,
+                robust,
+                "the readings do not determine an ellipsoid (the fitted shape is degenerate)",
             ));
         }
         let c = d.powf(-1.0 / 3.0);
@@ -263,21 +396,18 @@ pub(crate) fn fit_ellipsoid(
         field = c;
     }
     if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || sqrt_spd(&a).is_none() {
-        return Err(Error::Unsupported(
-            "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid; rotate the sensor through more attitudes".into(),
+        return Err(not_an_ellipsoid(
+            readings,
+            robust,
+            "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid",
         ));
     }
-    let rel = if mode == EllipsoidMode::UnknownField {
-        field
-    } else {
-        1.0
-    };
     let model = EllipsoidModel {
         offset: b,
         matrix: a,
         field,
         mode,
-        residual_rms: lsq.residual_rms() * rel,
+        residual_rms: lsq.residual_rms(),
         stderr: lsq.covariance.as_ref().map(|_| EllipsoidStderr {
             offset: [se[na], se[na + 1], se[na + 2]],
             matrix: se_a,
@@ -348,8 +478,13 @@ impl Calibrator for EllipsoidCalibrator {
     }
 
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
-        let (coverage, warnings, low) =
-            check_training(data, 10, Method::Ellipsoid, self.options.allow_low_coverage)?;
+        let (coverage, warnings, low) = check_training(
+            data,
+            10,
+            Method::Ellipsoid,
+            self.options.allow_low_coverage,
+            self.options.robust,
+        )?;
         let fit = fit_ellipsoid(data.readings, data.reference, low, self.options.robust)?;
         let model = Model::Ellipsoid(fit.model);
         Ok(Fitted {
@@ -565,5 +700,95 @@ mod tests {
         };
         let gains = super::super::magnitude_noise_gains(&sphere, &[[500.0, 3.0, -4.0]]).unwrap();
         assert!((gains[0] - 0.8).abs() < 1e-8, "{gains:?}");
+    }
+
+    /// The Table 1 sensor with an offset of 40 % of the field, on the upper half of the
+    /// sphere (about 150 of 300 attitudes), noise σ; and the same rows with rows 5, 40
+    /// and 77 read three times too large, as a glitching logger might.
+    fn half_sphere_with_spikes(seed: u64, noise: f64) -> (Vec<Vec3>, Vec<Vec3>) {
+        use crate::simulate::{simulate, Field, Sensor};
+        let sensor = Sensor {
+            offset: [20_000.0, -15_000.0, 8_000.0],
+            noise,
+            ..Sensor::default()
+        };
+        let clean: Vec<Vec3> = simulate(&sensor, Field::Constant(5e4), 300, seed)
+            .into_iter()
+            .filter(|s| s.truth[2] > 0.0)
+            .map(|s| s.measured)
+            .collect();
+        let mut spiked = clean.clone();
+        for i in [5, 40, 77] {
+            spiked[i] = spiked[i].map(|v| 3.0 * v);
+        }
+        (clean, spiked)
+    }
+
+    #[test]
+    fn a_robust_fit_sets_three_spikes_aside_on_half_a_sphere() {
+        // Before the robust start, all 18 such fits (seeds 1–3, σ = 1, 100, 500 nT, with
+        // and without a reference) failed or ran off to an offset of 4e8 nT: the spikes
+        // left the algebraic start no ellipsoid, or pulled the first least-squares pass
+        // away from it. Now the robust fit should be the clean rows' own fit: Tukey's
+        // weights on the clean rows are near 1, so to well within its standard errors.
+        for seed in 1..=3 {
+            for with_reference in [false, true] {
+                let (clean, spiked) = half_sphere_with_spikes(seed, 100.0);
+                let reference = vec![5e4; clean.len()];
+                let reference = with_reference.then_some(reference.as_slice());
+                let robust = fit_ellipsoid(&spiked, reference, false, true).unwrap();
+                assert_eq!(rejected(&robust.lsq), vec![5, 40, 77], "seed {seed}");
+                let plain = fit_ellipsoid(&clean, reference, false, false).unwrap();
+                let se = plain.model.stderr.as_ref().unwrap().offset;
+                for k in 0..3 {
+                    let d = robust.model.offset[k] - plain.model.offset[k];
+                    assert!(
+                        d.abs() < 0.5 * se[k],
+                        "seed {seed}, reference {with_reference}, axis {k}: {d} against {}",
+                        se[k]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_plain_fit_says_when_gross_errors_are_in_its_rows() {
+        let (clean, spiked) = half_sphere_with_spikes(2, 1.0);
+        assert_eq!(gross_outliers(&spiked), 3);
+        assert_eq!(gross_outliers(&clean), 0);
+        // Whether it fails or not, the user hears of the three rows and of --robust.
+        let data = TrainingData {
+            readings: &spiked,
+            reference: None,
+        };
+        let said = match EllipsoidCalibrator::default().fit(&data) {
+            Ok(fitted) => fitted.warnings.join("\n"),
+            Err(e) => e.to_string(),
+        };
+        let n = spiked.len();
+        assert!(
+            said.contains(&format!("3 of the {n} readings lie far off")),
+            "{said}"
+        );
+        assert!(said.contains("--robust"), "{said}");
+    }
+
+    #[test]
+    fn without_a_reference_the_field_is_the_mean_corrected_magnitude() {
+        // The fit without a reference minimises Σ(|A₁(x − b)| − F)², det A₁ = 1, whose
+        // derivative in F vanishes where F is the mean of |A₁(x − b)|. Residuals left
+        // relative to the ellipsoid, Σ(|A₁(x − b)|/F − 1)², put F higher by σ²/F (their
+        // derivative vanishes where mean − F = −mean((|A₁(x − b)| − F)²)/F): 5 nT here at
+        // σ = 500 nT, against a fit converged to well under 0.01 nT.
+        let (clean, _) = half_sphere_with_spikes(1, 500.0);
+        let fit = fit_ellipsoid(&clean, None, false, false).unwrap();
+        let m = &fit.model;
+        let mean = clean
+            .iter()
+            .map(|r| norm(&mul_vec(&m.matrix, &sub(r, &m.offset))))
+            .sum::<f64>()
+            / clean.len() as f64;
+        assert!((m.field - mean).abs() < 0.01, "{} vs {mean}", m.field);
     }
 }

@@ -594,7 +594,7 @@ impl GprCalibrator {
             "a noise estimate of other rows"
         );
         let (coverage, mut warnings, _) =
-            check_training(data, 5, Method::Gpr, self.allow_low_coverage)?;
+            check_training(data, 5, Method::Gpr, self.allow_low_coverage, o.robust)?;
         let NoiseEstimate {
             estimate,
             source: estimate_source,

@@ -552,8 +552,13 @@ impl HybridCalibrator {
         data: &TrainingData,
         on_start: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Fitted> {
-        let (coverage, mut warnings, low) =
-            check_training(data, 12, Method::Hybrid, self.allow_low_coverage)?;
+        let (coverage, mut warnings, low) = check_training(
+            data,
+            12,
+            Method::Hybrid,
+            self.allow_low_coverage,
+            self.gp.robust,
+        )?;
         if low && self.base != Method::Ellipsoid {
             return Err(Error::Unsupported(format!(
                 "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",

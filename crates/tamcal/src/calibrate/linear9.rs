@@ -153,8 +153,13 @@ impl Calibrator for Linear9Calibrator {
     }
 
     fn fit(&self, data: &TrainingData) -> Result<Fitted> {
-        let (coverage, warnings, low) =
-            check_training(data, 10, Method::Linear9, self.options.allow_low_coverage)?;
+        let (coverage, warnings, low) = check_training(
+            data,
+            10,
+            Method::Linear9,
+            self.options.allow_low_coverage,
+            self.options.robust,
+        )?;
         debug_assert!(!low);
         let (model, rejected_rows) =
             fit_linear9(data.readings, data.reference, self.options.robust)?;

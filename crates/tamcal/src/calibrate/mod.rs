@@ -372,6 +372,7 @@ pub(crate) fn check_training(
     min_rows: usize,
     method: Method,
     allow_low_coverage: bool,
+    robust: bool,
 ) -> Result<(Coverage, Vec<String>, bool)> {
     let simpler = !matches!(method, Method::Linear9 | Method::Cubic);
     let allow_low_coverage = allow_low_coverage && simpler;
@@ -434,7 +435,7 @@ pub(crate) fn check_training(
                 "use --method ellipsoid --allow-low-coverage"
             };
             return Err(Error::Unsupported(format!(
-                "{what}: too little to determine a {method} model. Rotate the sensor through more attitudes (aim for over {:.0} % of the sphere), or {instead} to fit a simpler model (offset and one gain)",
+                "{what}: too little to fit --method {method}. Rotate the sensor through more attitudes (aim for over {:.0} % of the sphere), or {instead} to fit a simpler model (offset and one gain)",
                 100.0 * coverage::WARN_BELOW
             )));
         }
@@ -447,6 +448,15 @@ pub(crate) fn check_training(
         warnings.push(format!(
             "coverage {pct:.0} % of the sphere is low: the calibration is only trustworthy near the attitudes recorded; rotate the sensor through more attitudes"
         ));
+    }
+    if !robust {
+        let far = ellipsoid::gross_outliers(data.readings);
+        if far > 0 {
+            warnings.push(format!(
+                "{far} of the {n} readings lie far off the ellipsoid the others outline (more than {} robust standard deviations: spikes, or readings of something else), and least squares gives them great weight: fit --robust sets such rows aside",
+                crate::lsq::GROSS_ERROR_SCALES
+            ));
+        }
     }
     Ok((cov, warnings, low))
 }
