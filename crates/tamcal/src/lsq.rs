@@ -322,12 +322,13 @@ pub fn median(v: &[f64]) -> f64 {
     if s.is_empty() {
         return f64::NAN;
     }
-    s.sort_by(f64::total_cmp);
     let n = s.len();
+    let (below, &mut upper, _) = s.select_nth_unstable_by(n / 2, f64::total_cmp);
     if n % 2 == 1 {
-        s[n / 2]
+        upper
     } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
+        let lower = below.iter().copied().max_by(f64::total_cmp).expect("n ≥ 2");
+        0.5 * (lower + upper)
     }
 }
 
@@ -355,12 +356,14 @@ pub const GROSS_ERROR_SCALES: f64 = 8.0;
 /// Iteratively reweighted least squares: a few passes with Huber weights (k = 1.345, 95 %
 /// efficiency for Gaussian data), then Tukey's biweight (c = 4.685), which gives rows
 /// beyond c·s weight zero: those are the rows set aside. The first weights come from the
-/// residuals at `x0`, not from a plain least-squares pass, and the Huber passes give
-/// gross errors ([`GROSS_ERROR_SCALES`]) no weight: Huber's weight 1.345/u still leaves
-/// a residual of u standard deviations the pull of 1.345·u rows, and a few spikes of
-/// twice the field on half a sphere (u ≈ 150) outweighed 500 good rows and took an
-/// ellipsoid's offset to 2 000 times the field, from which the Tukey passes never came
-/// back.
+/// residuals at `x0`, not from a plain least-squares pass, which a few gross errors can
+/// pull far from a good start. And the Huber passes give gross errors
+/// ([`GROSS_ERROR_SCALES`]) no weight: Huber's weight 1.345/u still leaves a residual of
+/// u standard deviations the pull of 1.345·u good rows, 270 for a spike of twice the
+/// field where the noise is 1 % of it. On 120 random files with such spikes, five robust
+/// ellipsoid fits ran off to offsets of over 10³ times the field with Huber's weights
+/// alone, and the Tukey passes never brought them back; without them, one did (the
+/// robust start of `fit_ellipsoid` mended that one).
 pub fn robust_fit(
     residuals: &dyn Fn(&[f64], &mut [f64]),
     m: usize,
@@ -557,6 +560,15 @@ mod tests {
         let short = ar1_line(150, 0.9, 1);
         assert_eq!(short.blocks, None);
         assert_eq!(short.correlated_rows().unwrap().blocks, None);
+    }
+
+    #[test]
+    fn median_of_odd_and_even_counts_without_nans() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(&[f64::NAN, 5.0, -1.0, f64::NAN]), 2.0);
+        assert!(median(&[f64::NAN]).is_nan());
+        assert_eq!(mad_scale(&[-1.0, 2.0, -3.0]), 1.4826 * 2.0);
     }
 
     #[test]

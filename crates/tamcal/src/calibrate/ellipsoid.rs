@@ -90,21 +90,24 @@ const SYM_INDEX: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
 /// centred, scaled data, then centre and shape. Returns (b, A₀) with |A₀(x − b)| ≈ 1, or
 /// `None` when the readings do not outline an ellipsoid.
 pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Option<(Vec3, Mat3)> {
-    let n = readings.len() as f64;
-    let mu: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
-    let s = (readings
-        .iter()
-        .map(|r| norm(&sub(r, &mu)).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    if !(s > 0.0) || readings.len() < 9 {
+    // Rows of weight zero take no part, not even in the centring: the robust start's
+    // subsets weigh 20 rows of perhaps 100 000.
+    let rows = || {
+        readings
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (weights.map_or(1.0, |w| w[k]), r))
+            .filter(|(w, _)| *w != 0.0)
+    };
+    let n = rows().count() as f64;
+    let mu: Vec3 = std::array::from_fn(|i| rows().map(|(_, r)| r[i]).sum::<f64>() / n);
+    let s = (rows().map(|(_, r)| norm(&sub(r, &mu)).powi(2)).sum::<f64>() / n).sqrt();
+    if !(s > 0.0) || n < 9.0 {
         return None;
     }
     let mut ata = [0.0; 81];
     let mut atb = [0.0; 9];
-    for (k, r) in readings.iter().enumerate() {
-        let w = weights.map_or(1.0, |w| w[k]);
+    for (w, r) in rows() {
         let p: Vec3 = std::array::from_fn(|i| (r[i] - mu[i]) / s);
         let row = [
             p[0] * p[0],
@@ -149,7 +152,7 @@ pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Optio
 /// 1e-12 and 2e-4.
 const START_SUBSETS: usize = 64;
 const START_SUBSET_ROWS: usize = 20;
-/// Rows, evenly spaced, on which each subset's ellipsoid is scored.
+/// Rows, evenly spaced, on which the robust start is found.
 const START_SCORE_ROWS: usize = 2000;
 
 /// Rows of a robust fit's start lie within this many robust standard deviations of
@@ -168,71 +171,74 @@ const START_SCALES: f64 = 2.5;
 /// kept stop changing. Deterministic: the subsets come from a fixed seed.
 fn screened_algebraic_fit(readings: &[Vec3]) -> Option<((Vec3, Mat3), Vec<f64>, usize)> {
     use rand::{rngs::StdRng, SeedableRng};
+    // The search and the refits run on at most START_SCORE_ROWS rows, evenly spaced; the
+    // rows kept and the gross errors are then counted on all of them.
     let n = readings.len();
+    let sample: Vec<Vec3> = (0..n.min(START_SCORE_ROWS))
+        .map(|k| readings[k * n / n.min(START_SCORE_ROWS)])
+        .collect();
     // In the readings' units, as the fit's own residuals (see `fit_ellipsoid`): left
     // relative to each ellipsoid, the least median picked, among subsets of a full sphere,
     // an ellipsoid centred 70 times the field away, across whose surface the readings lay.
-    let radial =
-        |(b, a): &(Vec3, Mat3), r: &Vec3| (norm(&mul_vec(a, &sub(r, b))) - 1.0) / det(a).cbrt();
-    let scored: Vec<&Vec3> = (0..n.min(START_SCORE_ROWS))
-        .map(|k| &readings[k * n / n.min(START_SCORE_ROWS)])
-        .collect();
-    let median_square = |fit: &(Vec3, Mat3)| {
-        lsq::median(
-            &scored
-                .iter()
-                .map(|r| radial(fit, r).powi(2))
-                .collect::<Vec<_>>(),
-        )
+    let radial = |(b, a): &(Vec3, Mat3), rows: &[Vec3]| -> Vec<f64> {
+        let units = det(a).cbrt();
+        rows.iter()
+            .map(|r| (norm(&mul_vec(a, &sub(r, b))) - 1.0) / units)
+            .collect()
     };
     let mut rng = StdRng::seed_from_u64(0);
-    let mut best = if n > 2 * START_SUBSET_ROWS {
+    let m = sample.len();
+    let mut best = if m > 2 * START_SUBSET_ROWS {
         (0..START_SUBSETS)
             .filter_map(|_| {
-                let mut w = vec![0.0; n];
-                for i in rand::seq::index::sample(&mut rng, n, START_SUBSET_ROWS) {
+                let mut w = vec![0.0; m];
+                for i in rand::seq::index::sample(&mut rng, m, START_SUBSET_ROWS) {
                     w[i] = 1.0;
                 }
-                algebraic_fit(readings, Some(&w))
+                algebraic_fit(&sample, Some(&w))
             })
-            .map(|fit| (median_square(&fit), fit))
+            .map(|fit| {
+                let squares: Vec<f64> = radial(&fit, &sample).iter().map(|u| u * u).collect();
+                (lsq::median(&squares), fit)
+            })
             .filter(|(m, _)| m.is_finite())
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, fit)| fit)
     } else {
         None
     }
-    .or_else(|| algebraic_fit(readings, None))?;
+    .or_else(|| algebraic_fit(&sample, None))?;
     // Each row's residual from `fit` in robust standard deviations.
-    let standardised = |fit: &(Vec3, Mat3)| -> Vec<f64> {
-        let u: Vec<f64> = readings.iter().map(|r| radial(fit, r)).collect();
+    let standardised = |fit: &(Vec3, Mat3), rows: &[Vec3]| -> Vec<f64> {
+        let u = radial(fit, rows);
         let centre = lsq::median(&u);
         let s = lsq::mad_scale(&u.iter().map(|v| v - centre).collect::<Vec<_>>());
         u.iter().map(|v| (v - centre).abs() / s).collect()
     };
-    let within = |z: &[f64], cut: f64| -> Vec<f64> {
-        z.iter().map(|z| f64::from(u8::from(*z <= cut))).collect()
+    let within = |z: &[f64]| -> Vec<f64> {
+        z.iter()
+            .map(|z| f64::from(u8::from(*z <= START_SCALES)))
+            .collect()
     };
-    let mut z = standardised(&best);
-    let mut keep = within(&z, START_SCALES);
+    let mut keep = within(&standardised(&best, &sample));
     for _ in 0..10 {
-        let Some(fit) = algebraic_fit(readings, Some(&keep)) else {
+        let Some(fit) = algebraic_fit(&sample, Some(&keep)) else {
             break;
         };
         best = fit;
-        z = standardised(&best);
-        let next = within(&z, START_SCALES);
+        let next = within(&standardised(&best, &sample));
         let stable = next == keep;
         keep = next;
         if stable {
             break;
         }
     }
+    let z = standardised(&best, readings);
     let gross = z
         .iter()
         .filter(|z| !(**z <= lsq::GROSS_ERROR_SCALES))
         .count();
-    Some((best, keep, gross))
+    Some((best, within(&z), gross))
 }
 
 /// How many readings lie so far off the ellipsoid the others outline that they are
@@ -330,8 +336,9 @@ pub(crate) fn fit_ellipsoid(
     // after. Its residuals are divided by det(A)^(1/3) so as to be in the readings' units:
     // with A = aA₁, det(A₁) = 1, (a|A₁(x − b)| − 1)/a = |A₁(x − b)| − F, F = 1/a. Left
     // relative, they shrink as the ellipsoid grows, so that any readings are fitted ever
-    // better by an ever larger ellipsoid far away: on half a sphere with noise of 1 % of
-    // the field, a robust fit followed that to an offset of 2 000 times the field.
+    // better by an ever larger ellipsoid far away: on 120 random files with spikes, that
+    // took five robust fits without a reference to 7–12 times the RMSE of the same files'
+    // plain fits without their spikes.
     let unknown_field = mode == EllipsoidMode::UnknownField;
     let residuals = |p: &[f64], out: &mut [f64]| {
         let a = amat(p);

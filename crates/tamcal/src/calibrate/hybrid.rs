@@ -326,7 +326,8 @@ pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
 ///
 /// On the HMC5883L recordings' held-out quarters (`real_holdout`) the hybrid went from
 /// 0.560 to 0.557 % on the full sphere, and from 1.030 to 1.038 % on the tilt file, the
-/// ellipsoid's score: there the blocks chose the largest factor on all four quarters,
+/// ellipsoid's score (1.037 % since the ellipsoid's residuals without a reference are in
+/// the readings' units): there the blocks chose the largest factor on all four quarters,
 /// where the likelihood's GP had helped on two.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BlockValidation {
