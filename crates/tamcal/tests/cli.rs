@@ -358,6 +358,83 @@ fn evaluate_and_compare_say_when_the_rows_scored_trained_the_model() {
 }
 
 #[test]
+fn a_plain_fit_warns_of_spikes_in_a_real_recording_and_a_robust_one_sets_them_aside() {
+    // The counts file (347 rows after a comment and a header) with data rows 10, 100 and
+    // 200 read three times too large, as a glitching logger might.
+    let d = scratch("real_spikes");
+    let text = std::fs::read_to_string(real("ellipsoid-fit-python-counts.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    for row in [10, 100, 200] {
+        let line = &mut lines[2 + row];
+        *line = line
+            .split(',')
+            .map(|v| (3 * v.parse::<i64>().unwrap()).to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+    }
+    std::fs::write(d.join("spiked.csv"), lines.join("\n") + "\n").unwrap();
+    let fit = |robust: bool, data: &str, out: &str| {
+        let mut args = vec!["fit", data, "--method", "ellipsoid", "-o", out];
+        if robust {
+            args.push("--robust");
+        }
+        ok_stderr(&d, &args)
+    };
+    let plain = fit(false, "spiked.csv", "plain.json");
+    assert!(
+        plain.contains("3 of the 347 readings lie far off the ellipsoid the others outline"),
+        "{plain}"
+    );
+    let clean = fit(
+        false,
+        &real("ellipsoid-fit-python-counts.csv"),
+        "clean.json",
+    );
+    assert!(!clean.contains("far off"), "{clean}");
+    let robust = fit(true, "spiked.csv", "robust.json");
+    assert!(
+        robust.contains("--robust set aside 3 rows as outliers: lines 13, 103, 203 of spiked.csv"),
+        "{robust}"
+    );
+    // With the spikes set aside, the robust fit is a fit of the clean rows: its offset is
+    // the plain fit's of the clean file to well within that fit's standard errors
+    // (Tukey's weights on the clean rows are near 1). The plain fit of the spiked file
+    // is not.
+    let offset = |file: &str, key: &str| -> Vec<f64> {
+        read_json(d.join(file))["params"][key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (o_clean, se) = (
+        offset("clean.json", "offset"),
+        read_json(d.join("clean.json")),
+    );
+    let se: Vec<f64> = se["params"]["stderr"]["offset"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (o_robust, o_plain) = (
+        offset("robust.json", "offset"),
+        offset("plain.json", "offset"),
+    );
+    for k in 0..3 {
+        assert!(
+            (o_robust[k] - o_clean[k]).abs() < 0.5 * se[k],
+            "{o_robust:?} vs {o_clean:?} ± {se:?}"
+        );
+    }
+    assert!(
+        (0..3).any(|k| (o_plain[k] - o_clean[k]).abs() > 3.0 * se[k]),
+        "{o_plain:?} vs {o_clean:?} ± {se:?}"
+    );
+}
+
+#[test]
 fn robust_fits_name_the_lines_they_set_aside_and_score_the_rows_kept() {
     let d = scratch("robust_lines");
     simulate_96(&d, 3, "sim.csv");
