@@ -247,16 +247,21 @@ pub(crate) fn gross_outliers(readings: &[Vec3]) -> usize {
     screened_algebraic_fit(readings).map_or(0, |(_, _, gross)| gross)
 }
 
+/// What the user is told of `far` gross errors among `n` readings, and what to do.
+pub(crate) fn gross_outliers_advice(far: usize, n: usize) -> String {
+    format!(
+        "{far} of the {n} readings lie far off the ellipsoid the others outline (more than {} robust standard deviations: spikes, or readings of something else), and least squares gives them great weight: fit --robust sets such rows aside",
+        lsq::GROSS_ERROR_SCALES
+    )
+}
+
 /// The error of a fit that found no ellipsoid, with what to do: where a plain fit failed
 /// and a few readings lie far off the ellipsoid of the others, those are the likelier
 /// cause than too few attitudes.
 fn not_an_ellipsoid(readings: &[Vec3], robust: bool, what: &str) -> Error {
     let far = if robust { 0 } else { gross_outliers(readings) };
     Error::Unsupported(if far > 0 {
-        format!(
-            "{what}; {far} of the {} readings lie far off the ellipsoid the others outline (spikes, or readings of something else): fit --robust sets such rows aside",
-            readings.len()
-        )
+        format!("{what}; {}", gross_outliers_advice(far, readings.len()))
     } else {
         format!("{what}; rotate the sensor through more attitudes")
     })

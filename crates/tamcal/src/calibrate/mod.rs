@@ -452,10 +452,7 @@ pub(crate) fn check_training(
     if !robust {
         let far = ellipsoid::gross_outliers(data.readings);
         if far > 0 {
-            warnings.push(format!(
-                "{far} of the {n} readings lie far off the ellipsoid the others outline (more than {} robust standard deviations: spikes, or readings of something else), and least squares gives them great weight: fit --robust sets such rows aside",
-                crate::lsq::GROSS_ERROR_SCALES
-            ));
+            warnings.push(ellipsoid::gross_outliers_advice(far, n));
         }
     }
     Ok((cov, warnings, low))
