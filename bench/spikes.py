@@ -41,7 +41,7 @@ def rmse(model, data, field):
 
 
 counts = {}
-robust_failed, ratios = [], []
+robust_failed, ratios, clean_refused = [], [], []
 for k in range(60):
     n = int(rng.integers(60, 1500))
     rho = float(rng.choice([0.0, 0.5, 0.9]))
@@ -93,7 +93,12 @@ for k in range(60):
                               robust.stderr.strip()[:120]))
         continue
     write(clean_data, clean)
-    run("-q", "fit", str(clean_data), "--method", "ellipsoid", "-o", str(work / "clean.json"))
+    plain_clean = run("-q", "fit", str(clean_data), "--method", "ellipsoid", "-o",
+                      str(work / "clean.json"))
+    if plain_clean.returncode != 0:
+        # Nothing to compare with: the file is too noisy for its coverage even unspiked.
+        clean_refused.append((k, plain_clean.stderr.strip()[:100]))
+        continue
     ratio = rmse(work / "robust.json", clean_data, field) / rmse(
         work / "clean.json", clean_data, field)
     if ratio > 1.5:
@@ -106,5 +111,7 @@ print(json.dumps(dict(sorted(counts.items()))))
 print(f"--robust failed on {len(robust_failed)} of {len(robust_failed) + len(ratios)} spiked files")
 for f in robust_failed:
     print("  ", f)
+for k, why in clean_refused:
+    print(f"file {k}: its plain fit without the spikes was refused: {why}")
 print("robust fit's RMSE over the clean file's plain fit:",
       " ".join(f"{r:.3f}" for r in sorted(ratios)))

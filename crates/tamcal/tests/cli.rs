@@ -358,7 +358,7 @@ fn evaluate_and_compare_say_when_the_rows_scored_trained_the_model() {
 }
 
 #[test]
-fn a_plain_fit_warns_of_spikes_in_a_real_recording_and_a_robust_one_sets_them_aside() {
+fn a_plain_fit_refuses_spikes_in_a_real_recording_and_a_robust_one_sets_them_aside() {
     // The counts file (347 rows after a comment and a header) with data rows 10, 100 and
     // 200 read three times too large, as a glitching logger might.
     let d = scratch("real_spikes");
@@ -380,11 +380,29 @@ fn a_plain_fit_warns_of_spikes_in_a_real_recording_and_a_robust_one_sets_them_as
         }
         ok_stderr(&d, &args)
     };
-    let plain = fit(false, "spiked.csv", "plain.json");
-    assert!(
-        plain.contains("3 of the 347 readings lie far off the ellipsoid the others outline"),
-        "{plain}"
+    // Least squares runs off with the spikes to an ellipsoid 37 times the readings'
+    // spread (its offset 10⁵ standard errors from the clean file's), which is refused,
+    // saying why and what to do.
+    let plain = run(
+        &d,
+        &[
+            "fit",
+            "spiked.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "plain.json",
+        ],
     );
+    let said = String::from_utf8_lossy(&plain.stderr);
+    assert_eq!(plain.status.code(), Some(1), "{said}");
+    assert!(said.contains("the ellipsoid fit ran off"), "{said}");
+    assert!(
+        said.contains("3 of the 347 readings lie far off the ellipsoid the others outline"),
+        "{said}"
+    );
+    assert!(said.contains("fit --robust sets such rows aside"), "{said}");
+    assert!(!d.join("plain.json").exists());
     let clean = fit(
         false,
         &real("ellipsoid-fit-python-counts.csv"),
@@ -398,8 +416,7 @@ fn a_plain_fit_warns_of_spikes_in_a_real_recording_and_a_robust_one_sets_them_as
     );
     // With the spikes set aside, the robust fit is a fit of the clean rows: its offset is
     // the plain fit's of the clean file to well within that fit's standard errors
-    // (Tukey's weights on the clean rows are near 1). The plain fit of the spiked file
-    // is not.
+    // (Tukey's weights on the clean rows are near 1).
     let offset = |file: &str, key: &str| -> Vec<f64> {
         read_json(d.join(file))["params"][key]
             .as_array()
@@ -418,20 +435,13 @@ fn a_plain_fit_warns_of_spikes_in_a_real_recording_and_a_robust_one_sets_them_as
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    let (o_robust, o_plain) = (
-        offset("robust.json", "offset"),
-        offset("plain.json", "offset"),
-    );
+    let o_robust = offset("robust.json", "offset");
     for k in 0..3 {
         assert!(
             (o_robust[k] - o_clean[k]).abs() < 0.5 * se[k],
             "{o_robust:?} vs {o_clean:?} ± {se:?}"
         );
     }
-    assert!(
-        (0..3).any(|k| (o_plain[k] - o_clean[k]).abs() > 3.0 * se[k]),
-        "{o_plain:?} vs {o_clean:?} ± {se:?}"
-    );
 }
 
 #[test]

@@ -257,15 +257,68 @@ pub(crate) fn gross_outliers_advice(far: usize, n: usize) -> String {
 
 /// The error of a fit that found no ellipsoid, with what to do: where a plain fit failed
 /// and a few readings lie far off the ellipsoid of the others, those are the likelier
-/// cause than too few attitudes.
-fn not_an_ellipsoid(readings: &[Vec3], robust: bool, what: &str) -> Error {
+/// cause than what `otherwise` advises.
+fn not_an_ellipsoid(readings: &[Vec3], robust: bool, what: &str, otherwise: &str) -> Error {
     let far = if robust { 0 } else { gross_outliers(readings) };
     Error::Unsupported(if far > 0 {
         format!("{what}; {}", gross_outliers_advice(far, readings.len()))
     } else {
-        format!("{what}; rotate the sensor through more attitudes")
+        format!("{what}; {otherwise}")
     })
 }
+
+const MORE_ATTITUDES: &str = "rotate the sensor through more attitudes";
+
+/// A fitted field strength this many times the readings' spread (their RMS distance from
+/// their mean) is not an ellipsoid they outline, where they also lie within a small cap
+/// of it ([`RUN_OFF_RESULTANT`]). Over the whole sphere the spread is F, over half of it
+/// 0.87F, and 0.66F over the cap of a quarter.
+pub const RUN_OFF_FIELD_OVER_SPREAD: f64 = 4.0;
+
+/// Mean resultant length of the corrected readings' directions above which they lie
+/// within a small cap: 0 over the whole sphere, 0.5 over half of it, 0.75 over a quarter,
+/// 0.95 within 25° of one direction.
+pub const RUN_OFF_RESULTANT: f64 = 0.95;
+
+/// Where a fit without a reference ran off to an ellipsoid far larger than the readings,
+/// across a small part of whose surface they lie, what it did. Such an ellipsoid can fit
+/// very noisy readings on half a sphere better than the true one (an elongated
+/// ellipsoid's tip matches a sphere's cap to second order), and "corrects" them to its own
+/// field. On 360 random clean files (`bench/spikes.py`'s, seeds 1–6, without the spikes),
+/// five plain fits did so, all on half a sphere with noise of 1.6–2 % of the field and
+/// heavy-tailed noise of three times that on top: to 13–16 times the true field, at 16–18
+/// times the readings' spread. Every other fit was under 1.2 times.
+fn run_off(readings: &[Vec3], a: &Mat3, b: &Vec3, field: f64) -> Option<String> {
+    let n = readings.len() as f64;
+    let mean: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
+    let spread = (readings
+        .iter()
+        .map(|r| norm(&sub(r, &mean)).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    if !(field > RUN_OFF_FIELD_OVER_SPREAD * spread) {
+        return None;
+    }
+    let mut resultant = [0.0; 3];
+    for r in readings {
+        let c = mul_vec(a, &sub(r, b));
+        let l = norm(&c).max(f64::MIN_POSITIVE);
+        for i in 0..3 {
+            resultant[i] += c[i] / l / n;
+        }
+    }
+    let resultant = norm(&resultant);
+    (resultant > RUN_OFF_RESULTANT).then(|| {
+        format!(
+            "the ellipsoid fit ran off to one {:.0} times the readings' spread, across a small part of whose surface they lie (mean resultant length of their directions {resultant:.3}): the readings do not determine the ellipsoid",
+            field / spread,
+        )
+    })
+}
+
+/// What to do about [`run_off`] where no gross errors explain it.
+const RUN_OFF_ADVICE: &str = "their noise is large for the part of the sphere they cover. Rotate the sensor through more attitudes, or give the field strength with --field F (from a geomagnetic model), which fixes the ellipsoid's size";
 
 /// A start when the algebraic fit fails: the fitted sphere.
 fn sphere_start(readings: &[Vec3]) -> (Vec3, Mat3) {
@@ -395,6 +448,7 @@ pub(crate) fn fit_ellipsoid(
                 readings,
                 robust,
                 "the readings do not determine an ellipsoid (the fitted shape is degenerate)",
+                MORE_ATTITUDES,
             ));
         }
         let c = d.powf(-1.0 / 3.0);
@@ -406,12 +460,16 @@ pub(crate) fn fit_ellipsoid(
         se_a = normalised.map_or(se_a.map(|row| row.map(|v| v * c)), |(_, m)| m);
         a = a.map(|row| row.map(|v| v * c));
         field = c;
+        if let Some(what) = run_off(readings, &a, &b, field) {
+            return Err(not_an_ellipsoid(readings, robust, &what, RUN_OFF_ADVICE));
+        }
     }
     if !a.iter().flatten().chain(&b).all(|v| v.is_finite()) || sqrt_spd(&a).is_none() {
         return Err(not_an_ellipsoid(
             readings,
             robust,
             "the ellipsoid fit did not converge to a positive-definite shape: the readings do not outline an ellipsoid",
+            MORE_ATTITUDES,
         ));
     }
     let model = EllipsoidModel {
@@ -802,5 +860,23 @@ mod tests {
             .sum::<f64>()
             / clean.len() as f64;
         assert!((m.field - mean).abs() < 0.01, "{} vs {mean}", m.field);
+    }
+
+    #[test]
+    fn a_fit_that_ran_off_to_a_far_larger_ellipsoid_is_refused() {
+        // Readings on the upper half of the unit sphere. Its own sphere (F = 1, b = 0) is
+        // a fit; a sphere of radius 101 centred 100 below the pole, or 100 to one side of
+        // it, is not: seen from there the readings lie within 0.6° of one direction, and
+        // F is 117 times their spread (0.87).
+        let upper: Vec<Vec3> = sphere_points(400)
+            .into_iter()
+            .filter(|p| p[2] > 0.0)
+            .collect();
+        let identity = crate::linalg::IDENTITY;
+        assert_eq!(run_off(&upper, &identity, &[0.0; 3], 1.0), None);
+        for centre in [[0.0, 0.0, -100.0], [100.0, 0.0, 1.0]] {
+            let what = run_off(&upper, &identity, &centre, 101.0).unwrap();
+            assert!(what.contains("117 times the readings' spread"), "{what}");
+        }
     }
 }
