@@ -86,6 +86,14 @@ fn sym(p: &[f64]) -> Mat3 {
 /// Where each of the six free entries sits in A.
 const SYM_INDEX: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
 
+/// The mean of the readings and their spread, the RMS distance from it.
+fn mean_and_spread<'a>(rows: impl Iterator<Item = &'a Vec3> + Clone) -> (Vec3, f64) {
+    let n = rows.clone().count() as f64;
+    let mean: Vec3 = std::array::from_fn(|i| rows.clone().map(|r| r[i]).sum::<f64>() / n);
+    let spread = (rows.map(|r| norm(&sub(r, &mean)).powi(2)).sum::<f64>() / n).sqrt();
+    (mean, spread)
+}
+
 /// The algebraic (linear least-squares) ellipsoid through the readings: xᵀMx + 2gᵀx = 1 on
 /// centred, scaled data, then centre and shape. Returns (b, A₀) with |A₀(x − b)| ≈ 1, or
 /// `None` when the readings do not outline an ellipsoid.
@@ -99,10 +107,9 @@ pub(crate) fn algebraic_fit(readings: &[Vec3], weights: Option<&[f64]>) -> Optio
             .map(|(k, r)| (weights.map_or(1.0, |w| w[k]), r))
             .filter(|(w, _)| *w != 0.0)
     };
-    let n = rows().count() as f64;
-    let mu: Vec3 = std::array::from_fn(|i| rows().map(|(_, r)| r[i]).sum::<f64>() / n);
-    let s = (rows().map(|(_, r)| norm(&sub(r, &mu)).powi(2)).sum::<f64>() / n).sqrt();
-    if !(s > 0.0) || n < 9.0 {
+    let n = rows().count();
+    let (mu, s) = mean_and_spread(rows().map(|(_, r)| r));
+    if !(s > 0.0) || n < 9 {
         return None;
     }
     let mut ata = [0.0; 81];
@@ -290,13 +297,7 @@ pub const RUN_OFF_RESULTANT: f64 = 0.95;
 /// times the readings' spread. Every other fit was under 1.2 times.
 fn run_off(readings: &[Vec3], a: &Mat3, b: &Vec3, field: f64) -> Option<String> {
     let n = readings.len() as f64;
-    let mean: Vec3 = std::array::from_fn(|i| readings.iter().map(|r| r[i]).sum::<f64>() / n);
-    let spread = (readings
-        .iter()
-        .map(|r| norm(&sub(r, &mean)).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let (_, spread) = mean_and_spread(readings.iter());
     if !(field > RUN_OFF_FIELD_OVER_SPREAD * spread) {
         return None;
     }
