@@ -70,11 +70,9 @@ pub fn sphere_centre(readings: &[Vec3]) -> Vec3 {
     let mut keep = vec![true; readings.len()];
     for pass in 0..6 {
         let d: Vec<f64> = readings.iter().map(|r| norm(&sub(r, &centre))).collect();
-        let median = crate::lsq::median(&d);
-        let s = crate::lsq::mad_scale(&d.iter().map(|v| v - median).collect::<Vec<_>>());
-        let next: Vec<bool> = d
+        let next: Vec<bool> = crate::lsq::robust_z(&d)
             .iter()
-            .map(|v| (v - median).abs() <= crate::lsq::GROSS_ERROR_SCALES * s)
+            .map(|z| *z <= crate::lsq::GROSS_ERROR_SCALES)
             .collect();
         if pass > 0 && next == keep {
             break;

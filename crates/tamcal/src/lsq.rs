@@ -316,6 +316,16 @@ pub fn mad_scale(r: &[f64]) -> f64 {
     1.4826 * median(&r.iter().map(|v| v.abs()).collect::<Vec<f64>>())
 }
 
+/// How far each value is from their median, in robust standard deviations
+/// ([`mad_scale`] of the deviations; where that is 0, the values at the median are 0 away
+/// and any other is far).
+pub fn robust_z(v: &[f64]) -> Vec<f64> {
+    let centre = median(v);
+    let deviations: Vec<f64> = v.iter().map(|x| x - centre).collect();
+    let s = mad_scale(&deviations).max(f64::MIN_POSITIVE);
+    deviations.iter().map(|d| d.abs() / s).collect()
+}
+
 /// The median of the values that are not NaN (NaN if there are none).
 pub fn median(v: &[f64]) -> f64 {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
@@ -569,6 +579,9 @@ mod tests {
         assert_eq!(median(&[f64::NAN, 5.0, -1.0, f64::NAN]), 2.0);
         assert!(median(&[f64::NAN]).is_nan());
         assert_eq!(mad_scale(&[-1.0, 2.0, -3.0]), 1.4826 * 2.0);
+        // Median 2, deviations (−1, 0, 8), their MAD scale 1.4826.
+        let z = robust_z(&[1.0, 2.0, 10.0]);
+        assert_eq!(z, vec![1.0 / 1.4826, 0.0, 8.0 / 1.4826]);
     }
 
     #[test]

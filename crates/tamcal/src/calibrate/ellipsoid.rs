@@ -216,12 +216,7 @@ fn screened_algebraic_fit(readings: &[Vec3]) -> Option<((Vec3, Mat3), Vec<f64>, 
     }
     .or_else(|| algebraic_fit(&sample, None))?;
     // Each row's residual from `fit` in robust standard deviations.
-    let standardised = |fit: &(Vec3, Mat3), rows: &[Vec3]| -> Vec<f64> {
-        let u = radial(fit, rows);
-        let centre = lsq::median(&u);
-        let s = lsq::mad_scale(&u.iter().map(|v| v - centre).collect::<Vec<_>>());
-        u.iter().map(|v| (v - centre).abs() / s).collect()
-    };
+    let standardised = |fit: &(Vec3, Mat3), rows: &[Vec3]| lsq::robust_z(&radial(fit, rows));
     let within = |z: &[f64]| -> Vec<f64> {
         z.iter()
             .map(|z| f64::from(u8::from(*z <= START_SCALES)))
