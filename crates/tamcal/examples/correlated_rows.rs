@@ -23,8 +23,8 @@ use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use tamcal::calibrate::{
-    Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator, HybridCalibrator,
-    Linear9Calibrator, Model, TrainingData,
+    Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator, HybridBase, HybridCalibrator,
+    Linear9Calibrator, Method, Model, TrainingData,
 };
 use tamcal::metrics::Metrics;
 use tamcal::simulate::{along_spiral, simulate, Field, Sensor};
@@ -76,7 +76,13 @@ fn main() -> Result<(), tamcal::Error> {
                 Ok(Metrics::of(&model.correct(&x)?.magnitude, &vec![field; x.len()]).rmse)
             };
             let ellipsoid = score(&EllipsoidCalibrator::default().fit(&data)?.model)?;
-            let fitted = HybridCalibrator::default().fit(&data)?.model;
+            // The GP on the ellipsoid's residual, which these numbers are about.
+            let fitted = HybridCalibrator {
+                base: HybridBase::Given(Method::Ellipsoid),
+                ..HybridCalibrator::default()
+            }
+            .fit(&data)?
+            .model;
             let hybrid = score(&fitted)?;
             let chosen = match &fitted {
                 Model::Hybrid(h) => h.block_validation.as_ref().map_or("none".into(), |v| {

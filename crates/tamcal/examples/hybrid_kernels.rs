@@ -7,7 +7,7 @@
 //! `cargo run --release --example hybrid_kernels -- KIND A N KERNEL...`, e.g.
 //! `-- cubic 1e-3 80 rbf rbf+poly3+poly4`
 
-use tamcal::calibrate::{Correction, Method, TrainingData};
+use tamcal::calibrate::{Correction, HybridBase, Method, TrainingData};
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
@@ -47,7 +47,11 @@ fn main() -> Result<(), tamcal::Error> {
         scores[0].push(score(FitSpec::with_method(Method::Ellipsoid))?);
         scores[1].push(score(FitSpec::with_method(Method::Gpr))?);
         for (i, k) in kernels.iter().enumerate() {
-            scores[i + 2].push(score(FitSpec::with_method(Method::Hybrid).with_kernel(k))?);
+            // The GP on the ellipsoid's residual, which these numbers are about.
+            scores[i + 2].push(score(FitSpec {
+                base: HybridBase::Given(Method::Ellipsoid),
+                ..FitSpec::with_method(Method::Hybrid).with_kernel(k)
+            })?);
         }
     }
     let mut line = format!(

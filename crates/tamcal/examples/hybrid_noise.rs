@@ -8,7 +8,7 @@
 //! `auto` by default, which is rbf+poly3+poly4 on these rows; `rbf` for the one it had
 //! before)
 
-use tamcal::calibrate::{Correction, Method, Model, TrainingData};
+use tamcal::calibrate::{Correction, HybridBase, Method, Model, TrainingData};
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::median;
@@ -41,7 +41,9 @@ fn main() -> Result<(), tamcal::Error> {
             ] {
                 let mut spec = FitSpec::with_method(method);
                 if method == Method::Hybrid {
+                    // The GP on the ellipsoid's residual, which these numbers are about.
                     spec = spec.with_kernel(&kernel);
+                    spec.base = HybridBase::Given(Method::Ellipsoid);
                 }
                 let fitted = spec.fit(&train, &|_, _| {})?;
                 out.push(Metrics::of(&fitted.model.correct(&x[80..])?.magnitude, &r[80..]).rmse);

@@ -15,7 +15,9 @@
 //!
 //! `cargo run --release --example noise_estimate [-- ROWS SEEDS]` (default 96 30)
 
-use tamcal::calibrate::{magnitudes, Correction, Method, Model, SensorNoiseSource, TrainingData};
+use tamcal::calibrate::{
+    magnitudes, Correction, HybridBase, Method, Model, SensorNoiseSource, TrainingData,
+};
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::paper::{median, noise_kept, noise_sums, radial_noise, FIELD};
@@ -117,6 +119,8 @@ fn main() -> Result<(), tamcal::Error> {
 
             let mut hybrid = FitSpec::with_method(Method::Hybrid);
             hybrid.gp.seed = seed;
+            // The GP on the ellipsoid's residual, which these numbers are about.
+            hybrid.base = HybridBase::Given(Method::Ellipsoid);
             let model = hybrid.fit(&data, &|_, _| {})?.model;
             columns[6].push(held_out(&model)?);
             columns[8].push(at_45k(&model)?);

@@ -4,15 +4,15 @@
 //! the distortion `kind` of strength `a`. For seeds 1–30: N training rows at 50 000 nT,
 //! then max(16, N/5) held-out attitudes of the same sensor in fields of 45 000, 50 000
 //! and 55 000 nT (the same attitudes and noise in each); median held-out RMSE of
-//! `ellipsoid`, `cubic` and `hybrid` on the ellipsoid and on `cubic`, and the noise
-//! floor (each row's noise along its field: what a perfect correction leaves); and the
-//! F statistic of the cubic terms against linear9.
+//! `ellipsoid`, `cubic`, and `hybrid` on the ellipsoid, on `cubic` and on the base it
+//! chooses, and the noise floor (each row's noise along its field: what a perfect
+//! correction leaves); and the F statistic of the cubic terms against linear9.
 //!
 //! `cargo run --release --example nonlinear_transfer -- KIND A N`, e.g.
 //! `-- cubic 1e-3 80`
 
 use tamcal::calibrate::{
-    Correction, CubicModel, Model, TrainingData, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
+    Correction, CubicModel, Model, TrainingData, CUBIC_SHARE, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
 };
 use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
@@ -74,12 +74,14 @@ fn main() -> Result<(), tamcal::Error> {
             spec.gp.seed = seed;
             let model = spec.fit(&train, &|_, _| {})?.model;
             // The F statistic of the cubic terms against linear9, as the fit found it.
-            if let Model::Cubic(CubicModel {
-                f_statistic: Some(f),
-                ..
-            }) = &model
+            if let Model::Cubic(
+                cubic @ CubicModel {
+                    f_statistic: Some(f),
+                    ..
+                },
+            ) = &model
             {
-                f_stats.push(*f);
+                f_stats.push((*f, cubic.cubic_error().is_some()));
             }
             for k in 0..FIELDS.len() {
                 let c = model.correct(&readings[k][n..])?;
@@ -100,15 +102,17 @@ fn main() -> Result<(), tamcal::Error> {
         println!("F of the cubic terms: none (a fit gives it from 42 rows on)");
         return Ok(());
     }
-    f_stats.sort_by(f64::total_cmp);
-    let count = |keep: &dyn Fn(f64) -> bool| f_stats.iter().filter(|f| keep(**f)).count();
+    f_stats.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let count = |keep: &dyn Fn(f64) -> bool| f_stats.iter().filter(|f| keep(f.0)).count();
     println!(
-        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes the terms are not told from noise) on {}, from {CUBIC_STRONG_F} (a hybrid notes the sensor's cubic error) on {} of {}",
-        median(&f_stats),
-        f_stats[0],
-        f_stats[f_stats.len() - 1],
+        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes the terms are not told from noise) on {}, from {CUBIC_STRONG_F} on {}, and taking {:.0} % of linear9's residual besides (the hybrid's cubic error: its note, or its base) on {} of {}",
+        median(&f_stats.iter().map(|f| f.0).collect::<Vec<_>>()),
+        f_stats[0].0,
+        f_stats[f_stats.len() - 1].0,
         count(&|f| f < CUBIC_SIGNIFICANT_F),
         count(&|f| f >= CUBIC_STRONG_F),
+        100.0 * CUBIC_SHARE,
+        f_stats.iter().filter(|f| f.1).count(),
         f_stats.len()
     );
     Ok(())

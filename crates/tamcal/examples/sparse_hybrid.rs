@@ -12,7 +12,7 @@
 
 use std::time::Instant;
 
-use tamcal::calibrate::{Correction, Method, Model, TrainingData};
+use tamcal::calibrate::{Correction, HybridBase, Method, Model, TrainingData};
 use tamcal::metrics::Metrics;
 use tamcal::ops::FitSpec;
 use tamcal::simulate::{simulate, Field, Sensor};
@@ -67,6 +67,8 @@ fn main() -> Result<(), tamcal::Error> {
                 let mut spec = FitSpec::with_method(Method::Hybrid);
                 spec.gp.seed = seed;
                 spec.gp.inducing = Some(inducing);
+                // The GP on the ellipsoid's residual, which these numbers are about.
+                spec.base = HybridBase::Given(Method::Ellipsoid);
                 let t = Instant::now();
                 let model = spec.fit(&data, &|_, _| {})?.model;
                 let seconds = t.elapsed().as_secs_f64();

@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
     constant_value, magnitudes, Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator,
-    Fitted, GpOptions, GprCalibrator, HybridCalibrator, Linear9Calibrator, Method, Model,
-    NoiseEstimate, ParametricOptions, TrainingData,
+    Fitted, GpOptions, GprCalibrator, HybridBase, HybridCalibrator, Linear9Calibrator, Method,
+    Model, NoiseEstimate, ParametricOptions, TrainingData,
 };
 use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
@@ -23,7 +23,7 @@ pub struct FitSpec {
     pub method: Method,
     pub gp: GpOptions,
     /// Base of the hybrid.
-    pub base: Method,
+    pub base: HybridBase,
     pub robust: bool,
     pub allow_low_coverage: bool,
 }
@@ -33,7 +33,7 @@ impl Default for FitSpec {
         FitSpec {
             method: Method::Gpr,
             gp: GpOptions::default(),
-            base: Method::Ellipsoid,
+            base: HybridBase::Auto,
             robust: false,
             allow_low_coverage: false,
         }

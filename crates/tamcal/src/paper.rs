@@ -4,7 +4,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibrate::{magnitudes, Correction, Method, Model, SensorNoiseSource, TrainingData};
+use crate::calibrate::{
+    magnitudes, Correction, HybridBase, Method, Model, SensorNoiseSource, TrainingData,
+};
 use crate::error::Result;
 use crate::linalg::{inverse, mul_vec, norm, sub, Vec3};
 use crate::metrics::Metrics;
@@ -64,10 +66,11 @@ fn methods(restarts: usize, seed: u64) -> Vec<(&'static str, FitSpec)> {
     let mut hybrid = FitSpec::with_method(Method::Hybrid);
     hybrid.gp.restarts = Some(restarts);
     hybrid.gp.seed = seed;
-    let hybrid_on_cubic = FitSpec {
-        base: Method::Cubic,
+    let on = |base| FitSpec {
+        base: HybridBase::Given(base),
         ..hybrid.clone()
     };
+    let (hybrid_on_ellipsoid, hybrid_on_cubic) = (on(Method::Ellipsoid), on(Method::Cubic));
     vec![
         ("gpr", bounded),
         ("gpr-unconstrained", free),
@@ -75,6 +78,7 @@ fn methods(restarts: usize, seed: u64) -> Vec<(&'static str, FitSpec)> {
         ("linear9", FitSpec::with_method(Method::Linear9)),
         ("cubic", FitSpec::with_method(Method::Cubic)),
         ("hybrid", hybrid),
+        ("hybrid-ellipsoid", hybrid_on_ellipsoid),
         ("hybrid-cubic", hybrid_on_cubic),
     ]
 }

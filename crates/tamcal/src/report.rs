@@ -1143,6 +1143,7 @@ mod tests {
             field: 50_000.0,
             residual_rms: 1.0,
             f_statistic: Some(1.5),
+            cubic_share: Some(0.01),
         };
         let rows = parameter_rows(&Model::Cubic(model.clone()));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();

@@ -942,7 +942,7 @@ fn usage_errors_exit_2() {
             vec![
                 "fit", "a.csv", "--method", "hybrid", "--base", "gpr", "-o", "m.json",
             ],
-            "[possible values: ellipsoid, linear9, cubic]",
+            "[possible values: auto, ellipsoid, linear9, cubic]",
         ),
         (
             vec!["fit", "a.csv", "--kernel", "rbf+banana", "-o", "m.json"],

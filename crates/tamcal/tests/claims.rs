@@ -10,7 +10,7 @@
 mod common;
 
 use tamcal::calibrate::{
-    magnitudes, Correction, Fitted, HybridInputs, Method, Model, TrainingData,
+    magnitudes, Correction, Fitted, HybridBase, HybridInputs, Method, Model, TrainingData,
     CUBIC_BLOCK_SIGNIFICANT_F,
 };
 use tamcal::dataset::{Dataset, VectorColumns};
@@ -111,7 +111,14 @@ fn paper_protocol_transfer_and_survey() {
     }
 
     // Transfer: the vector methods keep their error in other fields; gpr does not.
-    for m in ["ellipsoid", "linear9", "cubic", "hybrid", "hybrid-cubic"] {
+    for m in [
+        "ellipsoid",
+        "linear9",
+        "cubic",
+        "hybrid",
+        "hybrid-ellipsoid",
+        "hybrid-cubic",
+    ] {
         let s = get(m);
         let at = |f: f64| s.transfer_rmse.iter().find(|(x, _)| *x == f).unwrap().1;
         for f in [45_000.0, 55_000.0] {
@@ -137,14 +144,15 @@ fn paper_protocol_transfer_and_survey() {
     );
     assert!(survey("hybrid") < survey("gpr"));
     // The sensor's error is a per-axis cubic, which the cubic base carries to every
-    // field strength and the hybrid's GP, by direction, cannot (measured: 1.022 against
-    // 1.275 nT).
+    // field strength and the GP on the ellipsoid, by direction, cannot (measured: 1.022
+    // against 1.275 nT); the hybrid left to choose its base chooses the cubic.
     assert!(
-        survey("hybrid-cubic") < 0.9 * survey("hybrid"),
+        survey("hybrid-cubic") < 0.9 * survey("hybrid-ellipsoid"),
         "{} vs {}",
         survey("hybrid-cubic"),
-        survey("hybrid")
+        survey("hybrid-ellipsoid")
     );
+    assert_eq!(survey("hybrid"), survey("hybrid-cubic"));
 
     // The kernel comparison ranks real fits: the ranking is sorted and every row scored.
     let ranked = &r.kernels.ranked;
@@ -212,7 +220,11 @@ fn polynomial_terms_let_the_hybrid_follow_a_cubic_sensor_from_80_rows() {
             let m = fitted(&spec, &x[..80], Some(&r[..80])).model;
             Metrics::of(&m.correct(&x[80..]).unwrap().magnitude, &r[80..]).rmse
         };
-        let hybrid = |k: &str| FitSpec::with_method(Method::Hybrid).with_kernel(k);
+        // On the ellipsoid: the hybrid left to choose takes the cubic base here.
+        let hybrid = |k: &str| FitSpec {
+            base: HybridBase::Given(Method::Ellipsoid),
+            ..FitSpec::with_method(Method::Hybrid).with_kernel(k)
+        };
         rbf.push(score(hybrid("rbf")));
         poly.push(score(hybrid("rbf+poly3+poly4")));
         gpr.push(score(FitSpec::with_method(Method::Gpr)));
@@ -242,25 +254,35 @@ fn a_cubic_model_carries_a_cubic_sensor_s_correction_to_other_fields() {
         ..Sensor::default()
     };
     let fields = [45_000.0, 55_000.0];
-    let (mut floor, mut scores) = (vec![], vec![vec![vec![]; fields.len()]; 3]);
+    let (mut floor, mut scores) = (vec![], vec![vec![vec![]; fields.len()]; 4]);
     for seed in 1..=10 {
         let (x, r, seed_floor) = protocol_seed(&sensor, seed);
         floor.push(seed_floor);
-        let hybrid = FitSpec::with_method(Method::Hybrid);
+        let hybrid = |base| FitSpec {
+            base,
+            ..FitSpec::with_method(Method::Hybrid)
+        };
         let specs = [
             FitSpec::with_method(Method::Cubic),
-            FitSpec {
-                base: Method::Cubic,
-                ..hybrid.clone()
-            },
-            hybrid,
+            hybrid(HybridBase::Given(Method::Cubic)),
+            hybrid(HybridBase::Given(Method::Ellipsoid)),
+            hybrid(HybridBase::Auto),
         ];
         for (k, spec) in specs.iter().enumerate() {
             let f = fitted(spec, &x[..80], Some(&r[..80]));
-            // The hybrid on the ellipsoid says what it cannot carry to another field.
+            // The hybrid on the ellipsoid says what it cannot carry to another field; the
+            // hybrid left to choose its base chooses cubic, and says why.
             assert_eq!(
                 f.notes.iter().any(|n| n.contains("--base cubic")),
                 k == 2,
+                "{:?}",
+                f.notes
+            );
+            assert_eq!(
+                f.notes
+                    .iter()
+                    .any(|n| n.starts_with("the hybrid's base: cubic, since")),
+                k == 3,
                 "{:?}",
                 f.notes
             );
@@ -292,6 +314,11 @@ fn a_cubic_model_carries_a_cubic_sensor_s_correction_to_other_fields() {
         );
         // The hybrid on the ellipsoid: 5.30 and 7.13 nT.
         assert!(at(2, j) >= 3.0 * floor, "hybrid at {f}: {}", at(2, j));
+        assert!(
+            at(3, j) <= 1.3 * floor,
+            "hybrid on the base it chose at {f}: {}",
+            at(3, j)
+        );
     }
 }
 
@@ -515,19 +542,27 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     let test = simulate(&sensor, survey, 2000, 22);
     let xt: Vec<[f64; 3]> = test.iter().map(|s| s.measured).collect();
     let rt: Vec<f64> = test.iter().map(|s| s.reference).collect();
-    let fit = |method: Method, rows: &[tamcal::simulate::Sample]| {
+    let fit_spec = |spec: FitSpec, rows: &[tamcal::simulate::Sample]| {
         let x: Vec<[f64; 3]> = rows.iter().map(|s| s.measured).collect();
         let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
-        let f = fitted(&FitSpec::with_method(method), &x, Some(&r));
+        let f = fitted(&spec, &x, Some(&r));
         let corrected = f.model.correct(&xt).unwrap().magnitude;
         let rmse = tamcal::metrics::Metrics::of(&corrected, &rt).rmse;
         (rmse, f.model, f.warnings)
+    };
+    let fit =
+        |method, rows: &[tamcal::simulate::Sample]| fit_spec(FitSpec::with_method(method), rows);
+    // The GP on the ellipsoid, which has the whole cubic error to follow: left to choose,
+    // the hybrid takes the cubic base here.
+    let on_ellipsoid = FitSpec {
+        base: HybridBase::Given(Method::Ellipsoid),
+        ..FitSpec::with_method(Method::Hybrid)
     };
     let inputs = |m: &Model| match m {
         Model::Hybrid(h) => h.gp_inputs,
         _ => unreachable!(),
     };
-    let (hybrid, model, _) = fit(Method::Hybrid, &train);
+    let (hybrid, model, _) = fit_spec(on_ellipsoid.clone(), &train);
     assert_eq!(inputs(&model), HybridInputs::VectorOverField);
     let (ellipsoid, _, _) = fit(Method::Ellipsoid, &train);
     let (gpr, model, warnings) = fit(Method::Gpr, &train);
@@ -559,7 +594,7 @@ fn a_hybrid_trained_in_a_varying_field_follows_an_error_that_grows_with_the_fiel
     // The same attitudes in one field: the reference is constant, and the direction it
     // is (from |B̂|/F the GP could learn its own target).
     let one_field = simulate(&sensor, Field::Constant(50_000.0), 500, 21);
-    let (_, model, _) = fit(Method::Hybrid, &one_field);
+    let (_, model, _) = fit_spec(on_ellipsoid, &one_field);
     assert_eq!(inputs(&model), HybridInputs::Direction);
 }
 
@@ -584,10 +619,13 @@ fn the_hybrid_s_gp_smooths_and_says_when_it_has_not() {
             readings: &x,
             reference: Some(&r),
         };
-        let fitted = FitSpec::with_method(Method::Hybrid)
-            .with_kernel(kernel)
-            .fit(&data, &|_, _| {})
-            .unwrap();
+        // On the ellipsoid, which leaves the cubic error to the GP.
+        let fitted = FitSpec {
+            base: HybridBase::Given(Method::Ellipsoid),
+            ..FitSpec::with_method(Method::Hybrid).with_kernel(kernel)
+        }
+        .fit(&data, &|_, _| {})
+        .unwrap();
         let warned = fitted.warnings.iter().any(|w| w.contains("leave-one-out"));
         let c = fitted.model.correct(&x).unwrap().magnitude;
         let in_sample = tamcal::metrics::Metrics::of(&c, &r).rmse;

@@ -947,11 +947,31 @@ fn fit_prints_the_vector_parameters_it_saved() {
     }
     let hybrid = ok_stderr(
         &d,
-        &["fit", "sim.csv", "--method", "hybrid", "-o", "m.json"],
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "hybrid",
+            "--base",
+            "ellipsoid",
+            "-o",
+            "m.json",
+        ],
     );
     assert!(
         hybrid.contains("  its ellipsoid base:\n    hard-iron offset b: ")
             && hybrid.contains("    soft-iron matrix A: ["),
+        "{hybrid}"
+    );
+    // Left to choose, the hybrid takes the cubic base on this sensor, and says why.
+    let hybrid = ok_stderr(
+        &d,
+        &["fit", "sim.csv", "--method", "hybrid", "-o", "m.json"],
+    );
+    assert!(
+        hybrid.contains("note: the hybrid's base: cubic, since the sensor has a cubic error")
+            && hybrid.contains("  its cubic base:\n    offset z: ")
+            && hybrid.contains("    cubic c: "),
         "{hybrid}"
     );
     let gpr = ok_stderr(&d, &["fit", "sim.csv", "-o", "m.json"]);
@@ -1226,6 +1246,7 @@ fn paper_is_deterministic_and_shows_the_trap() {
             "linear9",
             "cubic",
             "hybrid",
+            "hybrid-ellipsoid",
             "hybrid-cubic"
         ]
     );

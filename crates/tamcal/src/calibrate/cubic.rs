@@ -59,6 +59,10 @@ pub struct CubicModel {
     /// aside, and on fewer than 42 rows.
     #[serde(default)]
     pub f_statistic: Option<f64>,
+    /// The share of linear9's residual sum of squares that the cubic terms take away on
+    /// the same rows; given where [`CubicModel::f_statistic`] is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cubic_share: Option<f64>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
@@ -82,6 +86,21 @@ pub const SIGNIFICANT_F: f64 = 2.6;
 /// quadratic distortion's, 8 of a local bump's, and every fit of a cubic, saturating or
 /// quintic one.
 pub const STRONG_F: f64 = 6.0;
+
+/// The share of linear9's residual that the cubic terms must take, besides a strong F,
+/// for a hybrid to take them as the sensor's (see [`CubicModel::cubic_error`]). A strong
+/// F says the terms are there, not that they matter: where other errors dominate what
+/// linear9 leaves (a room's field varying along the path, part of the sphere missing),
+/// the terms take a small part of it and still pass the F test on many rows, and what
+/// they do there is not the sensor's. Measured on 200 random sensors (see
+/// [`crate::calibrate::choose_hybrid_base`]): every cubic sensor's fit with a strong F took
+/// 27 % or more (the least: K3 = 1e-3 at σ = 10 nT on 60 rows; over 99 % at σ = 1 nT), and
+/// on every one of them a cubic base scored better than the ellipsoid in the training
+/// field as in another. On held-out quarters of the real recordings (`real_holdout`), the
+/// three folds with a strong F took 8 and 10 % (the counts file, F = 7 and 9) and 17 %
+/// (the full-sphere HMC5883L, F = 13 from blocks), and there `cubic` scored 5–16 % worse
+/// than the ellipsoid on the quarter left out.
+pub const CUBIC_SHARE: f64 = 0.25;
 
 /// Degrees of freedom left, at least, for [`SIGNIFICANT_F`] and [`STRONG_F`] to mean what
 /// they say: with fewer, F's tail is far longer (its 0.1 % point is 7.1 at 30 and 33 at
@@ -132,15 +151,41 @@ impl CubicModel {
         }
     }
 
+    /// (F, share) where this model's cubic terms are plainly the sensor's: F from
+    /// [`CubicModel::f_points`]'s strong point on, and taking [`CUBIC_SHARE`] or more of
+    /// linear9's residual.
+    pub fn cubic_error(&self) -> Option<(f64, f64)> {
+        let strong = self.f_points().1;
+        let f = self.f_statistic.filter(|f| *f >= strong)?;
+        let share = self.cubic_share.filter(|s| *s >= CUBIC_SHARE)?;
+        Some((f, share))
+    }
+
+    /// What the fit found, where its cubic terms are plainly the sensor's.
+    fn plain_cubic_error(&self) -> Option<String> {
+        let (f, share) = self.cubic_error()?;
+        let [x, y, z] = self.cubic;
+        Some(format!(
+            "the sensor has a cubic error on its axes (F = {f:.0} for the cubic terms, which take {:.0} % of what linear9 leaves; c = {x:.3e}, {y:.3e}, {z:.3e})",
+            100.0 * share
+        ))
+    }
+
     /// For a hybrid on another base, whose GP reads the direction alone: the note where
     /// this model's cubic terms are plainly there, for that GP learns their effect in
     /// the training field only.
     pub fn transfer_note(&self) -> Option<String> {
-        let strong = self.f_points().1;
-        let f = self.f_statistic.filter(|f| *f >= strong)?;
-        let [x, y, z] = self.cubic;
         Some(format!(
-            "the sensor has a cubic error on its axes (F = {f:.0} for the cubic terms; c = {x:.3e}, {y:.3e}, {z:.3e}): what it does to the magnitude grows with the field strength, which the hybrid's GP learns at this one; for use in other fields, fit with --base cubic"
+            "{}: what it does to the magnitude grows with the field strength, which the hybrid's GP learns at this one; for use in other fields, fit with --base cubic",
+            self.plain_cubic_error()?
+        ))
+    }
+
+    /// For a hybrid that chose this model as its base: why.
+    pub fn chosen_base_note(&self) -> Option<String> {
+        Some(format!(
+            "the hybrid's base: cubic, since {}: what it does to the magnitude grows with the field strength, and a GP on the ellipsoid would learn it at this one only (--base ellipsoid keeps the ellipsoid)",
+            self.plain_cubic_error()?
         ))
     }
 
@@ -289,6 +334,7 @@ pub(crate) fn fit_cubic(
     let se = lsq.stderr();
     let linear_rss =
         linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
+    let has_f = !robust && m >= PARAMETERS + F_MIN_DOF;
     let model = CubicModel {
         offset: [p[0], p[1], p[2]],
         scale: [p[3], p[4], p[5]],
@@ -304,12 +350,12 @@ pub(crate) fn fit_cubic(
         mode: linear.mode,
         field,
         residual_rms: lsq.residual_rms(),
-        f_statistic: (!robust && m >= PARAMETERS + F_MIN_DOF).then(|| {
-            match (lsq.blocks, &lsq.covariance) {
-                (Some(g), Some(cov)) => block_f_statistic(cov, &p[9..12], g),
-                _ => f_statistic(linear_rss, lsq.kept_rss(), m),
-            }
+        f_statistic: has_f.then(|| match (lsq.blocks, &lsq.covariance) {
+            (Some(g), Some(cov)) => block_f_statistic(cov, &p[9..12], g),
+            _ => f_statistic(linear_rss, lsq.kept_rss(), m),
         }),
+        cubic_share: has_f
+            .then(|| (linear_rss - lsq.kept_rss()) / linear_rss.max(f64::MIN_POSITIVE)),
     };
     Ok(CubicFit {
         model,

@@ -17,7 +17,7 @@ use gp::{
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::fit_ellipsoid;
-use super::hybrid::{relative_noise_gain, HybridCalibrator};
+use super::hybrid::{relative_noise_gain, HybridBase, HybridCalibrator};
 use super::{
     check_training, constant_value, magnitude_noise_gains, magnitudes, Calibrator, Corrected,
     Correction, Fitted, Method, Model, TrainingData,
@@ -485,7 +485,7 @@ fn residual_by_direction(readings: &[Vec3], reference: &[f64], options: &GpOptio
     let readings: Vec<Vec3> = readings.iter().step_by(stride).copied().collect();
     let reference: Vec<f64> = reference.iter().step_by(stride).copied().collect();
     let hybrid = HybridCalibrator {
-        base: Method::Ellipsoid,
+        base: HybridBase::Given(Method::Ellipsoid),
         gp: GpOptions {
             kernel: "rbf".into(),
             restarts: Some(0),

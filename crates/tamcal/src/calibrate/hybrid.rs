@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use gp::{InputScaling, Inputs};
 use serde::{Deserialize, Serialize};
 
-use super::cubic::fit_cubic;
+use super::cubic::{fit_cubic, CubicModel};
 use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING, EXACT_LIMIT};
 use super::linear9::fit_linear9;
@@ -527,9 +527,46 @@ fn noise_from_blocks(
     ))
 }
 
+/// The parametric model a hybrid starts from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HybridBase {
+    /// `cubic` where the rows show a cubic error on the sensor's axes plainly (see
+    /// [`choose_base`]), `ellipsoid` otherwise.
+    #[default]
+    Auto,
+    /// This one: `ellipsoid`, `linear9` or `cubic`.
+    Given(Method),
+}
+
+/// The hybrid's base where it is chosen from the rows ([`HybridBase::Auto`]): `cubic`
+/// where its fit finds the sensor's cubic error ([`CubicModel::cubic_error`]: a strong F,
+/// and a quarter of linear9's residual taken), over most of the sphere
+/// ([`TRANSFER_NOTE_COVERAGE`]), and without `--robust` (whose weights give no F);
+/// `ellipsoid` otherwise.
+///
+/// The GP on the ellipsoid learns a cubic error as a relative error by direction, which
+/// is right at the training field only (it grows as the square of the field), and the
+/// ellipsoid takes part of it into its gain at that field. Measured on random sensors
+/// (offset up to 5 % of the field, scale 0.9–1.1, non-orthogonality up to 0.03,
+/// K3 ∈ {0, ±1e-3 … 5e-3}, σ = 0.3–10 nT, 40–600 rows at 50 000 nT or in
+/// 45 000–55 000 nT), scored on 400 rows of another seed at 50 000 and at 45 000 nT,
+/// RMSE over σ, seeds 201–400 (1–200 set [`crate::calibrate::CUBIC_SHARE`]): on the 65
+/// cubic sensors with 42 rows or more in a steady field, the hybrid on the ellipsoid had
+/// medians 1.11 / 8.76 (worst 1.35 / 90), on the chosen base 1.06 / 1.07 (worst 1.25 /
+/// 1.24), as `cubic`; on the 28 in a varying field 1.32 / 1.45 → 1.04 / 1.04. None of
+/// the 60 linear sensors' fits chose `cubic`. In `nonlinear_transfer` (80 rows, seeds
+/// 1–30) it chose `cubic` on every seed of a cubic, saturating or quintic error, on none
+/// of a quadratic or cross-axis one, and on 5 of a local bump's.
+pub fn choose_base(cubic: &CubicModel) -> Method {
+    match cubic.cubic_error() {
+        Some(_) => Method::Cubic,
+        None => Method::Ellipsoid,
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct HybridCalibrator {
-    pub base: Method,
+    pub base: HybridBase,
     pub gp: GpOptions,
     pub allow_low_coverage: bool,
 }
@@ -537,7 +574,7 @@ pub struct HybridCalibrator {
 impl Default for HybridCalibrator {
     fn default() -> Self {
         HybridCalibrator {
-            base: Method::Ellipsoid,
+            base: HybridBase::Auto,
             gp: GpOptions {
                 kernel: AUTO_KERNEL.into(),
                 ..GpOptions::default()
@@ -560,16 +597,33 @@ impl HybridCalibrator {
             self.allow_low_coverage,
             self.gp.robust,
         )?;
-        if low && self.base != Method::Ellipsoid {
-            return Err(Error::Unsupported(format!(
-                "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",
-                100.0 * coverage.fraction,
-                self.base.name()
-            )));
+        if let (true, HybridBase::Given(m)) = (low, self.base) {
+            if m != Method::Ellipsoid {
+                return Err(Error::Unsupported(format!(
+                    "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",
+                    100.0 * coverage.fraction,
+                    m.name()
+                )));
+            }
         }
         let robust = self.gp.robust;
         let mut notes = Vec::new();
-        let (base, rejected_rows) = match self.base {
+        // The cubic fit that chooses the base, kept as the base where it is chosen. On
+        // part of the sphere the cubic terms are not told from what else varies along the
+        // path (see TRANSFER_NOTE_COVERAGE).
+        let deciding_cubic = match self.base {
+            HybridBase::Auto if !robust && !low && coverage.fraction >= TRANSFER_NOTE_COVERAGE => {
+                fit_cubic(data.readings, data.reference, false).ok()
+            }
+            _ => None,
+        };
+        let base_method = match self.base {
+            HybridBase::Given(m) => m,
+            HybridBase::Auto => deciding_cubic
+                .as_ref()
+                .map_or(Method::Ellipsoid, |fit| choose_base(&fit.model)),
+        };
+        let (base, rejected_rows) = match base_method {
             Method::Ellipsoid => {
                 let f = fit_ellipsoid(data.readings, data.reference, low, robust)?;
                 let r = rejected(&f.lsq);
@@ -580,12 +634,21 @@ impl HybridCalibrator {
                 (Model::Linear9(m), r)
             }
             Method::Cubic => {
-                let fit = fit_cubic(data.readings, data.reference, robust)?;
-                notes.extend(
-                    fit.model
-                        .insignificance_note()
-                        .map(|n| format!("the hybrid's base: {n} (--base ellipsoid)")),
-                );
+                let fit = match deciding_cubic {
+                    Some(fit) => {
+                        notes.extend(fit.model.chosen_base_note());
+                        fit
+                    }
+                    None => {
+                        let fit = fit_cubic(data.readings, data.reference, robust)?;
+                        notes.extend(
+                            fit.model
+                                .insignificance_note()
+                                .map(|n| format!("the hybrid's base: {n} (--base ellipsoid)")),
+                        );
+                        fit
+                    }
+                };
                 (Model::Cubic(fit.model), fit.rejected)
             }
             other => {
@@ -619,10 +682,10 @@ impl HybridCalibrator {
         } else {
             HybridInputs::Direction
         };
-        // A cubic error the base does not model is one the GP learns at this field only.
-        // On part of the sphere the cubic terms are not told from what else varies along
-        // the path (see TRANSFER_NOTE_COVERAGE), so the note waits for most of it.
-        if self.base != Method::Cubic
+        // A cubic error the base given does not model is one the GP learns at this field
+        // only. On part of the sphere the cubic terms are not told from what else varies
+        // along the path (see TRANSFER_NOTE_COVERAGE), so the note waits for most of it.
+        if matches!(self.base, HybridBase::Given(m) if m != Method::Cubic)
             && gp_inputs == HybridInputs::Direction
             && !robust
             && coverage.fraction >= TRANSFER_NOTE_COVERAGE
@@ -685,7 +748,9 @@ impl HybridCalibrator {
             }
             _ => (gp, None),
         };
-        notes.extend(correlated.map(|c| correlated_note(&c, block_validation.as_ref(), self.base)));
+        notes.extend(
+            correlated.map(|c| correlated_note(&c, block_validation.as_ref(), base_method)),
+        );
         let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {
@@ -696,7 +761,7 @@ impl HybridCalibrator {
             }
         }
         let model = HybridModel {
-            base_method: self.base,
+            base_method,
             gp_inputs,
             base: base.params(),
             kernel: gp::Kernel::from_spec(&options.kernel)?.spec(),
@@ -773,42 +838,99 @@ mod tests {
     }
 
     #[test]
-    fn a_hybrid_without_a_reference_notes_a_cubic_sensor_and_not_a_linear_one() {
+    fn a_hybrid_without_a_reference_takes_a_cubic_sensor_s_base_and_keeps_a_linear_one_s() {
         // F of the cubic terms: 1 000–3 100 at K3 = 1e-3 on 80 rows with a reference
         // (`nonlinear_transfer`); the fitted field strength leaves as much to find.
-        for (k3, noted) in [(1e-3, true), (0.0, false)] {
+        let on = |base| HybridCalibrator {
+            base,
+            ..HybridCalibrator::default()
+        };
+        let chosen = |n: &String| n.starts_with("the hybrid's base: cubic, since");
+        for (k3, cubic_error) in [(1e-3, true), (0.0, false)] {
             let sensor = Sensor {
                 k3,
                 ..Sensor::default()
             };
             let rows = simulate(&sensor, Field::Constant(50_000.0), 200, 4);
             let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
-            let fitted = HybridCalibrator::default()
-                .fit(&TrainingData {
-                    readings: &x,
-                    reference: None,
-                })
-                .unwrap();
+            let data = TrainingData {
+                readings: &x,
+                reference: None,
+            };
+            let fitted = on(HybridBase::Auto).fit(&data).unwrap();
+            let Model::Hybrid(h) = &fitted.model else {
+                panic!()
+            };
+            let expected = if cubic_error {
+                Method::Cubic
+            } else {
+                Method::Ellipsoid
+            };
+            assert_eq!(h.base_method, expected, "K3 = {k3}: {:?}", fitted.notes);
+            assert_eq!(fitted.notes.iter().any(chosen), cubic_error);
+            // Given the ellipsoid, the hybrid keeps it and says what it cannot carry.
+            let fitted = on(HybridBase::Given(Method::Ellipsoid)).fit(&data).unwrap();
             let note = fitted.notes.iter().any(|n| n.contains("--base cubic"));
-            assert_eq!(note, noted, "K3 = {k3}: {:?}", fitted.notes);
-            // The upper half of the sphere alone: no note, whatever F says.
+            assert_eq!(note, cubic_error, "K3 = {k3}: {:?}", fitted.notes);
+            // The upper half of the sphere alone: the ellipsoid and no note, whatever F
+            // says.
             let upper: Vec<Vec3> = rows
                 .iter()
                 .filter(|s| s.truth[2] > 0.0)
                 .map(|s| s.measured)
                 .collect();
-            let fitted = HybridCalibrator::default()
-                .fit(&TrainingData {
-                    readings: &upper,
-                    reference: None,
-                })
-                .unwrap();
-            assert!(fitted.coverage.fraction < TRANSFER_NOTE_COVERAGE);
-            assert!(!fitted.notes.iter().any(|n| n.contains("--base cubic")));
+            let data = TrainingData {
+                readings: &upper,
+                reference: None,
+            };
+            for base in [HybridBase::Auto, HybridBase::Given(Method::Ellipsoid)] {
+                let fitted = on(base).fit(&data).unwrap();
+                assert!(fitted.coverage.fraction < TRANSFER_NOTE_COVERAGE);
+                assert!(!fitted
+                    .notes
+                    .iter()
+                    .any(|n| n.contains("--base cubic") || chosen(n)));
+                let Model::Hybrid(h) = &fitted.model else {
+                    panic!()
+                };
+                assert_eq!(h.base_method, Method::Ellipsoid);
+            }
             // Where the gate, not F, keeps it back: F = 1 062 at K3 = 1e-3 (4.8 at 0).
             let cubic = fit_cubic(&upper, None, false).unwrap().model;
             let f = cubic.f_statistic.unwrap();
-            assert_eq!(f >= cubic.f_points().1, noted, "K3 = {k3}: F = {f}");
+            assert_eq!(f >= cubic.f_points().1, cubic_error, "K3 = {k3}: F = {f}");
+        }
+    }
+
+    #[test]
+    fn a_strong_f_alone_does_not_make_the_cubic_the_base() {
+        // F says the cubic terms are there; their share of linear9's residual says
+        // whether they matter. Hand-set models either side of each threshold.
+        let model = |f, share| CubicModel {
+            offset: [0.0; 3],
+            scale: [1.0; 3],
+            nonorthogonality: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            cubic: [1e-3; 3],
+            stderr: None,
+            mode: crate::calibrate::EllipsoidMode::Reference,
+            field: 50_000.0,
+            residual_rms: 1.0,
+            f_statistic: f,
+            cubic_share: share,
+        };
+        let strong = crate::calibrate::CUBIC_STRONG_F;
+        let share = crate::calibrate::CUBIC_SHARE;
+        for (f, s, base) in [
+            (Some(strong), Some(share), Method::Cubic),
+            (Some(1e6), Some(0.99), Method::Cubic),
+            (Some(strong * 0.99), Some(0.99), Method::Ellipsoid),
+            (Some(1e6), Some(share * 0.99), Method::Ellipsoid),
+            (None, None, Method::Ellipsoid),
+        ] {
+            let m = model(f, s);
+            assert_eq!(choose_base(&m), base, "F {f:?}, share {s:?}");
+            assert_eq!(m.chosen_base_note().is_some(), base == Method::Cubic);
+            assert_eq!(m.transfer_note().is_some(), base == Method::Cubic);
         }
     }
 

@@ -11,7 +11,7 @@ mod linear9;
 
 pub use cubic::{
     CubicCalibrator, CubicModel, CubicStderr, BLOCK_SIGNIFICANT_F as CUBIC_BLOCK_SIGNIFICANT_F,
-    SIGNIFICANT_F as CUBIC_SIGNIFICANT_F, STRONG_F as CUBIC_STRONG_F,
+    CUBIC_SHARE, SIGNIFICANT_F as CUBIC_SIGNIFICANT_F, STRONG_F as CUBIC_STRONG_F,
 };
 pub use ellipsoid::{EllipsoidCalibrator, EllipsoidMode, EllipsoidModel};
 pub(crate) use gpr::{hyperparameters as gpr_hyperparameters, NoiseEstimate};
@@ -20,9 +20,10 @@ pub use gpr::{
     DEFAULT_RESTARTS, EXACT_LIMIT, RESTARTS_LIMIT,
 };
 pub use hybrid::{
-    BlockValidation, HybridCalibrator, HybridInputs, HybridModel,
-    AUTO_KERNEL as HYBRID_AUTO_KERNEL, DIRECTION_EXACT_LIMIT as HYBRID_DIRECTION_EXACT_LIMIT,
-    FIELD_SPREAD_RATIO, KERNEL_WITHOUT_REFERENCE as HYBRID_KERNEL_WITHOUT_REFERENCE,
+    choose_base as choose_hybrid_base, BlockValidation, HybridBase, HybridCalibrator, HybridInputs,
+    HybridModel, AUTO_KERNEL as HYBRID_AUTO_KERNEL,
+    DIRECTION_EXACT_LIMIT as HYBRID_DIRECTION_EXACT_LIMIT, FIELD_SPREAD_RATIO,
+    KERNEL_WITHOUT_REFERENCE as HYBRID_KERNEL_WITHOUT_REFERENCE,
     KERNEL_WITH_REFERENCE as HYBRID_KERNEL_WITH_REFERENCE,
 };
 pub use linear9::{Linear9Calibrator, Linear9Model};

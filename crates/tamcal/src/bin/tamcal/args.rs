@@ -162,9 +162,13 @@ pub struct DataArgs {
     pub read: ReadArgs,
 }
 
-/// The methods a hybrid can start from: the vector models.
+/// The methods a hybrid can start from: the vector models, or one chosen from the rows.
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum HybridBase {
+    /// cubic where the rows show a cubic error on the sensor's axes plainly (F of its
+    /// cubic terms at their 0.1 % point, over 75 % of the sphere or more, not with
+    /// --robust), ellipsoid otherwise.
+    Auto,
     /// B̂ = A(Bs − b), A symmetric positive definite (what magcal, ArduPilot, PX4 fit).
     Ellipsoid,
     /// The paper's own sensor model: offset, scale and non-orthogonality (Eq. 13).
@@ -175,11 +179,13 @@ pub enum HybridBase {
 }
 
 impl HybridBase {
-    pub fn method(self) -> Method {
+    pub fn base(self) -> tamcal::calibrate::HybridBase {
+        use tamcal::calibrate::HybridBase::{Auto, Given};
         match self {
-            HybridBase::Ellipsoid => Method::Ellipsoid,
-            HybridBase::Linear9 => Method::Linear9,
-            HybridBase::Cubic => Method::Cubic,
+            HybridBase::Auto => Auto,
+            HybridBase::Ellipsoid => Given(Method::Ellipsoid),
+            HybridBase::Linear9 => Given(Method::Linear9),
+            HybridBase::Cubic => Given(Method::Cubic),
         }
     }
 }
@@ -294,7 +300,7 @@ pub struct FitArgs {
     #[arg(long)]
     pub sensor_noise: Option<f64>,
     /// Parametric base of the hybrid.
-    #[arg(long, value_enum, default_value = "ellipsoid")]
+    #[arg(long, value_enum, default_value = "auto")]
     pub base: HybridBase,
     /// Sparse GP with M inducing points (default: exact up to 2000 training rows, 256
     /// inducing points above; for a hybrid whose GP reads the direction alone, as it does

@@ -195,7 +195,7 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
             "--sensor-noise must be a number ≥ 0 (0: no bound)".into(),
         ));
     }
-    spec.base = a.base.method();
+    spec.base = a.base.base();
     spec.gp.inducing = a.inducing;
     spec.gp.optimize_inducing = a.optimize_inducing;
     if a.inducing == Some(0) {
