@@ -11,9 +11,7 @@
 //! `cargo run --release --example nonlinear_transfer -- KIND A N`, e.g.
 //! `-- cubic 1e-3 80`
 
-use tamcal::calibrate::{
-    Correction, CubicModel, Model, TrainingData, CUBIC_SHARE, CUBIC_SIGNIFICANT_F, CUBIC_STRONG_F,
-};
+use tamcal::calibrate::{Correction, CubicModel, Model, TrainingData, CUBIC_SHARE};
 use tamcal::linalg::norm;
 use tamcal::metrics::Metrics;
 use tamcal::paper::median;
@@ -26,6 +24,9 @@ mod specs;
 use distortion::distorted_readings;
 
 const FIELDS: [f64; 3] = [45_000.0, 50_000.0, 55_000.0];
+
+/// A cubic fit's F, its 5 % and 0.1 % points, and whether it found the sensor's cubic error.
+type Verdict = (f64, (f64, f64), bool);
 
 fn main() -> Result<(), tamcal::Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -81,7 +82,7 @@ fn main() -> Result<(), tamcal::Error> {
                 },
             ) = &model
             {
-                f_stats.push((*f, cubic.cubic_error().is_some()));
+                f_stats.push((*f, cubic.f_points(), cubic.cubic_error().is_some()));
             }
             for k in 0..FIELDS.len() {
                 let c = model.correct(&readings[k][n..])?;
@@ -99,20 +100,21 @@ fn main() -> Result<(), tamcal::Error> {
         println!("{name:>16} {}", m.join(" "));
     }
     if f_stats.is_empty() {
-        println!("F of the cubic terms: none (a fit gives it from 42 rows on)");
+        println!("F of the cubic terms: none (a fit gives it from 20 rows on)");
         return Ok(());
     }
     f_stats.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let count = |keep: &dyn Fn(f64) -> bool| f_stats.iter().filter(|f| keep(f.0)).count();
+    let count = |keep: &dyn Fn(&Verdict) -> bool| f_stats.iter().filter(|f| keep(f)).count();
+    let (significant, strong) = f_stats[0].1;
     println!(
-        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below {CUBIC_SIGNIFICANT_F} (`fit` notes the terms are not told from noise) on {}, from {CUBIC_STRONG_F} on {}, and taking {:.0} % of linear9's residual besides (the hybrid's cubic error: its note, or its base) on {} of {}",
+        "F of the cubic terms: median {:.2}, range {:.2}–{:.2}; below its 5 % point ({significant:.2}; `fit` notes the terms are not told from noise) on {}, from its 0.1 % point ({strong:.2}) on {}, and taking {:.0} % of linear9's residual besides (the hybrid's cubic error: its note, or its base) on {} of {}",
         median(&f_stats.iter().map(|f| f.0).collect::<Vec<_>>()),
         f_stats[0].0,
         f_stats[f_stats.len() - 1].0,
-        count(&|f| f < CUBIC_SIGNIFICANT_F),
-        count(&|f| f >= CUBIC_STRONG_F),
+        count(&|f| f.0 < f.1 .0),
+        count(&|f| f.0 >= f.1 .1),
         100.0 * CUBIC_SHARE,
-        f_stats.iter().filter(|f| f.1).count(),
+        count(&|f| f.2),
         f_stats.len()
     );
     Ok(())

@@ -1144,6 +1144,7 @@ mod tests {
             residual_rms: 1.0,
             f_statistic: Some(1.5),
             cubic_share: Some(0.01),
+            f_dof: Some(84),
         };
         let rows = parameter_rows(&Model::Cubic(model.clone()));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();

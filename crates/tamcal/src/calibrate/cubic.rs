@@ -56,13 +56,17 @@ pub struct CubicModel {
     pub residual_rms: f64,
     /// The F statistic of the cubic terms against linear9 on the same rows (see
     /// [`SIGNIFICANT_F`]); `None` for a robust fit, whose two fits may set different rows
-    /// aside, and on fewer than 42 rows.
+    /// aside, and on fewer than 20 rows.
     #[serde(default)]
     pub f_statistic: Option<f64>,
     /// The share of linear9's residual sum of squares that the cubic terms take away on
     /// the same rows; given where [`CubicModel::f_statistic`] is.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cubic_share: Option<f64>,
+    /// The degrees of freedom F is taken on, beside its 3: rows − 12 (absent in files
+    /// written before it, which had F from 42 rows on only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_dof: Option<usize>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
@@ -102,10 +106,25 @@ pub const STRONG_F: f64 = 6.0;
 /// than the ellipsoid on the quarter left out.
 pub const CUBIC_SHARE: f64 = 0.25;
 
-/// Degrees of freedom left, at least, for [`SIGNIFICANT_F`] and [`STRONG_F`] to mean what
-/// they say: with fewer, F's tail is far longer (its 0.1 % point is 7.1 at 30 and 33 at
-/// 5), and a fit gives no F.
-const F_MIN_DOF: usize = 30;
+/// Degrees of freedom left from which [`SIGNIFICANT_F`] and [`STRONG_F`] stand for F's 5 %
+/// and 0.1 % points. With fewer, F's tail is far longer (its 0.1 % point is 7.05 at 30,
+/// 15.8 at 8), and those points are F(3, n − 12)'s own ([`f_points_for`]).
+const F_EXACT_BELOW_DOF: usize = 30;
+
+/// Degrees of freedom left, at least, for a fit to give F: 20 rows, the fewest of the
+/// paper's training sizes. With fewer, twelve parameters leave too little to test them by
+/// (F(3, 5)'s 0.1 % point is 33).
+const F_MIN_DOF: usize = 8;
+
+/// The upper 5 % and 0.1 % points of F(3, dof): F = dof·x / (3(1 − x)) with x the
+/// quantile of Beta(3/2, dof/2).
+pub fn f_points_for(dof: usize) -> (f64, f64) {
+    let point = |p: f64| {
+        let x = puruspe::invbetai(p, 1.5, dof as f64 / 2.0);
+        dof as f64 * x / (3.0 * (1.0 - x))
+    };
+    (point(0.95), point(0.999))
+}
 
 /// The F statistic of the cubic terms: the share of linear9's residual they take away
 /// per degree of freedom, over what they leave per degree of freedom.
@@ -143,11 +162,16 @@ pub const BLOCK_STRONG_F: f64 = 8.73;
 
 impl CubicModel {
     /// The points at which this model's F statistic is significant and strong: those of
-    /// F(3, ∞) or, where F comes from blocks of rows, of F(3, 17).
+    /// F(3, 17) where F comes from blocks of rows, F(3, n − 12)'s own on fewer than 42
+    /// rows, and [`SIGNIFICANT_F`] and [`STRONG_F`] otherwise.
     pub fn f_points(&self) -> (f64, f64) {
-        match self.stderr.as_ref().and_then(|s| s.correlated_rows?.blocks) {
-            Some(_) => (BLOCK_SIGNIFICANT_F, BLOCK_STRONG_F),
-            None => (SIGNIFICANT_F, STRONG_F),
+        match (
+            self.stderr.as_ref().and_then(|s| s.correlated_rows?.blocks),
+            self.f_dof,
+        ) {
+            (Some(_), _) => (BLOCK_SIGNIFICANT_F, BLOCK_STRONG_F),
+            (None, Some(dof)) if dof < F_EXACT_BELOW_DOF => f_points_for(dof),
+            (None, _) => (SIGNIFICANT_F, STRONG_F),
         }
     }
 
@@ -194,7 +218,7 @@ impl CubicModel {
         let significant = self.f_points().0;
         let f = self.f_statistic.filter(|f| *f < significant)?;
         Some(format!(
-            "the cubic terms are not told from noise (F = {f:.2}, below {significant}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
+            "the cubic terms are not told from noise (F = {f:.2}, below {significant:.2}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
         ))
     }
 }
@@ -356,6 +380,10 @@ pub(crate) fn fit_cubic(
         }),
         cubic_share: has_f
             .then(|| (linear_rss - lsq.kept_rss()) / linear_rss.max(f64::MIN_POSITIVE)),
+        f_dof: has_f.then(|| match lsq.blocks {
+            Some(g) => g - 3,
+            None => m - PARAMETERS,
+        }),
     };
     Ok(CubicFit {
         model,
@@ -448,6 +476,31 @@ mod tests {
             // terms, the K3 = 1e-3 sensor leaves 8.5 nT (linear9).
             assert!(m.residual_rms < 1.15, "{}", m.residual_rms);
         }
+    }
+
+    #[test]
+    fn the_f_points_are_those_of_the_published_tables() {
+        // Upper 5 % and 0.1 % points of F(3, d), as printed to two decimals in the usual
+        // tables of the F distribution (Abramowitz & Stegun); for d → ∞, χ²₃'s 7.815 and 16.266
+        // over 3.
+        for (d, p5, p01) in [
+            (8, 4.07, 15.83),
+            (17, 3.20, 8.73),
+            (30, 2.92, 7.05),
+            (60, 2.76, 6.17),
+            (120, 2.68, 5.78),
+        ] {
+            let (a, b) = f_points_for(d);
+            assert!(
+                (a - p5).abs() < 0.006 && (b - p01).abs() < 0.006,
+                "F(3, {d}): {a}, {b}"
+            );
+        }
+        let (a, b) = f_points_for(10_000_000);
+        assert!((a - 7.815 / 3.0).abs() < 1e-3 && (b - 16.266 / 3.0).abs() < 1e-3);
+        // The blocks' points are F(3, 17)'s.
+        let (a, b) = f_points_for(lsq::BLOCKS - 3);
+        assert!((a - BLOCK_SIGNIFICANT_F).abs() < 0.005 && (b - BLOCK_STRONG_F).abs() < 0.005);
     }
 
     #[test]

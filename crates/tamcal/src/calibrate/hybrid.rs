@@ -22,6 +22,7 @@ use super::{
     check_training, distinct_rows, magnitude_noise_gains, Calibrator, Corrected, Correction,
     Fitted, Method, Model, TrainingData,
 };
+use crate::coverage::Coverage;
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
 use crate::lsq::{CorrelatedRows, BLOCKS};
@@ -296,6 +297,18 @@ fn resolve_kernel(kernel: &str, has_reference: bool) -> &str {
 /// README's advice on `--base cubic` stands for it.
 pub const TRANSFER_NOTE_COVERAGE: f64 = 0.75;
 
+/// Whether `coverage` of `rows` readings is enough for the cubic terms to be taken as the
+/// sensor's: [`TRANSFER_NOTE_COVERAGE`], or on fewer rows 80 % of what as many readings
+/// at random attitudes over the sphere would cover, for those cannot reach it: 40 such
+/// rows cover 72 % of the cells in the median (62 % in the worst 5 %), 20 rows 47 %.
+/// Measured on 2 000 draws each: the rule passes 96–100 % of full-sphere sets of 20–60
+/// rows; of half-sphere sets (in any orientation), 46 % at 20 rows, 37 % at 30, 8 % at 40
+/// and 0.6 % at 60, where F and the share still stand between them and the cubic base.
+pub fn covers_enough_for_cubic(coverage: &Coverage, rows: usize) -> bool {
+    let at_random = 1.0 - (1.0f64 - 1.0 / coverage.cells.max(1) as f64).powi(rows as i32);
+    coverage.fraction >= TRANSFER_NOTE_COVERAGE.min(0.8 * at_random)
+}
+
 /// The hybrid's GP noise chosen on held-out blocks of consecutive rows, where the base
 /// found its rows correlated and they are at least [`BLOCKS`] × [`NOISE_BLOCK_ROWS`].
 ///
@@ -541,22 +554,27 @@ pub enum HybridBase {
 /// The hybrid's base where it is chosen from the rows ([`HybridBase::Auto`]): `cubic`
 /// where its fit finds the sensor's cubic error ([`CubicModel::cubic_error`]: a strong F,
 /// and a quarter of linear9's residual taken), over most of the sphere
-/// ([`TRANSFER_NOTE_COVERAGE`]), and without `--robust` (whose weights give no F);
+/// ([`covers_enough_for_cubic`]), and without `--robust` (whose weights give no F);
 /// `ellipsoid` otherwise.
 ///
 /// The GP on the ellipsoid learns a cubic error as a relative error by direction, which
 /// is right at the training field only (it grows as the square of the field), and the
 /// ellipsoid takes part of it into its gain at that field. Measured on random sensors
 /// (offset up to 5 % of the field, scale 0.9–1.1, non-orthogonality up to 0.03,
-/// K3 ∈ {0, ±1e-3 … 5e-3}, σ = 0.3–10 nT, 40–600 rows at 50 000 nT or in
-/// 45 000–55 000 nT), scored on 400 rows of another seed at 50 000 and at 45 000 nT,
-/// RMSE over σ, seeds 201–400 (1–200 set [`crate::calibrate::CUBIC_SHARE`]): on the 65
-/// cubic sensors with 42 rows or more in a steady field, the hybrid on the ellipsoid had
-/// medians 1.11 / 8.76 (worst 1.35 / 90), on the chosen base 1.06 / 1.07 (worst 1.25 /
-/// 1.24), as `cubic`; on the 28 in a varying field 1.32 / 1.45 → 1.04 / 1.04. None of
-/// the 60 linear sensors' fits chose `cubic`. In `nonlinear_transfer` (80 rows, seeds
-/// 1–30) it chose `cubic` on every seed of a cubic, saturating or quintic error, on none
-/// of a quadratic or cross-axis one, and on 5 of a local bump's.
+/// K3 ∈ {0, ±1e-3 … 5e-3}, σ = 0.3–10 nT, at 50 000 nT or in 45 000–55 000 nT), scored
+/// on 400 rows of another seed at 50 000 and at 45 000 nT, RMSE over σ; seeds 1–200 set
+/// [`crate::calibrate::CUBIC_SHARE`]:
+/// - seeds 201–400, 40–600 rows: `cubic` chosen for 120 of 121 cubic sensors, none of 79
+///   linear ones. At 42 rows or more in a steady field the medians went from 1.11 / 8.76
+///   (worst 1.35 / 90) on the ellipsoid to 1.06 / 1.07 (worst 1.25 / 1.24), as `cubic`;
+///   in a varying field from 1.32 / 1.45 to 1.04 / 1.04.
+/// - seeds 401–600, 20–40 rows: `cubic` chosen for 105 of 116 cubic sensors, none of 84
+///   linear ones; in a steady field 1.91 / 8.77 → 1.36 / 1.34, in a varying one
+///   8.75 / 10.1 → 1.30 / 1.28.
+///
+/// In `nonlinear_transfer` (80 rows, seeds 1–30) it chose `cubic` on every seed of a
+/// cubic, saturating or quintic error, on none of a quadratic or cross-axis one, and on 5
+/// of a local bump's.
 pub fn choose_base(cubic: &CubicModel) -> Method {
     match cubic.cubic_error() {
         Some(_) => Method::Cubic,
@@ -612,7 +630,9 @@ impl HybridCalibrator {
         // part of the sphere the cubic terms are not told from what else varies along the
         // path (see TRANSFER_NOTE_COVERAGE).
         let deciding_cubic = match self.base {
-            HybridBase::Auto if !robust && !low && coverage.fraction >= TRANSFER_NOTE_COVERAGE => {
+            HybridBase::Auto
+                if !robust && !low && covers_enough_for_cubic(&coverage, data.readings.len()) =>
+            {
                 fit_cubic(data.readings, data.reference, false).ok()
             }
             _ => None,
@@ -688,7 +708,7 @@ impl HybridCalibrator {
         if matches!(self.base, HybridBase::Given(m) if m != Method::Cubic)
             && gp_inputs == HybridInputs::Direction
             && !robust
-            && coverage.fraction >= TRANSFER_NOTE_COVERAGE
+            && covers_enough_for_cubic(&coverage, data.readings.len())
         {
             if let Ok(cubic) = fit_cubic(data.readings, data.reference, false) {
                 notes.extend(cubic.model.transfer_note());
@@ -903,6 +923,42 @@ mod tests {
     }
 
     #[test]
+    fn on_thirty_rows_the_base_is_chosen_by_f_3_18() {
+        // Below 42 rows F is judged by the F(3, n − 12) points themselves (15.8 at 20
+        // rows, 8.49 at 30). 30 random attitudes cover about 62 % of the cells, under
+        // TRANSFER_NOTE_COVERAGE but within what the gate allows for so few rows.
+        // Measured on seeds 1–10: F = 300–1 030 at K3 = 1e-3 (98–99 % of linear9's
+        // residual taken); 0.19–3.7 on a linear sensor, against a 0.1 % point of 8.49.
+        for seed in 1..=10 {
+            for (k3, base) in [(1e-3, Method::Cubic), (0.0, Method::Ellipsoid)] {
+                let sensor = Sensor {
+                    k3,
+                    ..Sensor::default()
+                };
+                let rows = simulate(&sensor, Field::Constant(50_000.0), 30, seed);
+                let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+                let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+                let data = TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                };
+                let cubic = fit_cubic(&x, Some(&r), false).unwrap().model;
+                assert_eq!(cubic.f_dof, Some(18));
+                assert_eq!(cubic.f_points(), crate::calibrate::cubic::f_points_for(18));
+                let fitted = HybridCalibrator::default().fit(&data).unwrap();
+                let Model::Hybrid(h) = &fitted.model else {
+                    panic!()
+                };
+                assert_eq!(
+                    h.base_method, base,
+                    "seed {seed}, K3 = {k3}: F = {:?}, share {:?}, coverage {}",
+                    cubic.f_statistic, cubic.cubic_share, fitted.coverage.fraction
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_strong_f_alone_does_not_make_the_cubic_the_base() {
         // F says the cubic terms are there; their share of linear9's residual says
         // whether they matter. Hand-set models either side of each threshold.
@@ -917,6 +973,7 @@ mod tests {
             residual_rms: 1.0,
             f_statistic: f,
             cubic_share: share,
+            f_dof: Some(68),
         };
         let strong = crate::calibrate::CUBIC_STRONG_F;
         let share = crate::calibrate::CUBIC_SHARE;
