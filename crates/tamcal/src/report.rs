@@ -619,6 +619,8 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             }
         }
         Model::Hybrid(m) => {
+            // Chosen from the rows unless --base gave it, so it is not the method's name.
+            rows.push(vec!["base".into(), m.base_method.name().into()]);
             for (k, v) in &m.hyperparameters {
                 rows.push(vec![k.clone(), num(*v)]);
             }

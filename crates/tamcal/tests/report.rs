@@ -246,6 +246,12 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     assert!(html.contains("<tr><td>gpr rbf *</td>"));
     assert!(html.contains("<tr><td>hybrid rbf</td>"));
     assert!(html.contains("the reference is constant over the training rows"));
+    // This sensor's cubic error made the hybrid take the cubic base, which the
+    // parameters say.
+    assert!(
+        html.contains("<tr><td>base</td><td>cubic</td></tr>"),
+        "{html}"
+    );
     // The coverage figure fills each covered cell, and only those.
     let svg = std::fs::read_to_string(d.join("rep/coverage.svg")).unwrap();
     let filled = roxmltree::Document::parse(&svg)

@@ -481,8 +481,8 @@ mod tests {
     #[test]
     fn the_f_points_are_those_of_the_published_tables() {
         // Upper 5 % and 0.1 % points of F(3, d), as printed to two decimals in the usual
-        // tables of the F distribution (Abramowitz & Stegun); for d → ∞, χ²₃'s 7.815 and 16.266
-        // over 3.
+        // tables of the F distribution (Abramowitz & Stegun); for d → ∞, χ²₃'s 7.815
+        // and 16.266 over 3.
         for (d, p5, p01) in [
             (8, 4.07, 15.83),
             (17, 3.20, 8.73),

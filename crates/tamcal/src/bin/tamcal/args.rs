@@ -166,8 +166,9 @@ pub struct DataArgs {
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum HybridBase {
     /// cubic where the rows show a cubic error on the sensor's axes plainly (F of its
-    /// cubic terms at their 0.1 % point, over 75 % of the sphere or more, not with
-    /// --robust), ellipsoid otherwise.
+    /// cubic terms at about their 0.1 % point, and a quarter of what linear9 leaves taken
+    /// by them; from 20 rows, over most of the sphere, not with --robust), ellipsoid
+    /// otherwise.
     Auto,
     /// B̂ = A(Bs − b), A symmetric positive definite (what magcal, ArduPilot, PX4 fit).
     Ellipsoid,
