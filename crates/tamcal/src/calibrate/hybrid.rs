@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use gp::{InputScaling, Inputs};
 use serde::{Deserialize, Serialize};
 
-use super::cubic::{fit_cubic, CubicModel};
+use super::cubic::{fit_cubic, CubicFit, CubicModel};
 use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::gpr::{fit_gp, hyperparameters, FittedGp, GpOptions, DEFAULT_INDUCING, EXACT_LIMIT};
 use super::linear9::fit_linear9;
@@ -553,9 +553,9 @@ pub enum HybridBase {
 
 /// The hybrid's base where it is chosen from the rows ([`HybridBase::Auto`]): `cubic`
 /// where its fit finds the sensor's cubic error ([`CubicModel::cubic_error`]: a strong F,
-/// and a quarter of linear9's residual taken), over most of the sphere
-/// ([`covers_enough_for_cubic`]), and without `--robust` (whose weights give no F);
-/// `ellipsoid` otherwise.
+/// and a quarter of linear9's residual taken) over most of the sphere
+/// ([`covers_enough_for_cubic`]), `ellipsoid` otherwise. With `--robust`, whose weights
+/// give no F, a plain fit of the rows the robust cubic kept is judged.
 ///
 /// The GP on the ellipsoid learns a cubic error as a relative error by direction, which
 /// is right at the training field only (it grows as the square of the field), and the
@@ -572,6 +572,12 @@ pub enum HybridBase {
 ///   linear ones; in a steady field 1.91 / 8.77 → 1.36 / 1.34, in a varying one
 ///   8.75 / 10.1 → 1.30 / 1.28.
 ///
+/// - with `--robust`, on files of 60–600 rows with 1 to n/50 gross errors (readings
+///   doubled, tripled, negated, ten times too large, or moved by 1–5 times the field on
+///   one axis), a third with t₃ noise on top: `cubic` chosen for 94 of 98 cubic sensors,
+///   none of 62 linear ones (25 heavy-tailed); 1.12 / 8.73 → 1.07 / 1.05 with Gaussian
+///   noise, 1.31 / 5.53 → 1.16 / 1.14 with heavy-tailed.
+///
 /// In `nonlinear_transfer` (80 rows, seeds 1–30) it chose `cubic` on every seed of a
 /// cubic, saturating or quintic error, on none of a quadratic or cross-axis one, and on 5
 /// of a local bump's.
@@ -580,6 +586,40 @@ pub fn choose_base(cubic: &CubicModel) -> Method {
         Some(_) => Method::Cubic,
         None => Method::Ellipsoid,
     }
+}
+
+/// A cubic fit of the training rows, and the model that says whether its cubic terms are
+/// the sensor's: the fit itself, or for a robust fit (whose weights give no F) a plain fit
+/// of the rows it kept. `None` where the cubic cannot be fitted.
+fn judged_cubic(data: &TrainingData, robust: bool) -> Option<(CubicFit, CubicModel)> {
+    let fit = fit_cubic(data.readings, data.reference, robust).ok()?;
+    if !robust {
+        let judge = fit.model.clone();
+        return Some((fit, judge));
+    }
+    let mut kept = vec![true; data.readings.len()];
+    for &i in &fit.rejected {
+        kept[i] = false;
+    }
+    let keep = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .zip(&kept)
+            .filter(|(_, k)| **k)
+            .map(|(x, _)| *x)
+            .collect()
+    };
+    let readings: Vec<Vec3> = data
+        .readings
+        .iter()
+        .zip(&kept)
+        .filter(|(_, k)| **k)
+        .map(|(x, _)| *x)
+        .collect();
+    let reference = data.reference.map(keep);
+    let judge = fit_cubic(&readings, reference.as_deref(), false)
+        .ok()?
+        .model;
+    Some((fit, judge))
 }
 
 #[derive(Clone, Debug)]
@@ -630,10 +670,8 @@ impl HybridCalibrator {
         // part of the sphere the cubic terms are not told from what else varies along the
         // path (see TRANSFER_NOTE_COVERAGE).
         let deciding_cubic = match self.base {
-            HybridBase::Auto
-                if !robust && !low && covers_enough_for_cubic(&coverage, data.readings.len()) =>
-            {
-                fit_cubic(data.readings, data.reference, false).ok()
+            HybridBase::Auto if !low && covers_enough_for_cubic(&coverage, data.readings.len()) => {
+                judged_cubic(data, robust)
             }
             _ => None,
         };
@@ -641,7 +679,7 @@ impl HybridCalibrator {
             HybridBase::Given(m) => m,
             HybridBase::Auto => deciding_cubic
                 .as_ref()
-                .map_or(Method::Ellipsoid, |fit| choose_base(&fit.model)),
+                .map_or(Method::Ellipsoid, |(_, judge)| choose_base(judge)),
         };
         let (base, rejected_rows) = match base_method {
             Method::Ellipsoid => {
@@ -655,8 +693,8 @@ impl HybridCalibrator {
             }
             Method::Cubic => {
                 let fit = match deciding_cubic {
-                    Some(fit) => {
-                        notes.extend(fit.model.chosen_base_note());
+                    Some((fit, judge)) => {
+                        notes.extend(judge.chosen_base_note());
                         fit
                     }
                     None => {
@@ -954,6 +992,44 @@ mod tests {
                     "seed {seed}, K3 = {k3}: F = {:?}, share {:?}, coverage {}",
                     cubic.f_statistic, cubic.cubic_share, fitted.coverage.fraction
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn a_robust_hybrid_chooses_its_base_on_the_rows_it_kept() {
+        // Three readings tripled among 200: a robust fit sets them aside, and a plain fit
+        // of the rest judges the cubic terms (F is 1 000 and more at K3 = 1e-3).
+        for (k3, base) in [(1e-3, Method::Cubic), (0.0, Method::Ellipsoid)] {
+            let sensor = Sensor {
+                k3,
+                ..Sensor::default()
+            };
+            let rows = simulate(&sensor, Field::Constant(50_000.0), 200, 6);
+            let mut x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+            for i in [17, 90, 151] {
+                x[i] = x[i].map(|c| 3.0 * c);
+            }
+            let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+            let calibrator = HybridCalibrator {
+                gp: GpOptions {
+                    robust: true,
+                    ..HybridCalibrator::default().gp
+                },
+                ..HybridCalibrator::default()
+            };
+            let fitted = calibrator
+                .fit(&TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                })
+                .unwrap();
+            let Model::Hybrid(h) = &fitted.model else {
+                panic!()
+            };
+            assert_eq!(h.base_method, base, "K3 = {k3}: {:?}", fitted.notes);
+            for i in [17, 90, 151] {
+                assert!(fitted.rejected_rows.contains(&i), "K3 = {k3}: row {i} kept");
             }
         }
     }

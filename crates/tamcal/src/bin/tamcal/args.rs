@@ -167,8 +167,7 @@ pub struct DataArgs {
 pub enum HybridBase {
     /// cubic where the rows show a cubic error on the sensor's axes plainly (F of its
     /// cubic terms at about their 0.1 % point, and a quarter of what linear9 leaves taken
-    /// by them; from 20 rows, over most of the sphere, not with --robust), ellipsoid
-    /// otherwise.
+    /// by them; from 20 rows, over most of the sphere), ellipsoid otherwise.
     Auto,
     /// B̂ = A(Bs − b), A symmetric positive definite (what magcal, ArduPilot, PX4 fit).
     Ellipsoid,
