@@ -7,7 +7,9 @@
 //! standard errors the fits report (a ratio of 1 is right), and how often the cubic
 //! terms' F reaches the points of its notes. The same rows shuffled give the same fit
 //! but no correlation in row order, so the fits take them as independent: those
-//! numbers are what tamcal reported before it allowed for correlated rows.
+//! numbers are what tamcal reported before it allowed for correlated rows. Each also
+//! counts the fits that found the sensor's cubic error (`CubicModel::cubic_error`), on
+//! which the hybrid takes the cubic base.
 //!
 //! With a sixth argument `hybrid`, it also fits `ellipsoid` and `hybrid` on the rows as
 //! recorded and scores both on 2 000 rows of the same sensor at independent attitudes
@@ -59,6 +61,8 @@ fn main() -> Result<(), tamcal::Error> {
     let mut stderrs = vec![vec![vec![]; 6]; 2];
     let mut f_values = vec![vec![]; 2];
     let mut blocked = 0;
+    // Fits that found the sensor's cubic error: where the hybrid takes the cubic base.
+    let mut cubic_errors = [0usize; 2];
     for seed in 0..seeds {
         let mut rng = StdRng::seed_from_u64(seed);
         let recorded: Vec<[f64; 3]> = along_spiral(&sensor, field, n, turns, rho, &mut rng)
@@ -125,6 +129,7 @@ fn main() -> Result<(), tamcal::Error> {
                 }
                 let (significant, strong) = m.f_points();
                 f_values[order].push((m.f_statistic.unwrap_or(f64::NAN), significant, strong));
+                cubic_errors[order] += usize::from(m.cubic_error().is_some());
             }
         }
     }
@@ -138,10 +143,11 @@ fn main() -> Result<(), tamcal::Error> {
             f.iter().filter(|v| hit(v)).count() as f64 / f.len() as f64
         };
         println!(
-            "{name}: F at or above its significant point on {:.3} of seeds, its strong point on {:.3}, 6 on {:.3}",
+            "{name}: F at or above its significant point on {:.3} of seeds, its strong point on {:.3}, 6 on {:.3}; the sensor's cubic error (the hybrid's cubic base) found on {}",
             share(&|(f, s, _)| f >= s),
             share(&|(f, _, s)| f >= s),
-            share(&|(f, _, _)| *f >= 6.0)
+            share(&|(f, _, _)| *f >= 6.0),
+            cubic_errors[order]
         );
         for (k, (est, se)) in estimates[order].iter().zip(&stderrs[order]).enumerate() {
             let mean = est.iter().sum::<f64>() / est.len() as f64;
