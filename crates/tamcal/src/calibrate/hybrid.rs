@@ -571,7 +571,6 @@ pub enum HybridBase {
 /// - seeds 401–600, 20–40 rows: `cubic` chosen for 105 of 116 cubic sensors, none of 84
 ///   linear ones; in a steady field 1.91 / 8.77 → 1.36 / 1.34, in a varying one
 ///   8.75 / 10.1 → 1.30 / 1.28.
-///
 /// - with `--robust`, on files of 60–600 rows with 1 to n/50 gross errors (readings
 ///   doubled, tripled, negated, ten times too large, or moved by 1–5 times the field on
 ///   one axis), a third with t₃ noise on top: `cubic` chosen for 94 of 98 cubic sensors,
@@ -601,21 +600,15 @@ fn judged_cubic(data: &TrainingData, robust: bool) -> Option<(CubicFit, CubicMod
     for &i in &fit.rejected {
         kept[i] = false;
     }
-    let keep = |v: &[f64]| -> Vec<f64> {
-        v.iter()
-            .zip(&kept)
+    fn keep<T: Copy>(rows: &[T], kept: &[bool]) -> Vec<T> {
+        rows.iter()
+            .zip(kept)
             .filter(|(_, k)| **k)
             .map(|(x, _)| *x)
             .collect()
-    };
-    let readings: Vec<Vec3> = data
-        .readings
-        .iter()
-        .zip(&kept)
-        .filter(|(_, k)| **k)
-        .map(|(x, _)| *x)
-        .collect();
-    let reference = data.reference.map(keep);
+    }
+    let readings = keep(data.readings, &kept);
+    let reference = data.reference.map(|r| keep(r, &kept));
     let judge = fit_cubic(&readings, reference.as_deref(), false)
         .ok()?
         .model;
