@@ -359,6 +359,13 @@ pub(crate) fn fit_cubic(
     let linear_rss =
         linear.residual_rms.powi(2) * m.saturating_sub(linear.parameter_count()).max(1) as f64;
     let has_f = !robust && m >= PARAMETERS + F_MIN_DOF;
+    // F and the degrees of freedom it is taken on, from one choice: from blocks only where
+    // the covariance came from them (there may be blocks and no covariance, when JᵀWJ is
+    // singular).
+    let f_test = has_f.then(|| match (lsq.blocks, &lsq.covariance) {
+        (Some(g), Some(cov)) => (block_f_statistic(cov, &p[9..12], g), g - 3),
+        _ => (f_statistic(linear_rss, lsq.kept_rss(), m), m - PARAMETERS),
+    });
     let model = CubicModel {
         offset: [p[0], p[1], p[2]],
         scale: [p[3], p[4], p[5]],
@@ -374,16 +381,10 @@ pub(crate) fn fit_cubic(
         mode: linear.mode,
         field,
         residual_rms: lsq.residual_rms(),
-        f_statistic: has_f.then(|| match (lsq.blocks, &lsq.covariance) {
-            (Some(g), Some(cov)) => block_f_statistic(cov, &p[9..12], g),
-            _ => f_statistic(linear_rss, lsq.kept_rss(), m),
-        }),
+        f_statistic: f_test.map(|(f, _)| f),
         cubic_share: has_f
             .then(|| (linear_rss - lsq.kept_rss()) / linear_rss.max(f64::MIN_POSITIVE)),
-        f_dof: has_f.then(|| match lsq.blocks {
-            Some(g) => g - 3,
-            None => m - PARAMETERS,
-        }),
+        f_dof: f_test.map(|(_, dof)| dof),
     };
     Ok(CubicFit {
         model,

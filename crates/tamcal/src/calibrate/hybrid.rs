@@ -662,10 +662,9 @@ impl HybridCalibrator {
         // The cubic fit that chooses the base, kept as the base where it is chosen. On
         // part of the sphere the cubic terms are not told from what else varies along the
         // path (see TRANSFER_NOTE_COVERAGE).
+        let covers_for_cubic = covers_enough_for_cubic(&coverage, data.readings.len());
         let deciding_cubic = match self.base {
-            HybridBase::Auto if !low && covers_enough_for_cubic(&coverage, data.readings.len()) => {
-                judged_cubic(data, robust)
-            }
+            HybridBase::Auto if !low && covers_for_cubic => judged_cubic(data, robust),
             _ => None,
         };
         let base_method = match self.base {
@@ -739,7 +738,7 @@ impl HybridCalibrator {
         if matches!(self.base, HybridBase::Given(m) if m != Method::Cubic)
             && gp_inputs == HybridInputs::Direction
             && !robust
-            && covers_enough_for_cubic(&coverage, data.readings.len())
+            && covers_for_cubic
         {
             if let Ok(cubic) = fit_cubic(data.readings, data.reference, false) {
                 notes.extend(cubic.model.transfer_note());
