@@ -449,6 +449,10 @@ pub struct CompareResult {
     pub after: Metrics,
     pub fit_seconds: f64,
     pub lml: Option<f64>,
+    /// The hybrid's base (not in the JSON, whose fields the issue fixes): `auto` may
+    /// take a different one on each file, and a row must say which it scored.
+    #[serde(skip)]
+    pub base: Option<Method>,
     /// The corrected magnitude of every test row (for the figures; not in the JSON).
     #[serde(skip)]
     pub corrected: Vec<f64>,
@@ -461,18 +465,29 @@ pub struct CompareResult {
 }
 
 impl CompareResult {
-    /// `method kernel` as the comparison table shows it (`gpr rbf`, `ellipsoid`).
+    /// `method kernel` as the comparison table shows it (`gpr rbf`, `ellipsoid`,
+    /// `hybrid-cubic rbf`).
     pub fn label(&self) -> String {
-        fit_label(self.method, self.kernel.as_deref())
+        based_fit_label(self.method, self.base, self.kernel.as_deref())
     }
 }
 
 /// `method kernel` as tables show a fit (`gpr rbf`, `ellipsoid`): the constant factor
 /// every GP kernel has is left out.
 pub fn fit_label(method: Method, kernel: Option<&str>) -> String {
-    match kernel {
-        Some(k) => format!("{} {}", method.name(), k.replace("const*", "")),
+    based_fit_label(method, None, kernel)
+}
+
+/// [`fit_label`] with the hybrid's base joined to its name, as `paper` labels its rows
+/// (`hybrid-ellipsoid rbf`).
+pub fn based_fit_label(method: Method, base: Option<Method>, kernel: Option<&str>) -> String {
+    let name = match base {
+        Some(b) => format!("{}-{}", method.name(), b.name()),
         None => method.name().to_string(),
+    };
+    match kernel {
+        Some(k) => format!("{name} {}", k.replace("const*", "")),
+        None => name,
     }
 }
 
@@ -610,6 +625,10 @@ pub fn compare(
                     after: Metrics::of(&c.magnitude, test_reference),
                     fit_seconds: secs,
                     lml: f.model.lml(),
+                    base: match &f.model {
+                        Model::Hybrid(h) => Some(h.base_method),
+                        _ => None,
+                    },
                     corrected: c.magnitude,
                     warnings: f.warnings,
                     notes: f.notes,

@@ -1051,7 +1051,13 @@ pub fn model_report(
             }
             warned.push_str("</ul>\n");
         }
-        let own = label(r.file.method, &r.file.kernel);
+        // The comparison's hybrid chooses its base afresh; its curve is the model's own
+        // only where it chose the model's.
+        let own_base = match r.model {
+            crate::calibrate::Model::Hybrid(m) => Some(m.base_method),
+            _ => None,
+        };
+        let own = crate::ops::based_fit_label(r.file.method, own_base, r.file.kernel.as_deref());
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
             html: note + &table(&METRIC_HEADER, &rows) + &warned,

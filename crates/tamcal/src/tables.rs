@@ -10,9 +10,16 @@ use crate::paper::{reference, PaperResults};
 
 /// Five significant digits, whatever the data's unit.
 fn metrics_line(label: &str, m: &Metrics) -> String {
+    metrics_line_in(LABEL_WIDTH, label, m)
+}
+
+/// The width of the label column, which labels longer than it widen.
+const LABEL_WIDTH: usize = 24;
+
+fn metrics_line_in(width: usize, label: &str, m: &Metrics) -> String {
     let v = |x: f64| significant(x, 5);
     format!(
-        "{label:<24} {:>11} {:>11} {:>11} {:>11} {:>11}",
+        "{label:<width$} {:>11} {:>11} {:>11} {:>11} {:>11}",
         v(m.mae),
         v(m.rmse),
         v(m.mape),
@@ -22,8 +29,12 @@ fn metrics_line(label: &str, m: &Metrics) -> String {
 }
 
 fn metrics_header(first: &str) -> String {
+    metrics_header_in(LABEL_WIDTH, first)
+}
+
+fn metrics_header_in(width: usize, first: &str) -> String {
     format!(
-        "{first:<24} {:>11} {:>11} {:>11} {:>11} {:>11}",
+        "{first:<width$} {:>11} {:>11} {:>11} {:>11} {:>11}",
         "MAE", "RMSE", "MAPE %", "p2p", "max |e|"
     )
 }
@@ -143,6 +154,20 @@ pub fn evaluation(e: &Evaluation) -> String {
 }
 
 pub fn comparison(c: &Comparison) -> String {
+    // A fit that warned may head the table for the wrong reason (a gpr that learnt the
+    // constant reference scores best of all): the mark sends the reader to why.
+    let labels: Vec<String> = c
+        .results
+        .iter()
+        .map(|r| {
+            let mark = if r.warnings.is_empty() { "" } else { " *" };
+            format!("{}{mark}", r.label())
+        })
+        .collect();
+    let width = labels
+        .iter()
+        .map(|l| l.chars().count())
+        .fold(LABEL_WIDTH, usize::max);
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -152,21 +177,21 @@ pub fn comparison(c: &Comparison) -> String {
     let _ = writeln!(
         s,
         "{} {:>9} {:>12}",
-        metrics_header("method / kernel"),
+        metrics_header_in(width, "method / kernel"),
         "fit s",
         "LML"
     );
-    let _ = writeln!(s, "{}", metrics_line("(before calibration)", &c.before));
-    for r in &c.results {
-        // A fit that warned may head the table for the wrong reason (a gpr that learnt
-        // the constant reference scores best of all): the mark sends the reader to why.
-        let mark = if r.warnings.is_empty() { "" } else { " *" };
-        let label = format!("{}{mark}", r.label());
+    let _ = writeln!(
+        s,
+        "{}",
+        metrics_line_in(width, "(before calibration)", &c.before)
+    );
+    for (r, label) in c.results.iter().zip(&labels) {
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
         let _ = writeln!(
             s,
             "{} {:>9.3} {:>12}",
-            metrics_line(&label, &r.after),
+            metrics_line_in(width, label, &r.after),
             r.fit_seconds,
             lml
         );

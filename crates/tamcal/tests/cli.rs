@@ -1091,6 +1091,8 @@ fn compare_lists_every_method_and_kernel() {
     assert!(line("gpr rbf").starts_with("gpr rbf *"), "{table}");
     assert!(!line("ellipsoid").contains('*'), "{table}");
     assert!(table.contains("* the fit gave a warning"), "{table}");
+    // The hybrid's rows name the base its `auto` took: the ellipsoid, on a linear sensor.
+    assert!(!line("hybrid-ellipsoid rbf").contains('*'), "{table}");
     // A note is advice and marks nothing: this sensor is linear, and on these rows its
     // cubic terms are not told from noise (F = 0.77).
     assert!(!line("cubic").contains('*'), "{table}");
@@ -1534,7 +1536,7 @@ fn the_readme_s_worked_example_runs_as_written() {
                 );
             }
             "compare" => {
-                for method in ["gpr rbf", "ellipsoid", "linear9", "hybrid rbf"] {
+                for method in ["gpr rbf", "ellipsoid", "linear9", "hybrid-ellipsoid rbf"] {
                     assert!(out.contains(method), "{method} not in {out}");
                 }
             }

@@ -237,14 +237,15 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
         .collect();
     assert_eq!(
         legend.last().map(String::as_str),
-        Some("hybrid rbf+poly3+poly4"),
+        Some("hybrid-cubic rbf+poly3+poly4"),
         "{legend:?}"
     );
     // The constant reference makes every gpr fit warn: its rows are marked and the
     // warning stands under the table.
     let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
     assert!(html.contains("<tr><td>gpr rbf *</td>"));
-    assert!(html.contains("<tr><td>hybrid rbf</td>"));
+    // The hybrid's rows name the base each chose.
+    assert!(html.contains("<tr><td>hybrid-cubic rbf</td>"), "{html}");
     assert!(html.contains("the reference is constant over the training rows"));
     // This sensor's cubic error made the hybrid take the cubic base, which the
     // parameters say.
