@@ -134,6 +134,17 @@ enum Gradient {
     ThetaAndInducing,
 }
 
+/// K(Z, X), m × n column-major, into `out`, in parallel over fixed blocks of columns.
+fn kmn_into(kernel: &Kernel, z: &Inputs, x: &Inputs, out: &mut [f64]) {
+    let m = z.len();
+    out.par_chunks_mut(m * BLOCK)
+        .enumerate()
+        .for_each(|(b, cols)| {
+            let from = b * BLOCK;
+            cross_into(kernel, z, x, from..from + cols.len() / m, cols);
+        });
+}
+
 /// The bound and its gradient at θ.
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
@@ -154,12 +165,7 @@ fn evaluate(
     // U = Kmn, column j = k(Z, x_j), column-major in a buffer reused between evaluations
     // (fresh 40 MB allocations per evaluation were measured to cost more than the maths).
     let mut ubuf = take_scratch(m * n);
-    ubuf.par_chunks_mut(m * BLOCK)
-        .enumerate()
-        .for_each(|(b, cols)| {
-            let from = b * BLOCK;
-            cross_into(&kernel, z, x, from..from + cols.len() / m, cols);
-        });
+    kmn_into(&kernel, z, x, &mut ubuf);
     let u = MatRef::from_column_major_slice(&ubuf, m, n);
     let kmm = Mat::from_fn(m, m, |a, b| {
         kernel.eval(z.row(a), z.row(b), false) * if a == b { 1.0 + jitter } else { 1.0 }
@@ -832,19 +838,7 @@ impl SparseGp {
         check_blocks(blocks, n)?;
         // Φᵀ = L⁻¹Kmn, m × n.
         let mut phi_t = vec![0.0; m * n];
-        phi_t
-            .par_chunks_mut(m * BLOCK)
-            .enumerate()
-            .for_each(|(b, cols)| {
-                let from = b * BLOCK;
-                cross_into(
-                    &self.kernel,
-                    &self.inducing,
-                    &x,
-                    from..from + cols.len() / m,
-                    cols,
-                );
-            });
+        kmn_into(&self.kernel, &self.inducing, &x, &mut phi_t);
         let l = MatRef::from_column_major_slice(&self.l_kmm, m, m);
         solve_lower_triangular_in_place(
             l,
