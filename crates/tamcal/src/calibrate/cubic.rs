@@ -208,7 +208,7 @@ impl CubicModel {
     /// For a hybrid that chose this model as its base: why.
     pub fn chosen_base_note(&self) -> Option<String> {
         Some(format!(
-            "the hybrid's base: cubic, since {}: what it does to the magnitude grows with the field strength, and a GP on the ellipsoid would learn it at this one only (--base ellipsoid keeps the ellipsoid)",
+            "the hybrid's base: cubic, since {}: what it does to the magnitude grows with the field strength, and a GP on the ellipsoid would learn it only at the field strengths of its training rows (--base ellipsoid keeps the ellipsoid)",
             self.plain_cubic_error()?
         ))
     }
