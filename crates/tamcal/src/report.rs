@@ -994,7 +994,12 @@ pub fn model_report(
     });
     if let Some((train, train_ref)) = &r.train {
         // Exact GPs on thousands of rows take minutes; the comparison keeps to what is quick.
-        let base = crate::ops::FitSpec::default();
+        // The model's own fit is among them: a hybrid on its own base, which `auto`
+        // need not take again (the model may have been fitted with --base).
+        let mut base = crate::ops::FitSpec::default();
+        if let crate::calibrate::Model::Hybrid(m) = r.model {
+            base.base = crate::calibrate::HybridBase::Given(m.base_method);
+        }
         let specs: Vec<_> = crate::ops::comparison_specs(&base)
             .into_iter()
             .filter(|s| !s.method.has_kernel() || train.len() <= 1500)
@@ -1051,8 +1056,6 @@ pub fn model_report(
             }
             warned.push_str("</ul>\n");
         }
-        // The comparison's hybrid chooses its base afresh; its curve is the model's own
-        // only where it chose the model's.
         let own_base = match r.model {
             crate::calibrate::Model::Hybrid(m) => Some(m.base_method),
             _ => None,

@@ -222,23 +222,54 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
         ],
     );
     // Legend entries in drawing order: the model's own is the last drawn, so on top.
-    let svg = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
-    let doc = roxmltree::Document::parse(&svg).unwrap();
-    let legend: Vec<String> = doc
-        .descendants()
-        .filter(|n| n.has_tag_name("text"))
-        .filter_map(|n| n.text().map(|t| t.trim().to_string()))
-        .filter(|t| {
-            t.starts_with("gpr")
-                || t.starts_with("hybrid")
-                || t.starts_with("ellipsoid")
-                || t.starts_with("linear9")
-        })
-        .collect();
+    let legend = |folder: &str| -> Vec<String> {
+        let svg = std::fs::read_to_string(d.join(folder).join("comparison.svg")).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        doc.descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .filter_map(|n| n.text().map(|t| t.trim().to_string()))
+            .filter(|t| {
+                t.starts_with("gpr")
+                    || t.starts_with("hybrid")
+                    || t.starts_with("ellipsoid")
+                    || t.starts_with("linear9")
+            })
+            .collect()
+    };
+    let drawn = legend("rep");
     assert_eq!(
-        legend.last().map(String::as_str),
+        drawn.last().map(String::as_str),
         Some("hybrid-cubic rbf+poly3+poly4"),
-        "{legend:?}"
+        "{drawn:?}"
+    );
+    // A model fitted on a base `auto` would not take is compared on its own base, so
+    // that its curve is still drawn, on top.
+    ok(
+        &d,
+        &[
+            "fit",
+            "nl.csv",
+            "--method",
+            "hybrid",
+            "--base",
+            "ellipsoid",
+            "--rows",
+            ":200",
+            "-o",
+            "he.json",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "report", "he.json", "nl.csv", "--rows", "200:", "--train", ":200", "-o", "rep_e",
+        ],
+    );
+    let drawn = legend("rep_e");
+    assert_eq!(
+        drawn.last().map(String::as_str),
+        Some("hybrid-ellipsoid rbf+poly3+poly4"),
+        "{drawn:?}"
     );
     // The constant reference makes every gpr fit warn: its rows are marked and the
     // warning stands under the table.
