@@ -625,10 +625,7 @@ pub fn compare(
                     after: Metrics::of(&c.magnitude, test_reference),
                     fit_seconds: secs,
                     lml: f.model.lml(),
-                    base: match &f.model {
-                        Model::Hybrid(h) => Some(h.base_method),
-                        _ => None,
-                    },
+                    base: f.model.base_method(),
                     corrected: c.magnitude,
                     warnings: f.warnings,
                     notes: f.notes,

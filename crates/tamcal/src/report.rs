@@ -996,9 +996,10 @@ pub fn model_report(
         // Exact GPs on thousands of rows take minutes; the comparison keeps to what is quick.
         // The model's own fit is among them: a hybrid on its own base, which `auto`
         // need not take again (the model may have been fitted with --base).
+        let own_base = r.model.base_method();
         let mut base = crate::ops::FitSpec::default();
-        if let crate::calibrate::Model::Hybrid(m) = r.model {
-            base.base = crate::calibrate::HybridBase::Given(m.base_method);
+        if let Some(b) = own_base {
+            base.base = crate::calibrate::HybridBase::Given(b);
         }
         let specs: Vec<_> = crate::ops::comparison_specs(&base)
             .into_iter()
@@ -1056,10 +1057,6 @@ pub fn model_report(
             }
             warned.push_str("</ul>\n");
         }
-        let own_base = match r.model {
-            crate::calibrate::Model::Hybrid(m) => Some(m.base_method),
-            _ => None,
-        };
         let own = crate::ops::based_fit_label(r.file.method, own_base, r.file.kernel.as_deref());
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),

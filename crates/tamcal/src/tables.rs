@@ -8,15 +8,11 @@ use crate::metrics::{significant, Metrics};
 use crate::ops::{Comparison, Evaluation};
 use crate::paper::{reference, PaperResults};
 
-/// Five significant digits, whatever the data's unit.
-fn metrics_line(label: &str, m: &Metrics) -> String {
-    metrics_line_in(LABEL_WIDTH, label, m)
-}
-
 /// The width of the label column, which labels longer than it widen.
 const LABEL_WIDTH: usize = 24;
 
-fn metrics_line_in(width: usize, label: &str, m: &Metrics) -> String {
+/// Five significant digits, whatever the data's unit.
+fn metrics_line(width: usize, label: &str, m: &Metrics) -> String {
     let v = |x: f64| significant(x, 5);
     format!(
         "{label:<width$} {:>11} {:>11} {:>11} {:>11} {:>11}",
@@ -28,11 +24,7 @@ fn metrics_line_in(width: usize, label: &str, m: &Metrics) -> String {
     )
 }
 
-fn metrics_header(first: &str) -> String {
-    metrics_header_in(LABEL_WIDTH, first)
-}
-
-fn metrics_header_in(width: usize, first: &str) -> String {
+fn metrics_header(width: usize, first: &str) -> String {
     format!(
         "{first:<width$} {:>11} {:>11} {:>11} {:>11} {:>11}",
         "MAE", "RMSE", "MAPE %", "p2p", "max |e|"
@@ -147,9 +139,9 @@ fn eq13_lines(values: [[f64; 3]; 3], se: Option<[[f64; 3]; 3]>) -> Vec<String> {
 pub fn evaluation(e: &Evaluation) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{} rows", e.rows);
-    let _ = writeln!(s, "{}", metrics_header(""));
-    let _ = writeln!(s, "{}", metrics_line("before", &e.before));
-    let _ = writeln!(s, "{}", metrics_line("after", &e.after));
+    let _ = writeln!(s, "{}", metrics_header(LABEL_WIDTH, ""));
+    let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "before", &e.before));
+    let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "after", &e.after));
     s
 }
 
@@ -177,21 +169,21 @@ pub fn comparison(c: &Comparison) -> String {
     let _ = writeln!(
         s,
         "{} {:>9} {:>12}",
-        metrics_header_in(width, "method / kernel"),
+        metrics_header(width, "method / kernel"),
         "fit s",
         "LML"
     );
     let _ = writeln!(
         s,
         "{}",
-        metrics_line_in(width, "(before calibration)", &c.before)
+        metrics_line(width, "(before calibration)", &c.before)
     );
     for (r, label) in c.results.iter().zip(&labels) {
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
         let _ = writeln!(
             s,
             "{} {:>9.3} {:>12}",
-            metrics_line_in(width, label, &r.after),
+            metrics_line(width, label, &r.after),
             r.fit_seconds,
             lml
         );

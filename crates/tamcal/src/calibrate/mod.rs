@@ -176,6 +176,14 @@ impl Model {
         }
     }
 
+    /// The hybrid's base method; `None` for the other methods.
+    pub fn base_method(&self) -> Option<Method> {
+        match self {
+            Model::Hybrid(m) => Some(m.base_method),
+            _ => None,
+        }
+    }
+
     /// The constant field strength a vector model fitted or was given (the hybrid's is
     /// its base's); `None` for gpr.
     pub fn fitted_field(&self) -> Option<f64> {
