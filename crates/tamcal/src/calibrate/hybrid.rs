@@ -636,33 +636,18 @@ impl Default for HybridCalibrator {
 }
 
 impl HybridCalibrator {
-    pub fn fit_observed(
+    /// The base as `self.base` asks (`auto`: cubic where [`choose_base`] takes it, from a
+    /// cubic fit on rows that cover enough of the sphere, else the ellipsoid), fitted,
+    /// with the rows it set aside; its notes go to `notes`.
+    fn fit_base(
         &self,
         data: &TrainingData,
-        on_start: &(dyn Fn(usize, usize) + Sync),
-    ) -> Result<Fitted> {
-        let (coverage, mut warnings, low) = check_training(
-            data,
-            12,
-            Method::Hybrid,
-            self.allow_low_coverage,
-            self.gp.robust,
-        )?;
-        if let (true, HybridBase::Given(m)) = (low, self.base) {
-            if m != Method::Ellipsoid {
-                return Err(Error::Unsupported(format!(
-                    "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",
-                    100.0 * coverage.fraction,
-                    m.name()
-                )));
-            }
-        }
+        low: bool,
+        covers_for_cubic: bool,
+        notes: &mut Vec<String>,
+    ) -> Result<(Method, Model, Vec<usize>)> {
         let robust = self.gp.robust;
-        let mut notes = Vec::new();
-        // The cubic fit that chooses the base, kept as the base where it is chosen. On
-        // part of the sphere the cubic terms are not told from what else varies along the
-        // path (see TRANSFER_NOTE_COVERAGE).
-        let covers_for_cubic = covers_enough_for_cubic(&coverage, data.readings.len());
+        // The cubic fit that chooses the base, kept as the base where it is chosen.
         let deciding_cubic = match self.base {
             HybridBase::Auto if !low && covers_for_cubic => judged_cubic(data, robust),
             _ => None,
@@ -708,6 +693,37 @@ impl HybridCalibrator {
                 )))
             }
         };
+        Ok((base_method, base, rejected_rows))
+    }
+
+    pub fn fit_observed(
+        &self,
+        data: &TrainingData,
+        on_start: &(dyn Fn(usize, usize) + Sync),
+    ) -> Result<Fitted> {
+        let (coverage, mut warnings, low) = check_training(
+            data,
+            12,
+            Method::Hybrid,
+            self.allow_low_coverage,
+            self.gp.robust,
+        )?;
+        if let (true, HybridBase::Given(m)) = (low, self.base) {
+            if m != Method::Ellipsoid {
+                return Err(Error::Unsupported(format!(
+                    "coverage {:.0} % of the sphere: too little to determine the hybrid's {} base, which has no simpler form; rotate the sensor through more attitudes, or use --base ellipsoid with --allow-low-coverage (offset and one gain)",
+                    100.0 * coverage.fraction,
+                    m.name()
+                )));
+            }
+        }
+        let robust = self.gp.robust;
+        let mut notes = Vec::new();
+        // On part of the sphere the cubic terms are not told from what else varies along
+        // the path (see TRANSFER_NOTE_COVERAGE).
+        let covers_for_cubic = covers_enough_for_cubic(&coverage, data.readings.len());
+        let (base_method, base, rejected_rows) =
+            self.fit_base(data, low, covers_for_cubic, &mut notes)?;
         let correlated = base.correlated_rows();
         let field = field_of(&base).expect("the base is parametric");
         let corrected = base.correct(data.readings)?;
