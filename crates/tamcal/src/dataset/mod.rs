@@ -381,6 +381,44 @@ fn example_names(count: usize) -> String {
     names.join(",")
 }
 
+/// What to say after "no column `NAME` in the header", by what the header holds
+/// instead: `same_but_case` are its names that differ from NAME only in case.
+fn missing_column_hint(
+    header: &[String],
+    header_line: u64,
+    same_but_case: &[&str],
+    columns: &[String; 3],
+    decimal_comma: bool,
+    options: &OptionNames,
+) -> String {
+    if same_but_case.len() > 1 {
+        format!(
+            " ({}; choose with {} X,Y,Z)",
+            differ_in_case(same_but_case),
+            options.columns
+        )
+    } else if let Some(hint) = numbers_not_names(header, header_line, decimal_comma, options.header)
+    {
+        hint
+    } else if let Some(list) = annotated_columns(header, columns) {
+        format!(
+            " (the header has: {}; to take those columns, give {} {list})",
+            header.join(","),
+            options.columns
+        )
+    } else if let Some(hint) = vector_lookalikes(header, options.columns) {
+        hint
+    } else if header.len() == 1 && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c)) {
+        " (the header has a single column: is the file separated by something other than commas, semicolons, tabs or spaces? tamcal reads those four)".to_string()
+    } else {
+        format!(
+            " (the header has: {}; choose other columns with {} X,Y,Z)",
+            header.join(","),
+            options.columns
+        )
+    }
+}
+
 /// What to say when the header line is a row of numbers (a file without a header), or
 /// `None`; `header_option` is the option that names a file's columns.
 fn numbers_not_names(
@@ -667,35 +705,14 @@ impl<R: std::io::BufRead> DataReader<R> {
             *slot = match find_column(&header, name) {
                 Ok(i) => i,
                 Err(same_but_case) => {
-                    let hint = if same_but_case.len() > 1 {
-                        format!(
-                            " ({}; choose with {} X,Y,Z)",
-                            differ_in_case(&same_but_case),
-                            options.columns
-                        )
-                    } else if let Some(hint) =
-                        numbers_not_names(&header, header_line, decimal_comma, options.header)
-                    {
-                        hint
-                    } else if let Some(list) = annotated_columns(&header, &columns.0) {
-                        format!(
-                            " (the header has: {}; to take those columns, give {} {list})",
-                            header.join(","),
-                            options.columns
-                        )
-                    } else if let Some(hint) = vector_lookalikes(&header, options.columns) {
-                        hint
-                    } else if header.len() == 1
-                        && [';', '\t', ' ', '|'].iter().any(|c| header[0].contains(*c))
-                    {
-                        " (the header has a single column: is the file separated by something other than commas, semicolons, tabs or spaces? tamcal reads those four)".to_string()
-                    } else {
-                        format!(
-                            " (the header has: {}; choose other columns with {} X,Y,Z)",
-                            header.join(","),
-                            options.columns
-                        )
-                    };
+                    let hint = missing_column_hint(
+                        &header,
+                        header_line,
+                        &same_but_case,
+                        &columns.0,
+                        decimal_comma,
+                        &options,
+                    );
                     return Err(header_error(
                         None,
                         format!("no column `{name}` in the header{hint}"),
