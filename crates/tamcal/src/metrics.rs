@@ -25,6 +25,17 @@ pub fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
 }
 
+/// The root mean square of `value − reference`, pair by pair.
+pub fn rms_error(value: &[f64], reference: &[f64]) -> f64 {
+    debug_assert_eq!(value.len(), reference.len());
+    let sum: f64 = value
+        .iter()
+        .zip(reference)
+        .map(|(v, r)| (v - r) * (v - r))
+        .sum();
+    (sum / reference.len() as f64).sqrt()
+}
+
 /// The population variance of `v` (0 for none).
 pub fn variance(v: &[f64]) -> f64 {
     if v.is_empty() {

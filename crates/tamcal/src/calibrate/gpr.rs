@@ -24,7 +24,7 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::linalg::Vec3;
-use crate::metrics::{rms, significant, variance};
+use crate::metrics::{rms, rms_error, significant, variance};
 
 /// Random restarts of an exact fit of at most [`RESTARTS_LIMIT`] rows unless asked
 /// otherwise.
@@ -157,17 +157,8 @@ impl FittedGp {
         let FittedGp::Exact(g) = self else {
             return Ok(None);
         };
-        let rms = |pred: &[f64]| {
-            (pred
-                .iter()
-                .zip(target)
-                .map(|(p, t)| (p - t).powi(2))
-                .sum::<f64>()
-                / target.len() as f64)
-                .sqrt()
-        };
-        let in_sample = rms(&g.predict(x, false)?.mean);
-        let loo = rms(&g.leave_one_out().mean);
+        let in_sample = rms_error(&g.predict(x, false)?.mean, target);
+        let loo = rms_error(&g.leave_one_out().mean, target);
         Ok((loo > 0.0).then(|| in_sample / loo))
     }
 
@@ -686,13 +677,7 @@ impl GprCalibrator {
             gp,
         };
         let corrected = model.correct(&readings)?.magnitude;
-        let rmse = (corrected
-            .iter()
-            .zip(&refs)
-            .map(|(c, r)| (c - r).powi(2))
-            .sum::<f64>()
-            / refs.len() as f64)
-            .sqrt();
+        let rmse = rms_error(&corrected, &refs);
         warnings.extend(in_sample_warning(rmse, &refs, estimate, sigma, source));
         if model.jitter > 0.0 {
             warnings.push(format!(
