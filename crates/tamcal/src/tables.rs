@@ -5,6 +5,7 @@ use std::fmt::Write;
 use crate::calibrate::{EllipsoidMode, Model};
 use crate::linalg::Mat3;
 use crate::metrics::{significant, Metrics};
+use crate::model_file::ModelFile;
 use crate::ops::{Comparison, Evaluation};
 use crate::paper::{reference, PaperResults};
 
@@ -72,6 +73,114 @@ fn triple(v: [f64; 3], se: Option<[f64; 3]>) -> String {
 /// N's three entries above its diagonal (xy, xz, yz).
 fn above_diagonal(n: &Mat3) -> [f64; 3] {
     [n[0][1], n[0][2], n[1][2]]
+}
+/// What `fit` says of a fit it saved, beside its warnings and notes.
+pub struct FitSummary<'a> {
+    pub file: &'a ModelFile,
+    pub model: &'a Model,
+    /// With `--robust`: the training RMSE on the rows kept, and how many.
+    pub kept: Option<(f64, usize)>,
+    /// Where the model file went, as the user should read it.
+    pub written: &'a str,
+    /// Whether the command line chose the kernel, and the inducing points: a default
+    /// is named with the option that changes it.
+    pub kernel_given: bool,
+    pub inducing_given: bool,
+}
+
+impl FitSummary<'_> {
+    /// One line each: the rows, coverage and training RMSE; the fitted parameters; the
+    /// GP's noise, default kernel and inducing points.
+    pub fn lines(&self) -> Vec<String> {
+        let (file, model) = (self.file, self.model);
+        let mut out = Vec::new();
+        let kept = self.kept.map_or(String::new(), |(rmse, rows)| {
+            format!(" ({} on the {rows} rows kept)", significant(rmse, 5))
+        });
+        let written = self.written;
+        let cov = 100.0 * file.coverage.fraction;
+        let rows = match model.repeated_rows() {
+            0 => format!("{} rows", file.training.rows),
+            k => format!(
+                "{} rows, {k} of them repeats that its GP counted once",
+                file.training.rows
+            ),
+        };
+        out.push(match &file.training_metrics {
+            Some(m) => format!(
+                "fitted {} on {rows} (coverage {cov:.0} % of the sphere): training RMSE {} → {}{kept}; wrote {written}",
+                file.method.name(),
+                significant(m.before.rmse, 5),
+                significant(m.after.rmse, 5),
+            ),
+            None => format!("fitted {} on {rows}; wrote {written}", file.method.name()),
+        });
+        let parameters = vector_parameters(model);
+        let indent = match (model, parameters.is_empty()) {
+            (Model::Hybrid(m), false) => {
+                out.push(format!("  its {} base:", m.base_method.name()));
+                "    "
+            }
+            _ => "  ",
+        };
+        out.extend(parameters.into_iter().map(|line| format!("{indent}{line}")));
+        if let Model::Gpr(g) = model {
+            let bound = match g.sensor_noise.sigma {
+                Some(s) => format!(
+                    "bounded below by the sensor noise {} ({}){}",
+                    significant(s, 4),
+                    g.sensor_noise.source.describe(),
+                    if g.sensor_noise.active {
+                        ", which it reached"
+                    } else {
+                        ""
+                    }
+                ),
+                None => "unbounded".into(),
+            };
+            out.push(format!(
+                "GP noise σ {}, {bound}",
+                significant(g.noise_std, 4)
+            ));
+        }
+        if let (Model::Hybrid(_), false) = (model, self.kernel_given) {
+            let rows = if file.training.reference_min.is_some() {
+                "have a reference"
+            } else {
+                "have none (the field strength is fitted)"
+            };
+            out.push(format!(
+                "GP kernel {}, the hybrid's where the training rows {rows}; --kernel chooses another",
+                model.kernel().unwrap_or_default().replace("const*", "")
+            ));
+        }
+        if let (Some(m), Some(limit), false) =
+            (model.inducing(), model.exact_limit(), self.inducing_given)
+        {
+            out.push(format!(
+                "GP sparse, with {m} inducing points (the default above {limit} training rows); --inducing M chooses another number (M ≥ the rows: exact)"
+            ));
+        }
+        if let Some((m, o)) = model.inducing_optimization() {
+            // At the cap the bound may still be rising, if slowly: on 5 000 rows with 64
+            // points, 200 iterations reached 3553.0 of the 3554.0 that 861 did, with the
+            // same held-out RMSE to four digits.
+            let stopped = match o.termination {
+                gp::Termination::MaxIterations | gp::Termination::MaxEvaluations => format!(
+                    ", where the search's limit stopped it after {} iterations, the bound perhaps still rising",
+                    o.iterations
+                ),
+                _ => String::new(),
+            };
+            out.push(format!(
+                "moved the {m} inducing points: bound {} → {} in {} evaluations{stopped}",
+                significant(o.bound_before, 8),
+                significant(model.lml().unwrap_or(f64::NAN), 8),
+                o.evaluations
+            ));
+        }
+        out
+    }
 }
 
 /// The fitted parameters of a vector model, a hybrid's base included, one line each, as

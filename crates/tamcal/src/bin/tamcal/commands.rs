@@ -233,94 +233,22 @@ pub fn cmd_fit(a: &FitArgs, log: &Log) -> Result<()> {
         &fitted.rejected_rows,
     )?
     .map(|m| {
-        format!(
-            " ({} on the {} rows kept)",
-            significant(m.after.rmse, 5),
-            file.training.rows - fitted.rejected_rows.len()
+        (
+            m.after.rmse,
+            file.training.rows - fitted.rejected_rows.len(),
         )
-    })
-    .unwrap_or_default();
-    let shown = write_output(&a.output, &file.to_json())?;
-    let cov = 100.0 * file.coverage.fraction;
-    let rows = match model.repeated_rows() {
-        0 => format!("{} rows", file.training.rows),
-        k => format!(
-            "{} rows, {k} of them repeats that its GP counted once",
-            file.training.rows
-        ),
+    });
+    let written = write_output(&a.output, &file.to_json())?;
+    let summary = tamcal::tables::FitSummary {
+        file: &file,
+        model: &model,
+        kept,
+        written: &written,
+        kernel_given: a.kernel.is_some(),
+        inducing_given: a.inducing.is_some(),
     };
-    match &file.training_metrics {
-        Some(m) => log.info(&format!(
-            "fitted {} on {rows} (coverage {cov:.0} % of the sphere): training RMSE {} → {}{kept}; wrote {shown}",
-            file.method.name(),
-            significant(m.before.rmse, 5),
-            significant(m.after.rmse, 5),
-        )),
-        None => log.info(&format!("fitted {} on {rows}; wrote {shown}", file.method.name())),
-    }
-    let parameters = tamcal::tables::vector_parameters(&model);
-    let indent = match (&model, parameters.is_empty()) {
-        (tamcal::calibrate::Model::Hybrid(m), false) => {
-            log.info(&format!("  its {} base:", m.base_method.name()));
-            "    "
-        }
-        _ => "  ",
-    };
-    for line in parameters {
-        log.info(&format!("{indent}{line}"));
-    }
-    if let tamcal::calibrate::Model::Gpr(g) = &model {
-        let bound = match g.sensor_noise.sigma {
-            Some(s) => format!(
-                "bounded below by the sensor noise {} ({}){}",
-                significant(s, 4),
-                g.sensor_noise.source.describe(),
-                if g.sensor_noise.active {
-                    ", which it reached"
-                } else {
-                    ""
-                }
-            ),
-            None => "unbounded".into(),
-        };
-        log.info(&format!(
-            "GP noise σ {}, {bound}",
-            significant(g.noise_std, 4)
-        ));
-    }
-    if let (tamcal::calibrate::Model::Hybrid(_), None) = (&model, &a.kernel) {
-        let rows = if file.training.reference_min.is_some() {
-            "have a reference"
-        } else {
-            "have none (the field strength is fitted)"
-        };
-        log.info(&format!(
-            "GP kernel {}, the hybrid's where the training rows {rows}; --kernel chooses another",
-            model.kernel().unwrap_or_default().replace("const*", "")
-        ));
-    }
-    if let (Some(m), Some(limit), None) = (model.inducing(), model.exact_limit(), a.inducing) {
-        log.info(&format!(
-            "GP sparse, with {m} inducing points (the default above {limit} training rows); --inducing M chooses another number (M ≥ the rows: exact)"
-        ));
-    }
-    if let Some((m, o)) = model.inducing_optimization() {
-        // At the cap the bound may still be rising, if slowly: on 5 000 rows with 64
-        // points, 200 iterations reached 3553.0 of the 3554.0 that 861 did, with the same
-        // held-out RMSE to four digits.
-        let stopped = match o.termination {
-            gp::Termination::MaxIterations | gp::Termination::MaxEvaluations => format!(
-                ", where the search's limit stopped it after {} iterations, the bound perhaps still rising",
-                o.iterations
-            ),
-            _ => String::new(),
-        };
-        log.info(&format!(
-            "moved the {m} inducing points: bound {} → {} in {} evaluations{stopped}",
-            significant(o.bound_before, 8),
-            significant(model.lml().unwrap_or(f64::NAN), 8),
-            o.evaluations
-        ));
+    for line in summary.lines() {
+        log.info(&line);
     }
     log.detail(
         &serde_json::to_string_pretty(&without_long_arrays(&file.params)).unwrap_or_default(),
