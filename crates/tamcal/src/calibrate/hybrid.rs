@@ -26,7 +26,7 @@ use crate::coverage::Coverage;
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
 use crate::lsq::{CorrelatedRows, BLOCKS};
-use crate::metrics::{rms, variance};
+use crate::metrics::{rms, significant, variance};
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
 ///
@@ -234,6 +234,16 @@ impl Correction for HybridModel {
 /// (below 0.1). With [`KERNEL_WITH_REFERENCE`] none does: 0.63–0.80, 0.31–0.83 and
 /// 0.41–1.
 const OVERFIT_RATIO: f64 = 0.1;
+
+/// Below this share of its noise σ (RMS over the training rows) the hybrid's GP corrects
+/// next to nothing, and the base alone does the same without the GP's cost. Measured with
+/// `tamcal fit` and `apply`: on the Table 1 sensor the GP's correction was under 0.0001
+/// of σ on every one of seeds 1–3 at 400 and 2 000 rows, where its amplitude fell to its
+/// lower bound, as on 100 000 rows of a cubic sensor on the cubic base (0.0007) and on the
+/// real counts file (0.0006); a GP that learns a pattern, or the noise of a few rows, stays
+/// well above it (0.07–0.36 at 96 rows; 0.11 on 200 rows of a cubic sensor; 0.085 on the
+/// full-sphere HMC5883L).
+const NEGLIGIBLE_CORRECTION: f64 = 0.01;
 
 /// The shortest length scale of the hybrid's kernel, in radians of direction (its inputs
 /// lie on or near the unit sphere, where the distance between two is about the angle
@@ -817,6 +827,18 @@ impl HybridCalibrator {
         notes.extend(
             correlated.map(|c| correlated_note(&c, block_validation.as_ref(), base_method)),
         );
+        // Where the blocks chose the noise, their note already says whether the GP corrects.
+        if block_validation.is_none() {
+            let noise = gp.noise_variance_in_target_units().sqrt();
+            let correction = rms(&gp.predict(&x, false)?.mean);
+            if correction < NEGLIGIBLE_CORRECTION * noise {
+                notes.push(format!(
+                    "the hybrid's GP corrects next to nothing on top of its base ({} % of its noise σ, RMS over the training rows): --method {} corrects the same, without the GP's cost",
+                    significant(100.0 * correction / noise, 2),
+                    base_method.name()
+                ));
+            }
+        }
         let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {
@@ -965,6 +987,61 @@ mod tests {
             let cubic = fit_cubic(&upper, None, false).unwrap().model;
             let f = cubic.f_statistic.unwrap();
             assert_eq!(f >= cubic.f_points().1, cubic_error, "K3 = {k3}: F = {f}");
+        }
+    }
+
+    #[test]
+    fn a_gp_that_corrects_next_to_nothing_is_said_to() {
+        // On 400 rows of a linear sensor the GP's amplitude falls to its bound: the note
+        // says so, and on other rows the hybrid corrects as the ellipsoid does, to well
+        // under 1 % of the 1 nT noise. Given the ellipsoid as the base of a cubic sensor,
+        // the GP learns what the ellipsoid leaves (8–9 nT): no note.
+        let said = |f: &Fitted| {
+            f.notes
+                .iter()
+                .any(|n| n.starts_with("the hybrid's GP corrects next to nothing"))
+        };
+        for seed in 1..=3 {
+            for (k3, nothing) in [(0.0, true), (1e-3, false)] {
+                let sensor = Sensor {
+                    k3,
+                    ..Sensor::default()
+                };
+                let rows = simulate(&sensor, Field::Constant(50_000.0), 400, seed);
+                let test = simulate(&sensor, Field::Constant(50_000.0), 200, seed + 100);
+                let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+                let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+                let xt: Vec<Vec3> = test.iter().map(|s| s.measured).collect();
+                let data = TrainingData {
+                    readings: &x,
+                    reference: Some(&r),
+                };
+                let fitted = HybridCalibrator {
+                    base: HybridBase::Given(Method::Ellipsoid),
+                    ..HybridCalibrator::default()
+                }
+                .fit(&data)
+                .unwrap();
+                assert_eq!(said(&fitted), nothing, "K3 = {k3}: {:?}", fitted.notes);
+                let ellipsoid = super::super::EllipsoidCalibrator::default()
+                    .fit(&data)
+                    .unwrap();
+                let by_gp: Vec<f64> = fitted
+                    .model
+                    .correct(&xt)
+                    .unwrap()
+                    .magnitude
+                    .iter()
+                    .zip(&ellipsoid.model.correct(&xt).unwrap().magnitude)
+                    .map(|(h, e)| h - e)
+                    .collect();
+                let gp_part = rms(&by_gp);
+                if nothing {
+                    assert!(gp_part < 0.01, "seed {seed}: {gp_part} nT");
+                } else {
+                    assert!(gp_part > 1.0, "seed {seed}: {gp_part} nT");
+                }
+            }
         }
     }
 
