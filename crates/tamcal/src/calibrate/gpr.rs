@@ -145,21 +145,17 @@ impl FittedGp {
             FittedGp::Sparse(g) => g.predict(x, with_variance),
         }
     }
-    /// The RMS residual of the fit at its own training points over the RMS residual of
-    /// predicting each from the others (leave-one-out), for an exact GP: near 1 for a
-    /// smooth fit, near 0 for one that has fitted the noise of every point. `None` for a
-    /// sparse GP, which has no cheap leave-one-out.
-    pub fn in_sample_over_leave_one_out(
-        &self,
-        x: &Inputs,
-        target: &[f64],
-    ) -> Result<Option<f64>, gp::GpError> {
+    /// The RMS residual of the fit at its own training points (`in_sample`, its mean
+    /// there) over the RMS residual of predicting each from the others (leave-one-out),
+    /// for an exact GP: near 1 for a smooth fit, near 0 for one that has fitted the noise
+    /// of every point. `None` for a sparse GP, which has no cheap leave-one-out.
+    pub fn in_sample_over_leave_one_out(&self, in_sample: &[f64], target: &[f64]) -> Option<f64> {
         let FittedGp::Exact(g) = self else {
-            return Ok(None);
+            return None;
         };
-        let in_sample = rms_error(&g.predict(x, false)?.mean, target);
+        let in_sample = rms_error(in_sample, target);
         let loo = rms_error(&g.leave_one_out().mean, target);
-        Ok((loo > 0.0).then(|| in_sample / loo))
+        (loo > 0.0).then(|| in_sample / loo)
     }
 
     /// Leave-block-out predictions of the training targets `target` at `x` (the GP's

@@ -827,10 +827,11 @@ impl HybridCalibrator {
         notes.extend(
             correlated.map(|c| correlated_note(&c, block_validation.as_ref(), base_method)),
         );
+        let in_sample = gp.predict(&x, false)?.mean;
         // Where the blocks chose the noise, their note already says whether the GP corrects.
         if block_validation.is_none() {
             let noise = gp.noise_variance_in_target_units().sqrt();
-            let correction = rms(&gp.predict(&x, false)?.mean);
+            let correction = rms(&in_sample);
             if correction < NEGLIGIBLE_CORRECTION * noise {
                 notes.push(format!(
                     "the hybrid's GP corrects next to nothing on top of its base ({} % of its noise σ, RMS over the training rows): --method {} corrects the same, without the GP's cost",
@@ -839,7 +840,7 @@ impl HybridCalibrator {
                 ));
             }
         }
-        let overfit = gp.in_sample_over_leave_one_out(&x, &target)?;
+        let overfit = gp.in_sample_over_leave_one_out(&in_sample, &target);
         if let Some(ratio) = overfit {
             if ratio < OVERFIT_RATIO {
                 warnings.push(format!(
@@ -1023,7 +1024,7 @@ mod tests {
                 .fit(&data)
                 .unwrap();
                 assert_eq!(said(&fitted), nothing, "K3 = {k3}: {:?}", fitted.notes);
-                let ellipsoid = super::super::EllipsoidCalibrator::default()
+                let ellipsoid = crate::calibrate::EllipsoidCalibrator::default()
                     .fit(&data)
                     .unwrap();
                 let by_gp: Vec<f64> = fitted
