@@ -512,17 +512,24 @@ impl Comparison {
     }
 
     fn by_text(&self, of: impl Fn(&CompareResult) -> &Vec<String>) -> Vec<(&str, Vec<String>)> {
-        let mut given: Vec<(&str, Vec<String>)> = Vec::new();
-        for r in &self.results {
-            for w in of(r) {
-                match given.iter_mut().find(|(text, _)| text == w) {
-                    Some((_, labels)) => labels.push(r.label()),
-                    None => given.push((w, vec![r.label()])),
-                }
+        texts_by_label(self.results.iter().map(|r| (r.label(), of(r).as_slice())))
+    }
+}
+
+/// Each text once, in the order first given, with the labels of all that gave it.
+pub fn texts_by_label<'a>(
+    given: impl IntoIterator<Item = (String, &'a [String])>,
+) -> Vec<(&'a str, Vec<String>)> {
+    let mut texts: Vec<(&str, Vec<String>)> = Vec::new();
+    for (label, of_label) in given {
+        for t in of_label {
+            match texts.iter_mut().find(|(text, _)| text == t) {
+                Some((_, labels)) => labels.push(label.clone()),
+                None => texts.push((t, vec![label.clone()])),
             }
         }
-        given
     }
+    texts
 }
 
 /// Kernels `compare` tries for the GP methods: the paper's four and the other Matérns

@@ -203,41 +203,44 @@ pub fn size_figure(rows: &[usize], series: &[(&str, Vec<f64>)], unit: &str) -> F
 }
 
 /// Fig. 5: the error curves of every method and kernel on the same test rows, against
-/// `reference`. Curves worse than 10× the best would flatten every other curve, and the
-/// palette has eight colours: the fit labelled `first` (the reported model's method and
-/// kernel) has one, then the others from the lowest RMSE on while colours last; what is
+/// `reference`, each under its label. Curves worse than 10× the best would flatten every
+/// other curve, and the palette has eight colours: the fit labelled `first` (the reported
+/// model) has one, then the others from the lowest RMSE on while colours last; what is
 /// not drawn is in the table, and the caption names it. They are drawn from the highest
 /// RMSE to the lowest, so that no curve hides a smaller one, and `first` last, on top.
 pub fn comparison_figure(
-    results: &[crate::ops::CompareResult],
+    results: &[(String, &crate::ops::CompareResult)],
     reference: &[f64],
     unit: &str,
     first: Option<&str>,
 ) -> Figure {
     let best = results
         .iter()
-        .map(|r| r.after.rmse)
+        .map(|(_, r)| r.after.rmse)
         .fold(f64::INFINITY, f64::min);
-    let mut ordered: Vec<&crate::ops::CompareResult> = results.iter().collect();
-    let not_first = |r: &crate::ops::CompareResult| first != Some(r.label().as_str());
-    ordered.sort_by(|a, b| {
-        not_first(a)
-            .cmp(&not_first(b))
+    let mut ordered: Vec<&(String, &crate::ops::CompareResult)> = results.iter().collect();
+    let not_first = |label: &str| first != Some(label);
+    ordered.sort_by(|(la, a), (lb, b)| {
+        not_first(la)
+            .cmp(&not_first(lb))
             .then(a.after.rmse.total_cmp(&b.after.rmse))
     });
     let (on_scale, off_scale): (Vec<_>, Vec<_>) = ordered
         .into_iter()
-        .partition(|r| r.after.rmse <= 10.0 * best);
-    let names = |rs: &[&crate::ops::CompareResult]| {
-        rs.iter().map(|r| r.label()).collect::<Vec<_>>().join(", ")
+        .partition(|(_, r)| r.after.rmse <= 10.0 * best);
+    let names = |rs: &[&(String, &crate::ops::CompareResult)]| {
+        rs.iter()
+            .map(|(l, _)| l.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
     };
     let drawn = on_scale.len().min(PALETTE.len());
     let curves: Vec<(String, Vec<f64>)> = on_scale[..drawn]
         .iter()
         .rev()
-        .map(|r| {
+        .map(|(label, r)| {
             let error = r.corrected.iter().zip(reference).map(|(a, b)| a - b);
-            (r.label(), error.collect())
+            (label.clone(), error.collect())
         })
         .collect();
     let mut caption =
@@ -708,7 +711,8 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         .iter()
         .map(|s| s.reference)
         .collect();
-    let f4 = comparison_figure(&first.results, &test_ref, "nT", None);
+    let labelled: Vec<_> = first.results.iter().map(|r| (r.label(), r)).collect();
+    let f4 = comparison_figure(&labelled, &test_ref, "nT", None);
     let train: Vec<Vec3> = samples[..sim.train_rows]
         .iter()
         .map(|s| s.measured)
@@ -993,16 +997,29 @@ pub fn model_report(
         figures: vec![],
     });
     if let Some((train, train_ref)) = &r.train {
-        // Exact GPs on thousands of rows take minutes; the comparison keeps to what is quick.
-        // The model's own fit is among them: a hybrid on its own base, which `auto`
-        // need not take again (the model may have been fitted with --base).
+        // The model itself has the first row, as it was fitted (its options, its rows), in
+        // place of a refit with the defaults: the report is about it, and a refit would be
+        // missing above 1 500 rows, where exact GPs take minutes and the refits keep to
+        // what is quick. A hybrid's refits take the model's base, which `auto` need not
+        // take again (the model may have been fitted with --base).
         let own_base = r.model.base_method();
+        let own_label = format!(
+            "{} (this model)",
+            crate::ops::based_fit_label(r.file.method, own_base, r.file.kernel.as_deref())
+        );
         let mut base = crate::ops::FitSpec::default();
         if let Some(b) = own_base {
             base.base = crate::calibrate::HybridBase::Given(b);
         }
+        let is_own = |s: &crate::ops::FitSpec| {
+            s.method == r.file.method
+                && (!s.method.has_kernel()
+                    || crate::ops::fit_label(s.method, Some(&s.gp.kernel))
+                        == crate::ops::fit_label(s.method, r.file.kernel.as_deref()))
+        };
         let specs: Vec<_> = crate::ops::comparison_specs(&base)
             .into_iter()
+            .filter(|s| !is_own(s))
             .filter(|s| !s.method.has_kernel() || train.len() <= 1500)
             .collect();
         let (cmp, failures) = crate::ops::compare(
@@ -1015,20 +1032,35 @@ pub fn model_report(
             r.eval_reference,
             &|_, _| {},
         )?;
-        let rows: Vec<Vec<String>> = cmp
-            .results
+        let own = crate::ops::CompareResult {
+            method: r.file.method,
+            kernel: r.model.kernel(),
+            after: eval.after,
+            // Not shown in the report, and not measured here.
+            fit_seconds: 0.0,
+            lml: r.model.lml(),
+            base: own_base,
+            corrected: c.magnitude.clone(),
+            warnings: r.file.warnings.clone(),
+            notes: Vec::new(),
+        };
+        let labelled: Vec<(String, &crate::ops::CompareResult)> =
+            std::iter::once((own_label.clone(), &own))
+                .chain(cmp.results.iter().map(|x| (x.label(), x)))
+                .collect();
+        let rows: Vec<Vec<String>> = labelled
             .iter()
-            .map(|x| {
+            .map(|(label, x)| {
                 let mark = if x.warnings.is_empty() { "" } else { " *" };
-                metrics_row(&format!("{}{mark}", x.label()), &x.after)
+                metrics_row(&format!("{label}{mark}"), &x.after)
             })
             .collect();
         let mut note = format!(
-            "<p>Every method fitted on the {} training rows and scored on the evaluated rows.",
+            "<p>The model as it was fitted, and every other method fitted with its defaults on the {} training rows, scored on the evaluated rows.",
             train.len()
         );
         if train.len() > 1500 {
-            note += " GP methods are left out above 1500 training rows.";
+            note += " Other GP methods are left out above 1500 training rows.";
         }
         for (s, e) in failures {
             let _ = write!(
@@ -1042,7 +1074,11 @@ pub fn model_report(
         // A fit that warned may score best for the wrong reason (gpr learning a constant
         // reference), so its warnings stand under the table that ranks it.
         let mut warned = String::new();
-        let by_text = cmp.warnings_by_text();
+        let by_text = crate::ops::texts_by_label(
+            labelled
+                .iter()
+                .map(|(label, x)| (label.clone(), x.warnings.as_slice())),
+        );
         if !by_text.is_empty() {
             warned.push_str(
                 "<p>* The fit gave a warning; its scores may not mean what they seem:</p>\n<ul>\n",
@@ -1057,15 +1093,14 @@ pub fn model_report(
             }
             warned.push_str("</ul>\n");
         }
-        let own = crate::ops::based_fit_label(r.file.method, own_base, r.file.kernel.as_deref());
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
             html: note + &table(&METRIC_HEADER, &rows) + &warned,
             figures: vec![comparison_figure(
-                &cmp.results,
+                &labelled,
                 r.eval_reference,
                 r.unit,
-                Some(&own),
+                Some(&own_label),
             )],
         });
     }

@@ -89,6 +89,18 @@ fn model_report_figures_and_tables() {
         table.matches("<tr>").count() - 1,
         "{caption}"
     );
+    // The model itself heads the comparison, with evaluate's numbers (its gpr warned
+    // of the constant reference); no refit of it stands beside it.
+    let own = table_row(&html, "gpr rbf (this model) *");
+    for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
+        assert_eq!(
+            own[k + 1],
+            num(e["after"][metric].as_f64().unwrap()),
+            "{metric}"
+        );
+    }
+    assert!(!table.contains("<tr><td>gpr rbf *</td>"), "{table}");
+    assert!(table.contains("<tr><td>gpr matern32 *</td>"), "{table}");
     // The GP's hyperparameters are said to be those of its scaled problem.
     assert!(html.contains("targets normalised to zero mean and unit variance"));
     // The error figure has the GP's ±2σ band.
@@ -239,7 +251,7 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     let drawn = legend("rep");
     assert_eq!(
         drawn.last().map(String::as_str),
-        Some("hybrid-cubic rbf+poly3+poly4"),
+        Some("hybrid-cubic rbf+poly3+poly4 (this model)"),
         "{drawn:?}"
     );
     // A model fitted on a base `auto` would not take is compared on its own base, so
@@ -268,7 +280,7 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     let drawn = legend("rep_e");
     assert_eq!(
         drawn.last().map(String::as_str),
-        Some("hybrid-ellipsoid rbf+poly3+poly4"),
+        Some("hybrid-ellipsoid rbf+poly3+poly4 (this model)"),
         "{drawn:?}"
     );
     // The constant reference makes every gpr fit warn: its rows are marked and the
@@ -306,5 +318,76 @@ fn the_comparison_draws_the_reported_model_on_top_and_flags_fits_that_warned() {
     assert!(
         filled < 32,
         "on this seed one cell holds none of the 200 training directions"
+    );
+}
+
+#[test]
+fn above_the_rows_where_the_comparison_leaves_gps_out_the_reported_gp_stays_in_it() {
+    // 1 600 training rows, over the comparison's 1 500; a sparse fit keeps it quick.
+    let d = scratch("report_many_rows");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "1700",
+            "--seed",
+            "3",
+            "-o",
+            "big.csv",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "fit",
+            "big.csv",
+            "--method",
+            "gpr",
+            "--inducing",
+            "64",
+            "--rows",
+            ":1600",
+            "-o",
+            "g.json",
+        ],
+    );
+    ok(
+        &d,
+        &[
+            "report", "g.json", "big.csv", "--rows", "1600:", "-o", "rep",
+        ],
+    );
+    let e = json(
+        &d,
+        &["evaluate", "g.json", "big.csv", "--rows", "1600:", "--json"],
+    );
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    let section = &html[html.find("All methods on the same rows").unwrap()..];
+    let table = &section[..section.find("</table>").unwrap()];
+    assert!(section.contains("Other GP methods are left out above 1500 training rows"));
+    let own = table_row(table, "gpr rbf (this model) *");
+    for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
+        assert_eq!(
+            own[k + 1],
+            num(e["after"][metric].as_f64().unwrap()),
+            "{metric}"
+        );
+    }
+    assert_eq!(table.matches("<tr><td>gpr").count(), 1, "{table}");
+    assert!(table.contains("<tr><td>ellipsoid</td>"), "{table}");
+    // Its curve is drawn, on top.
+    let svg = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let legend: Vec<String> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text().map(|t| t.trim().to_string()))
+        .filter(|t| t.starts_with("gpr") || t.starts_with("ellipsoid"))
+        .collect();
+    assert_eq!(
+        legend.last().map(String::as_str),
+        Some("gpr rbf (this model)"),
+        "{legend:?}"
     );
 }
