@@ -627,7 +627,7 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             for (k, v) in &m.hyperparameters {
                 rows.push(vec![k.clone(), num(*v)]);
             }
-            rows.push(vec!["relative noise σ".into(), num(m.noise_std)]);
+            rows.push(vec!["GP noise σ (relative)".into(), num(m.noise_std)]);
             if let Some(v) = &m.block_validation {
                 rows.push(vec![
                     "noise chosen on held-out blocks".into(),
@@ -982,8 +982,8 @@ pub fn model_report(
     let scales = match r.model {
         crate::calibrate::Model::Gpr(_) => "<p>The kernel's hyperparameters act on inputs min-max scaled to [0, 1] and on targets normalised to zero mean and unit variance. The noise σ is in the data's units.</p>\n",
         crate::calibrate::Model::Hybrid(m) => match m.gp_inputs {
-            crate::calibrate::HybridInputs::Direction => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
-            crate::calibrate::HybridInputs::VectorOverField => "<p>The kernel's hyperparameters act on the corrected vectors over the fitted field strength (the direction, and the relative field strength, which varied over the training rows) and on targets normalised to zero mean and unit variance. The relative noise σ is a fraction of the field strength.</p>\n",
+            crate::calibrate::HybridInputs::Direction => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.</p>\n",
+            crate::calibrate::HybridInputs::VectorOverField => "<p>The kernel's hyperparameters act on the corrected vectors over the fitted field strength (the direction, and the relative field strength, which varied over the training rows) and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.</p>\n",
         },
         _ => "",
     };
