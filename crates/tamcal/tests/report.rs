@@ -34,6 +34,32 @@ fn table_row(html: &str, label: &str) -> Vec<String> {
         .collect()
 }
 
+/// The report of `model` on `rows` of `data`, written to `rep/`, and `evaluate --json`
+/// on the same rows.
+fn report_and_evaluation(
+    d: &std::path::Path,
+    model: &str,
+    data: &str,
+    rows: &str,
+) -> (String, serde_json::Value) {
+    ok(d, &["report", model, data, "--rows", rows, "--out", "rep"]);
+    let e = json(d, &["evaluate", model, data, "--rows", rows, "--json"]);
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    (html, e)
+}
+
+/// The table row `label` shows the metrics `evaluate --json` gave as `metrics`.
+fn assert_row_shows(html: &str, label: &str, metrics: &serde_json::Value) {
+    let cells = table_row(html, label);
+    for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
+        assert_eq!(
+            cells[k + 1],
+            num(metrics[metric].as_f64().unwrap()),
+            "{label} {metric}"
+        );
+    }
+}
+
 #[test]
 fn model_report_figures_and_tables() {
     let d = scratch("report_model");
@@ -44,17 +70,7 @@ fn model_report_figures_and_tables() {
             "fit", "sim.csv", "--method", "gpr", "--rows", ":80", "-o", "m.json",
         ],
     );
-    ok(
-        &d,
-        &[
-            "report", "m.json", "sim.csv", "--rows", "80:", "--out", "rep",
-        ],
-    );
-    let e = json(
-        &d,
-        &["evaluate", "m.json", "sim.csv", "--rows", "80:", "--json"],
-    );
-    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    let (html, e) = report_and_evaluation(&d, "m.json", "sim.csv", "80:");
     assert!(
         !html.contains("http://") || !html.contains("<script src"),
         "no network resources"
@@ -91,14 +107,7 @@ fn model_report_figures_and_tables() {
     );
     // The model itself heads the comparison, with evaluate's numbers (its gpr warned
     // of the constant reference); no refit of it stands beside it.
-    let own = table_row(&html, "gpr rbf (this model) *");
-    for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
-        assert_eq!(
-            own[k + 1],
-            num(e["after"][metric].as_f64().unwrap()),
-            "{metric}"
-        );
-    }
+    assert_row_shows(&html, "gpr rbf (this model) *", &e["after"]);
     assert!(!table.contains("<tr><td>gpr rbf *</td>"), "{table}");
     assert!(table.contains("<tr><td>gpr matern32 *</td>"), "{table}");
     // The GP's hyperparameters are said to be those of its scaled problem.
@@ -113,15 +122,8 @@ fn model_report_figures_and_tables() {
         roxmltree::Document::parse(&svg).expect("inline SVG well-formed");
     }
     // The evaluation table shows evaluate's numbers.
-    for (label, key) in [("before", "before"), ("after", "after")] {
-        let cells = table_row(&html, label);
-        for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
-            assert_eq!(
-                cells[k + 1],
-                num(e[key][metric].as_f64().unwrap()),
-                "{label} {metric}"
-            );
-        }
+    for key in ["before", "after"] {
+        assert_row_shows(&html, key, &e[key]);
     }
     // And the embedded data are exactly evaluate's JSON.
     let data = &html[html.find("id=\"data\">").unwrap() + 10..html.rfind("</script>").unwrap()];
@@ -352,28 +354,11 @@ fn above_the_rows_where_the_comparison_leaves_gps_out_the_reported_gp_stays_in_i
             "g.json",
         ],
     );
-    ok(
-        &d,
-        &[
-            "report", "g.json", "big.csv", "--rows", "1600:", "-o", "rep",
-        ],
-    );
-    let e = json(
-        &d,
-        &["evaluate", "g.json", "big.csv", "--rows", "1600:", "--json"],
-    );
-    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    let (html, e) = report_and_evaluation(&d, "g.json", "big.csv", "1600:");
     let section = &html[html.find("All methods on the same rows").unwrap()..];
     let table = &section[..section.find("</table>").unwrap()];
     assert!(section.contains("Other GP methods are left out above 1500 training rows"));
-    let own = table_row(table, "gpr rbf (this model) *");
-    for (k, metric) in ["mae", "rmse", "mape", "p2p", "max_abs"].iter().enumerate() {
-        assert_eq!(
-            own[k + 1],
-            num(e["after"][metric].as_f64().unwrap()),
-            "{metric}"
-        );
-    }
+    assert_row_shows(table, "gpr rbf (this model) *", &e["after"]);
     assert_eq!(table.matches("<tr><td>gpr").count(), 1, "{table}");
     assert!(table.contains("<tr><td>ellipsoid</td>"), "{table}");
     // Its curve is drawn, on top.
