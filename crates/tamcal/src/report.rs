@@ -113,7 +113,7 @@ fn line_chart(
             poly.extend(xs.iter().copied().zip(lo.iter().copied()).rev());
             let grey = RGBColor(190, 190, 190);
             chart.draw_series(std::iter::once(Polygon::new(poly, grey.mix(0.45).filled())))?;
-            entries.push(("±2σ of the GP".into(), grey.filled(), true));
+            entries.push(("±2σ (b_std)".into(), grey.filled(), true));
         }
         for (k, (label, values)) in series.iter().enumerate() {
             let color = PALETTE[k % PALETTE.len()];
@@ -159,7 +159,7 @@ pub fn magnitude_figure(before: &[f64], after: &[f64], reference: &[f64], unit: 
     }
 }
 
-/// Fig. 1b / 4b: the error after calibration, with the GP's ±2σ band where there is one.
+/// Fig. 1b / 4b: the error after calibration, with its ±2σ band where the method has a σ.
 pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit: &str) -> Figure {
     let xs: Vec<f64> = (0..after.len()).map(|i| i as f64).collect();
     let err: Vec<f64> = after.iter().zip(reference).map(|(a, r)| a - r).collect();
@@ -170,7 +170,7 @@ pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit:
     });
     Figure {
         name: "error".into(),
-        caption: "Error of the corrected magnitude per row; the grey band is ±2σ of the GP's prediction (paper Fig. 1b / 4b).".into(),
+        caption: "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction and a reading's noise), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).".into(),
         svg: line_chart(
             "Error after calibration",
             "row",

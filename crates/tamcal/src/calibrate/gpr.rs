@@ -320,7 +320,14 @@ impl Correction for GprModel {
         let raw = magnitudes(readings);
         Ok(Corrected {
             magnitude: raw.iter().zip(&p.mean).map(|(b, e)| b - e).collect(),
-            std: p.variance.map(|v| v.into_iter().map(f64::sqrt).collect()),
+            // The corrected magnitude stands for the field, and it misses it by the GP's
+            // error about ê and by the reading's own noise, which |Bs| carries and no
+            // correction removes: the standard deviation has both.
+            std: p.variance.map(|v| {
+                v.into_iter()
+                    .map(|v| (v + self.noise_std * self.noise_std).sqrt())
+                    .collect()
+            }),
             vector: None,
         })
     }

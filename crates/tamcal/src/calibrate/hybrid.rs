@@ -151,6 +151,16 @@ impl HybridModel {
         }
     }
 
+    /// The noise of one reading's relative magnitude error, as the likelihood found it:
+    /// [`HybridModel::noise_std`] is that, unless held-out blocks raised it to smooth
+    /// the GP (on correlated rows, where it still counts the rows as independent).
+    pub fn reading_noise(&self) -> f64 {
+        match &self.block_validation {
+            Some(v) => self.noise_std / v.noise_factor.sqrt(),
+            None => self.noise_std,
+        }
+    }
+
     /// The field strength of the base model.
     pub fn base_field(&self) -> Option<f64> {
         field_of(&self.base_model().ok()?)
@@ -204,7 +214,14 @@ impl Correction for HybridModel {
             .flat_map(|v| self.gp_inputs.of(v, field))
             .collect();
         let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
-        let var = p.variance.unwrap_or_default();
+        // As gpr's: the GP's uncertainty and a reading's noise.
+        let reading_noise_var = self.reading_noise().powi(2);
+        let var: Vec<f64> = p
+            .variance
+            .unwrap_or_default()
+            .into_iter()
+            .map(|v| v + reading_noise_var)
+            .collect();
         let mut magnitude = Vec::with_capacity(vectors.len());
         let mut std = Vec::with_capacity(vectors.len());
         let mut vector = Vec::with_capacity(vectors.len());
@@ -213,7 +230,7 @@ impl Correction for HybridModel {
             let g = 1.0 + p.mean[i];
             let c = m / g;
             magnitude.push(c);
-            // d(m/g)/dê = −m/g²: first-order propagation of the GP's standard deviation.
+            // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order.
             std.push(m / (g * g) * var.get(i).copied().unwrap_or(0.0).sqrt());
             vector.push(v.map(|x| x / g));
         }

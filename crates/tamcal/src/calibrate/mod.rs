@@ -124,7 +124,9 @@ pub fn distinct_rows(readings: &[Vec3], reference: Option<&[f64]>, rows: &[usize
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Corrected {
     pub magnitude: Vec<f64>,
-    /// Standard deviation of the corrected magnitude (methods with a GP).
+    /// Standard deviation of the corrected magnitude as a measurement of the field
+    /// (methods with a GP): the GP's uncertainty about the correction and a reading's
+    /// own noise.
     pub std: Option<Vec<f64>>,
     /// The corrected vectors (methods with a vector model).
     pub vector: Option<Vec<Vec3>>,
