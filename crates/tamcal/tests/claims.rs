@@ -790,3 +790,56 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
         }
     }
 }
+
+#[test]
+fn the_vector_models_standard_errors_are_the_spread_of_their_estimates() {
+    // Over 40 seeds of 96 rows each, (estimate − truth) / standard error has an RMS of 1
+    // where the standard errors are right: to ±0.11 for one parameter (1/√80), to ±0.04
+    // over the twelve pooled, of which nine are independent (the ellipsoid's offsets move
+    // with linear9's). The bounds are 3 of those each side (measured: 0.79–1.14 for each
+    // here, 0.97–1.09 over 150 seeds; 1.03 pooled). The truths: Table 1 for
+    // linear9; for the ellipsoid, whose offset b is where the readings centre, b = N·S·z.
+    let sensor = Sensor::default();
+    let [sx, sy, sz] = sensor.scale;
+    let [nxy, nxz, nyz] = sensor.nonorthogonality;
+    let ns = [
+        [sx, nxy * sy, nxz * sz],
+        [0.0, sy, nyz * sz],
+        [0.0, 0.0, sz],
+    ];
+    let b: Vec<f64> = ns
+        .iter()
+        .map(|row| (0..3).map(|j| row[j] * sensor.offset[j]).sum())
+        .collect();
+    let mut z: Vec<Vec<f64>> = vec![Vec::new(); 12];
+    for seed in 1..=40 {
+        let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
+        let x: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let refs = vec![50_000.0; x.len()];
+        let f = fitted(&FitSpec::with_method(Method::Linear9), &x, Some(&refs));
+        let Model::Linear9(m) = f.model else { panic!() };
+        let se = m.stderr.expect("linear9 has standard errors");
+        for (i, (a, c)) in [(0, 1), (0, 2), (1, 2)].into_iter().enumerate() {
+            z[i].push((m.offset[i] - sensor.offset[i]) / se.offset[i]);
+            z[3 + i].push((m.scale[i] - sensor.scale[i]) / se.scale[i]);
+            z[6 + i].push(
+                (m.nonorthogonality[a][c] - sensor.nonorthogonality[i]) / se.nonorthogonality[a][c],
+            );
+        }
+        let f = fitted(&FitSpec::with_method(Method::Ellipsoid), &x, Some(&refs));
+        let Model::Ellipsoid(m) = f.model else {
+            panic!()
+        };
+        let se = m.stderr.expect("the ellipsoid has standard errors");
+        for i in 0..3 {
+            z[9 + i].push((m.offset[i] - b[i]) / se.offset[i]);
+        }
+    }
+    let rms = |v: &[f64]| (v.iter().map(|z| z * z).sum::<f64>() / v.len() as f64).sqrt();
+    for (k, v) in z.iter().enumerate() {
+        let r = rms(v);
+        assert!((0.67..=1.33).contains(&r), "parameter {k}: RMS z {r}");
+    }
+    let pooled = rms(&z.concat());
+    assert!((0.88..=1.12).contains(&pooled), "pooled RMS z {pooled}");
+}
