@@ -7,9 +7,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::{
-    constant_value, magnitudes, Calibrator, Correction, CubicCalibrator, EllipsoidCalibrator,
-    Fitted, GpOptions, GprCalibrator, HybridBase, HybridCalibrator, Linear9Calibrator, Method,
-    Model, NoiseEstimate, ParametricOptions, TrainingData,
+    constant_value, magnitudes, Calibrator, Corrected, Correction, CubicCalibrator,
+    EllipsoidCalibrator, Fitted, GpOptions, GprCalibrator, HybridBase, HybridCalibrator,
+    Linear9Calibrator, Method, Model, NoiseEstimate, ParametricOptions, TrainingData,
 };
 use crate::dataset::{Dataset, RowRange, SkippedRows, UncheckedBatch};
 use crate::error::{Error, Result};
@@ -244,6 +244,31 @@ pub struct Evaluation {
     pub rows: usize,
     pub before: Metrics,
     pub after: Metrics,
+    /// GP methods: the share of rows whose reference lies within ±2 `b_std` of the
+    /// corrected magnitude (not in the JSON, whose fields the issue fixes).
+    #[serde(skip)]
+    pub within_two_std: Option<f64>,
+}
+
+impl Evaluation {
+    /// The scores of `corrected` on `readings` against `reference`.
+    pub fn of(readings: &[Vec3], corrected: &Corrected, reference: &[f64]) -> Evaluation {
+        Evaluation {
+            rows: readings.len(),
+            before: Metrics::of(&magnitudes(readings), reference),
+            after: Metrics::of(&corrected.magnitude, reference),
+            within_two_std: corrected.std.as_ref().map(|std| {
+                let within = corrected
+                    .magnitude
+                    .iter()
+                    .zip(reference)
+                    .zip(std)
+                    .filter(|((m, r), s)| (*m - *r).abs() <= 2.0 * *s)
+                    .count();
+                within as f64 / readings.len().max(1) as f64
+            }),
+        }
+    }
 }
 
 /// The reference of evaluation rows: `--field`, else `b_ref`, else the model's fitted
@@ -383,12 +408,8 @@ pub fn comparison_references(
 
 pub fn evaluate(model: &Model, ds: &Dataset, field: Option<f64>) -> Result<Evaluation> {
     let reference = evaluation_reference(ds, field, model)?;
-    let ba = before_after(model, &ds.readings, &reference)?;
-    Ok(Evaluation {
-        rows: ds.len(),
-        before: ba.before,
-        after: ba.after,
-    })
+    let c = model.correct(&ds.readings)?;
+    Ok(Evaluation::of(&ds.readings, &c, &reference))
 }
 
 /// The rows `tested` shares with `trained`, and how many of `tested` they are, in words

@@ -940,11 +940,7 @@ pub fn model_report(
     use crate::calibrate::{magnitudes, Correction, TrainingData};
     let c = r.model.correct(&r.eval.readings)?;
     let before = magnitudes(&r.eval.readings);
-    let eval = crate::ops::Evaluation {
-        rows: r.eval.len(),
-        before: Metrics::of(&before, r.eval_reference),
-        after: Metrics::of(&c.magnitude, r.eval_reference),
-    };
+    let eval = crate::ops::Evaluation::of(&r.eval.readings, &c, r.eval_reference);
     let f1 = magnitude_figure(&before, &c.magnitude, r.eval_reference, r.unit);
     let f2 = error_figure(&c.magnitude, r.eval_reference, c.std.as_deref(), r.unit);
     let mut sections = vec![Section {
@@ -962,7 +958,9 @@ pub fn model_report(
             escape(&r.eval.path),
             r.in_sample.map_or(String::new(), |w| format!("<p><strong>In-sample:</strong> {}.</p>\n", escape(w))),
             table(&METRIC_HEADER, &[metrics_row("before", &eval.before), metrics_row("after", &eval.after)])
-        ),
+        ) + &eval.within_two_std.map_or(String::new(), |w| {
+            format!("<p>{}</p>\n", escape(&crate::tables::within_two_std_sentence(w)))
+        }),
         figures: vec![f1, f2],
     }];
     if !r.file.warnings.is_empty() {

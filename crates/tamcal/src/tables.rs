@@ -251,7 +251,18 @@ pub fn evaluation(e: &Evaluation) -> String {
     let _ = writeln!(s, "{}", metrics_header(LABEL_WIDTH, ""));
     let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "before", &e.before));
     let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "after", &e.after));
+    if let Some(w) = e.within_two_std {
+        let _ = writeln!(s, "{}", within_two_std_sentence(w));
+    }
     s
+}
+
+/// What the share of rows within ±2 `b_std` says, for `evaluate` and the report.
+pub fn within_two_std_sentence(share: f64) -> String {
+    format!(
+        "The reference lies within ±2 b_std of the corrected magnitude on {:.1} % of the rows (about 95 % where the model describes the sensor and the rows' errors are independent).",
+        100.0 * share
+    )
 }
 
 pub fn comparison(c: &Comparison) -> String {

@@ -118,6 +118,18 @@ fn fit_evaluate_apply_round_trip() {
     let sq: f64 = rows[80..].iter().map(|r| (r[7] - r[3]).powi(2)).sum();
     assert!(((sq / 16.0).sqrt() - after).abs() < 1e-9);
     assert!(rows.iter().all(|r| r[8] >= 0.0));
+    // evaluate's table says how often the reference lies within ±2 b_std, counted here
+    // from out.csv.
+    let within = rows[80..]
+        .iter()
+        .filter(|r| (r[7] - r[3]).abs() <= 2.0 * r[8])
+        .count();
+    let table = ok(&d, &["evaluate", "model.json", "sim.csv", "--rows", "80:"]);
+    let said = format!(
+        "within ±2 b_std of the corrected magnitude on {:.1} % of the rows",
+        100.0 * within as f64 / 16.0
+    );
+    assert!(table.contains(&said), "{table}");
 }
 
 #[test]
