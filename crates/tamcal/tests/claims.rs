@@ -843,3 +843,74 @@ fn the_vector_models_standard_errors_are_the_spread_of_their_estimates() {
     let pooled = rms(&z.concat());
     assert!((0.88..=1.12).contains(&pooled), "pooled RMS z {pooled}");
 }
+
+#[test]
+fn the_corrected_vector_is_the_field_s_in_the_frame_each_model_assumes() {
+    // A magnitude reference says nothing of a rotation: a model's corrected vectors are
+    // the field's up to one, fixed by how the model is written. linear9 and cubic write
+    // N upper triangular, as the simulator does, so their vectors are the true ones.
+    // The ellipsoid's A is symmetric, so A·(Bs − b) = A·N·S·Bg is the field turned by
+    // Q = A·N·S, a rotation (0.56° for Table 1), and the hybrid on it inherits that.
+    // Held-out rows, 300 trained; the bound is 1.3 × the √3·σ of three noisy axes.
+    use tamcal::linalg::{mul, mul_vec, sub, transpose};
+    let sensor = Sensor::default();
+    let [nxy, nxz, nyz] = sensor.nonorthogonality;
+    let n = [[1.0, nxy, nxz], [0.0, 1.0, nyz], [0.0, 0.0, 1.0]];
+    let s_diag = [
+        [sensor.scale[0], 0.0, 0.0],
+        [0.0, sensor.scale[1], 0.0],
+        [0.0, 0.0, sensor.scale[2]],
+    ];
+    let ns = mul(&n, &s_diag);
+    let bound = 1.3 * 3f64.sqrt() * sensor.noise;
+    for seed in 1..=3 {
+        let s = simulate(&sensor, Field::Constant(50_000.0), 600, seed);
+        let readings: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
+        let reference: Vec<f64> = s.iter().map(|p| p.reference).collect();
+        let truth: Vec<[f64; 3]> = s[300..].iter().map(|p| p.truth).collect();
+        let rms = |a: &[[f64; 3]], b: &[[f64; 3]]| {
+            let sq: f64 = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| sub(x, y).iter().map(|d| d * d).sum::<f64>())
+                .sum();
+            (sq / a.len() as f64).sqrt()
+        };
+        let vectors = |method: Method| -> (Model, Vec<[f64; 3]>) {
+            let f = fitted(
+                &FitSpec::with_method(method),
+                &readings[..300],
+                Some(&reference[..300]),
+            );
+            let v = f.model.correct(&readings[300..]).unwrap().vector.unwrap();
+            (f.model, v)
+        };
+        for method in [Method::Linear9, Method::Cubic] {
+            let (_, v) = vectors(method);
+            let e = rms(&v, &truth);
+            assert!(e < bound, "{method:?}, seed {seed}: {e}");
+        }
+        let (Model::Ellipsoid(m), ellipsoid) = vectors(Method::Ellipsoid) else {
+            panic!()
+        };
+        let q = mul(&m.matrix, &ns);
+        let qtq = mul(&transpose(&q), &q);
+        for (i, row) in qtq.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((v - want).abs() < 1e-4, "seed {seed}: QᵀQ[{i}][{j}] = {v}");
+            }
+        }
+        let angle = ((q[0][0] + q[1][1] + q[2][2] - 1.0) / 2.0)
+            .acos()
+            .to_degrees();
+        assert!((0.5..0.62).contains(&angle), "seed {seed}: {angle}°");
+        let turned: Vec<[f64; 3]> = truth.iter().map(|t| mul_vec(&q, t)).collect();
+        assert!(rms(&ellipsoid, &truth) > 100.0);
+        let e = rms(&ellipsoid, &turned);
+        assert!(e < bound, "ellipsoid, seed {seed}: {e}");
+        let (_, hybrid) = vectors(Method::Hybrid);
+        let e = rms(&hybrid, &turned);
+        assert!(e < bound, "hybrid, seed {seed}: {e}");
+    }
+}
