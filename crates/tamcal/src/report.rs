@@ -170,7 +170,11 @@ pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit:
     });
     Figure {
         name: "error".into(),
-        caption: "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction and a reading's noise), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).".into(),
+        caption: match std {
+            Some(_) => "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction and a reading's noise), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).",
+            None => "Error of the corrected magnitude per row (paper Fig. 1b / 4b).",
+        }
+        .into(),
         svg: line_chart(
             "Error after calibration",
             "row",
