@@ -314,6 +314,14 @@ pub fn comparison(c: &Comparison) -> String {
             "* the fit gave a warning (on stderr, unless --quiet): its scores may not mean what they seem"
         );
     }
+    // gpr's GP models the magnitude error, the hybrid's the relative one left by its base:
+    // their likelihoods are of different data.
+    if c.results.iter().any(|r| r.lml.is_some()) {
+        let _ = writeln!(
+            s,
+            "LML: the GP's log marginal likelihood of its own targets, comparable between the kernels of one method (and base), not between methods"
+        );
+    }
     s
 }
 

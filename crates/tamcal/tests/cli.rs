@@ -1103,6 +1103,10 @@ fn compare_lists_every_method_and_kernel() {
     assert!(line("gpr rbf").starts_with("gpr rbf *"), "{table}");
     assert!(!line("ellipsoid").contains('*'), "{table}");
     assert!(table.contains("* the fit gave a warning"), "{table}");
+    assert!(
+        table.contains("LML: the GP's log marginal likelihood of its own targets"),
+        "{table}"
+    );
     // The hybrid's rows name the base its `auto` took: the ellipsoid, on a linear sensor.
     assert!(!line("hybrid-ellipsoid rbf").contains('*'), "{table}");
     // A note is advice and marks nothing: this sensor is linear, and on these rows its
