@@ -92,6 +92,8 @@ pub struct OptimizationReport {
 }
 
 /// Mean and (if asked) variance of the latent function at query points, in target units.
+/// A new observation there varies by the noise too: add the model's noise variance in
+/// target units for it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Prediction {
     pub mean: Vec<f64>,
