@@ -800,17 +800,7 @@ fn the_vector_models_standard_errors_are_the_spread_of_their_estimates() {
     // here, 0.97–1.09 over 150 seeds; 1.03 pooled). The truths: Table 1 for
     // linear9; for the ellipsoid, whose offset b is where the readings centre, b = N·S·z.
     let sensor = Sensor::default();
-    let [sx, sy, sz] = sensor.scale;
-    let [nxy, nxz, nyz] = sensor.nonorthogonality;
-    let ns = [
-        [sx, nxy * sy, nxz * sz],
-        [0.0, sy, nyz * sz],
-        [0.0, 0.0, sz],
-    ];
-    let b: Vec<f64> = ns
-        .iter()
-        .map(|row| (0..3).map(|j| row[j] * sensor.offset[j]).sum())
-        .collect();
+    let b = tamcal::linalg::mul_vec(&sensor.gain(), &sensor.offset);
     let mut z: Vec<Vec<f64>> = vec![Vec::new(); 12];
     for seed in 1..=40 {
         let s = simulate(&sensor, Field::Constant(50_000.0), 96, seed);
@@ -854,14 +844,7 @@ fn the_corrected_vector_is_the_field_s_in_the_frame_each_model_assumes() {
     // Held-out rows, 300 trained; the bound is 1.3 × the √3·σ of three noisy axes.
     use tamcal::linalg::{mul, mul_vec, sub, transpose};
     let sensor = Sensor::default();
-    let [nxy, nxz, nyz] = sensor.nonorthogonality;
-    let n = [[1.0, nxy, nxz], [0.0, 1.0, nyz], [0.0, 0.0, 1.0]];
-    let s_diag = [
-        [sensor.scale[0], 0.0, 0.0],
-        [0.0, sensor.scale[1], 0.0],
-        [0.0, 0.0, sensor.scale[2]],
-    ];
-    let ns = mul(&n, &s_diag);
+    let ns = sensor.gain();
     let bound = 1.3 * 3f64.sqrt() * sensor.noise;
     for seed in 1..=3 {
         let s = simulate(&sensor, Field::Constant(50_000.0), 600, seed);
