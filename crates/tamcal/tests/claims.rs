@@ -746,14 +746,15 @@ fn gpr_bounds_its_noise_by_the_sensor_noise_also_where_the_sensor_is_non_linear(
 #[test]
 fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
     // Held-out rows of the sensor the model was fitted on: the corrected magnitude
-    // misses the reference by the GP's error about the correction and by the reading's
-    // own noise, so b_std must hold both. If it is right, (error / b_std)² averages 1
-    // (over 300 Gaussian errors its mean has a standard deviation of √(2/300) = 0.08)
-    // and 95.4 % of errors lie within ±2 b_std (binomial sd 1.2 %). The bounds leave
-    // about 4 of those standard deviations for sampling and for what the GP does not
-    // know about itself (measured over seeds 1–8: 0.82–1.24 and 93–98 % at 300 rows).
-    // The GP's uncertainty alone, the latent function's, held 39–45 % of gpr's errors
-    // and 0–1 % of the hybrid's.
+    // misses the reference by the GP's error about the correction, by the reading's own
+    // noise and, for the hybrid, by its base's error, so b_std must hold them all. If
+    // it is right, (error / b_std)² averages 1 (over 300 Gaussian errors its mean has a
+    // standard deviation of √(2/300) = 0.08) and 95.4 % of errors lie within ±2 b_std
+    // (binomial sd 1.2 %). The bounds leave about 4 of those standard deviations for
+    // sampling and for what the GP does not know about itself (measured over seeds 1–8
+    // with `bench/std_coverage.py`: mean z² 0.81–1.24, 93–99 %). The latent function's
+    // uncertainty alone held 39–45 % of gpr's errors and 0–1 % of the hybrid's; without
+    // its base's error the hybrid on 80 rows scored mean z² 1.44 and 1.55 on seed 3.
     for seed in 1..=3 {
         for k3 in [0.0, 1e-3] {
             let sensor = Sensor {
@@ -763,25 +764,29 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
             let s = simulate(&sensor, Field::Constant(50_000.0), 600, seed);
             let readings: Vec<[f64; 3]> = s.iter().map(|p| p.measured).collect();
             let reference: Vec<f64> = s.iter().map(|p| p.reference).collect();
-            for method in [Method::Gpr, Method::Hybrid] {
+            for (method, train) in [
+                (Method::Gpr, 300),
+                (Method::Hybrid, 300),
+                (Method::Hybrid, 80),
+            ] {
                 let f = fitted(
                     &FitSpec::with_method(method),
-                    &readings[..300],
-                    Some(&reference[..300]),
+                    &readings[..train],
+                    Some(&reference[..train]),
                 );
-                let c = f.model.correct(&readings[300..]).unwrap();
+                let c = f.model.correct(&readings[train..]).unwrap();
                 let std = c.std.expect("a GP method has a standard deviation");
                 let z: Vec<f64> = c
                     .magnitude
                     .iter()
-                    .zip(&reference[300..])
+                    .zip(&reference[train..])
                     .zip(&std)
                     .map(|((m, r), s)| (m - r) / s)
                     .collect();
                 let mean_z2 = z.iter().map(|z| z * z).sum::<f64>() / z.len() as f64;
                 let within = z.iter().filter(|z| z.abs() <= 2.0).count() as f64 / z.len() as f64;
-                let what = format!("{method:?}, seed {seed}, K3 = {k3}");
-                assert!((0.7..=1.4).contains(&mean_z2), "{what}: mean z² {mean_z2}");
+                let what = format!("{method:?} on {train} rows, seed {seed}, K3 = {k3}");
+                assert!((0.7..=1.35).contains(&mean_z2), "{what}: mean z² {mean_z2}");
                 assert!(
                     (0.90..=0.99).contains(&within),
                     "{what}: {within} within ±2σ"

@@ -139,6 +139,14 @@ pub enum FittedGp {
 }
 
 impl FittedGp {
+    /// The points the GP was fitted on.
+    pub fn n_train(&self) -> usize {
+        match self {
+            FittedGp::Exact(g) => g.n_train(),
+            FittedGp::Sparse(g) => g.n_train(),
+        }
+    }
+
     pub fn predict(&self, x: &Inputs, with_variance: bool) -> Result<Prediction, gp::GpError> {
         match self {
             FittedGp::Exact(g) => g.predict(x, with_variance),

@@ -161,6 +161,20 @@ impl HybridModel {
         }
     }
 
+    /// The variance of a new reading's relative error about the base, beside the GP's
+    /// uncertainty: [`HybridModel::reading_noise`] with what the base's p parameters,
+    /// fitted on the GP's n rows, take from it and add to it. The residuals the GP saw
+    /// are smaller than the noise by (n − p)/n in variance, the degrees of freedom the
+    /// fit used; and at a new reading the base's own error adds p/n of it, the mean
+    /// leverage of a least-squares fit over attitudes spread as the training ones (more
+    /// far from them). Without the two, the hybrid on 80 rows held 90–96 % of held-out
+    /// errors within ±2σ, with them 93–97 % (`bench/std_coverage.py 80 hybrid`).
+    pub fn new_reading_variance(&self) -> f64 {
+        let n = self.gp.n_train() as f64;
+        let p = self.base_parameter_count().unwrap_or(0) as f64;
+        self.reading_noise().powi(2) * n / (n - p).max(1.0) * (1.0 + p / n)
+    }
+
     /// The field strength of the base model.
     pub fn base_field(&self) -> Option<f64> {
         field_of(&self.base_model().ok()?)
@@ -214,8 +228,8 @@ impl Correction for HybridModel {
             .flat_map(|v| self.gp_inputs.of(v, field))
             .collect();
         let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
-        // As gpr's: the GP's uncertainty and a reading's noise.
-        let reading_noise_var = self.reading_noise().powi(2);
+        // As gpr's: the GP's uncertainty and a reading's noise (and the base's error).
+        let reading_noise_var = self.new_reading_variance();
         let var: Vec<f64> = p
             .variance
             .unwrap_or_default()
