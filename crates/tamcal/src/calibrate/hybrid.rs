@@ -143,12 +143,7 @@ pub struct HybridModel {
 impl HybridModel {
     /// The parameters of the base model.
     pub fn base_parameter_count(&self) -> Option<usize> {
-        match self.base_model().ok()? {
-            Model::Ellipsoid(m) => Some(m.parameter_count()),
-            Model::Linear9(m) => Some(m.parameter_count()),
-            Model::Cubic(m) => Some(m.parameter_count()),
-            _ => None,
-        }
+        parameter_count_of(&self.base_model().ok()?)
     }
 
     /// The noise of one reading's relative magnitude error, as the likelihood found it:
@@ -169,9 +164,10 @@ impl HybridModel {
     /// leverage of a least-squares fit over attitudes spread as the training ones (more
     /// far from them). Without the two, the hybrid on 80 rows held 90–96 % of held-out
     /// errors within ±2σ, with them 93–97 % (`bench/std_coverage.py 80 hybrid`).
-    pub fn new_reading_variance(&self) -> f64 {
+    /// `base` is this model's base, as [`HybridModel::base_model`] gives it.
+    pub fn new_reading_variance(&self, base: &Model) -> f64 {
         let n = self.gp.n_train() as f64;
-        let p = self.base_parameter_count().unwrap_or(0) as f64;
+        let p = parameter_count_of(base).unwrap_or(0) as f64;
         self.reading_noise().powi(2) * n / (n - p).max(1.0) * (1.0 + p / n)
     }
 
@@ -204,6 +200,16 @@ impl HybridModel {
     }
 }
 
+/// The parameters of a parametric base model.
+fn parameter_count_of(base: &Model) -> Option<usize> {
+    match base {
+        Model::Ellipsoid(m) => Some(m.parameter_count()),
+        Model::Linear9(m) => Some(m.parameter_count()),
+        Model::Cubic(m) => Some(m.parameter_count()),
+        _ => None,
+    }
+}
+
 /// The field strength a parametric base model fitted.
 fn field_of(base: &Model) -> Option<f64> {
     match base {
@@ -229,13 +235,8 @@ impl Correction for HybridModel {
             .collect();
         let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
         // As gpr's: the GP's uncertainty and a reading's noise (and the base's error).
-        let reading_noise_var = self.new_reading_variance();
-        let var: Vec<f64> = p
-            .variance
-            .unwrap_or_default()
-            .into_iter()
-            .map(|v| v + reading_noise_var)
-            .collect();
+        let reading_noise_var = self.new_reading_variance(&base_model);
+        let var = p.variance.unwrap_or_default();
         let mut magnitude = Vec::with_capacity(vectors.len());
         let mut std = Vec::with_capacity(vectors.len());
         let mut vector = Vec::with_capacity(vectors.len());
@@ -245,7 +246,8 @@ impl Correction for HybridModel {
             let c = m / g;
             magnitude.push(c);
             // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order.
-            std.push(m / (g * g) * var.get(i).copied().unwrap_or(0.0).sqrt());
+            let variance = var.get(i).copied().unwrap_or(0.0) + reading_noise_var;
+            std.push(m / (g * g) * variance.sqrt());
             vector.push(v.map(|x| x / g));
         }
         Ok(Corrected {
