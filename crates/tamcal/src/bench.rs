@@ -322,7 +322,7 @@ pub fn run(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchResults> {
 }
 
 fn vector_fit_timings(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<Vec<VectorFitTiming>> {
-    use crate::calibrate::{Method, Model};
+    use crate::calibrate::Method;
     let sensor = Sensor {
         k3: 1e-3,
         ..Sensor::default()
@@ -340,12 +340,11 @@ fn vector_fit_timings(o: &BenchOptions, progress: &dyn Fn(&str)) -> Result<Vec<V
             progress(&format!("{} fit, n = {n}", method.name()));
             let spec = FitSpec::with_method(method);
             let (times, fitted) = timed(VECTOR_REPEATS, || spec.fit(&data, &|_, _| {}))?;
-            let residual_rms = match &fitted.model {
-                Model::Ellipsoid(m) => m.residual_rms,
-                Model::Linear9(m) => m.residual_rms,
-                Model::Cubic(m) => m.residual_rms,
-                _ => unreachable!("vector methods only"),
-            };
+            let residual_rms = fitted
+                .model
+                .as_vector_model()
+                .expect("vector methods only")
+                .residual_rms();
             let (seconds, seconds_min) = median_and_min(&times);
             out.push(VectorFitTiming {
                 method: method.name().into(),

@@ -63,6 +63,14 @@ impl LsqFit {
         self.weights.iter().filter(|&&w| w > 0.0).count()
     }
 
+    /// [`LsqFit::covariance`] row by row.
+    pub fn parameter_covariance(&self) -> Option<Covariance> {
+        let p = self.params.len();
+        self.covariance
+            .as_ref()
+            .map(|c| Covariance::from_row_major(c, p))
+    }
+
     /// Standard errors of the parameters (NaN where unknown).
     pub fn stderr(&self) -> Vec<f64> {
         let p = self.params.len();
@@ -71,6 +79,71 @@ impl LsqFit {
             None => vec![f64::NAN; p],
         }
     }
+}
+
+/// The covariance of a model's parameters, row by row as model files hold it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Covariance(pub Vec<Vec<f64>>);
+
+impl Covariance {
+    /// From the row-major p×p form [`LsqFit::covariance`] holds.
+    pub fn from_row_major(flat: &[f64], p: usize) -> Self {
+        Covariance(flat.chunks(p).map(<[f64]>::to_vec).collect())
+    }
+
+    /// T·C·Tᵀ: to first order (the delta method), the covariance of parameters that are
+    /// functions of these with Jacobian T (one row per new parameter).
+    pub fn transformed(&self, t: &[Vec<f64>]) -> Self {
+        let ct: Vec<Vec<f64>> = t.iter().map(|row| self.times(row)).collect();
+        Covariance(
+            t.iter()
+                .map(|row| ct.iter().map(|c| dot(row, c)).collect())
+                .collect(),
+        )
+    }
+
+    /// gᵀ·C·g: to first order, the variance of a function of the parameters whose
+    /// gradient is g.
+    pub fn variance_along(&self, g: &[f64]) -> f64 {
+        dot(g, &self.times(g))
+    }
+
+    /// The standard errors, √ of the diagonal.
+    pub fn stderr(&self) -> Vec<f64> {
+        (0..self.0.len())
+            .map(|i| self.0[i][i].max(0.0).sqrt())
+            .collect()
+    }
+
+    /// Whether this can be the covariance of p parameters: p×p, finite and symmetric,
+    /// with no negative variance (rounding in a nearly singular fit leaves it at best
+    /// positive semi-definite, so definiteness is not asked).
+    pub fn check(&self, p: usize) -> Result<(), String> {
+        let c = &self.0;
+        if c.len() != p || c.iter().any(|row| row.len() != p) {
+            return Err(format!("the covariance must be {p}×{p}"));
+        }
+        if !c.iter().flatten().all(|v| v.is_finite()) {
+            return Err("the covariance holds a number that is not finite".into());
+        }
+        let asymmetric = (0..p)
+            .any(|i| (0..i).any(|j| (c[i][j] - c[j][i]).abs() > 1e-9 * (c[i][i] * c[j][j]).sqrt()));
+        if asymmetric || (0..p).any(|i| c[i][i] < 0.0) {
+            return Err(
+                "the covariance is not one: it is asymmetric or has a negative variance".into(),
+            );
+        }
+        Ok(())
+    }
+
+    fn times(&self, g: &[f64]) -> Vec<f64> {
+        self.0.iter().map(|row| dot(row, g)).collect()
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// A fit's rows whose residuals are correlated in row order, and how its standard errors

@@ -612,6 +612,7 @@ mod tests {
             mode: EllipsoidMode::Reference,
             field: FIELD,
             residual_rms: 0.0,
+            covariance: None,
         };
         // The sensor's own inverse leaves each row's noise, divided by a gain within
         // 0.5 % of 1 (Table 1's scale factors): a slope within 1 % of 1.

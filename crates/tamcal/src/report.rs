@@ -1190,6 +1190,7 @@ mod tests {
             f_statistic: Some(1.5),
             cubic_share: Some(0.01),
             f_dof: Some(84),
+            covariance: None,
         };
         let rows = parameter_rows(&Model::Cubic(model.clone()));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();

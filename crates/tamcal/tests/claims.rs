@@ -776,17 +776,8 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
                     &readings[..train],
                     Some(&reference[..train]),
                 );
-                let c = f.model.correct(&readings[train..]).unwrap();
-                let std = c.std.expect("a GP method has a standard deviation");
-                let z: Vec<f64> = c
-                    .magnitude
-                    .iter()
-                    .zip(&reference[train..])
-                    .zip(&std)
-                    .map(|((m, r), s)| (m - r) / s)
-                    .collect();
-                let mean_z2 = z.iter().map(|z| z * z).sum::<f64>() / z.len() as f64;
-                let within = z.iter().filter(|z| z.abs() <= 2.0).count() as f64 / z.len() as f64;
+                let (mean_z2, within) =
+                    standardised_errors(&f.model, &readings[train..], &reference[train..]);
                 let what = format!("{method:?} on {train} rows, seed {seed}, K3 = {k3}");
                 assert!((0.7..=1.35).contains(&mean_z2), "{what}: mean z² {mean_z2}");
                 assert!(
@@ -796,6 +787,53 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
             }
         }
     }
+}
+
+/// Of `model`'s corrected magnitudes of `readings`, standardised by their b_std: the mean
+/// of (error / b_std)² and the share within ±2.
+fn standardised_errors(model: &Model, readings: &[[f64; 3]], reference: &[f64]) -> (f64, f64) {
+    let c = model.correct(readings).unwrap();
+    let std = c.std.expect("a GP method has a standard deviation");
+    let z: Vec<f64> = c
+        .magnitude
+        .iter()
+        .zip(reference)
+        .zip(&std)
+        .map(|((m, r), s)| (m - r) / s)
+        .collect();
+    let mean_z2 = z.iter().map(|z| z * z).sum::<f64>() / z.len() as f64;
+    let within = z.iter().filter(|z| z.abs() <= 2.0).count() as f64 / z.len() as f64;
+    (mean_z2, within)
+}
+
+#[test]
+fn far_from_its_training_attitudes_the_hybrid_s_b_std_holds_its_base_s_error() {
+    // Trained on the attitudes within 60° of one pole (a quarter of the sphere, about 150
+    // of 600 rows), the base's fitted parameters move the magnitude elsewhere by several
+    // times the noise: the held-out RMSE is 3–15 nT. That error is one draw of the
+    // parameters' error, shared by every held-out row of a seed, so the mean z² of one
+    // seed is one draw too: 0.43–1.40 on seeds 1–7 (96–100 % of errors within ±2σ), and
+    // 4.31 on seed 8 (39 %), whose offset along z came out 2.2 of its standard errors
+    // off. Over seeds it averages 1 where b_std is right (1.24 measured), with a standard
+    // error of about 0.45 over eight, of which the bounds leave twice. Taking the base's
+    // error as its mean over the training attitudes, as a model file without the base's
+    // covariance does, held 22–53 % of errors, and a mean z² of 10–60.
+    let (mut mean_z2s, mut shares) = (Vec::new(), Vec::new());
+    for seed in 1..=8 {
+        let s = simulate(&Sensor::default(), Field::Constant(50_000.0), 600, seed);
+        let (cap, rest): (Vec<_>, Vec<_>) = s.iter().partition(|p| p.truth[2] > 25_000.0);
+        let split = |rows: &[&tamcal::simulate::Sample]| -> (Vec<[f64; 3]>, Vec<f64>) {
+            rows.iter().map(|p| (p.measured, p.reference)).unzip()
+        };
+        let ((x, r), (x_out, r_out)) = (split(&cap), split(&rest));
+        let f = fitted(&FitSpec::with_method(Method::Hybrid), &x, Some(&r));
+        let (mean_z2, within) = standardised_errors(&f.model, &x_out, &r_out);
+        mean_z2s.push(mean_z2);
+        shares.push(within);
+    }
+    let pooled = mean_z2s.iter().sum::<f64>() / mean_z2s.len() as f64;
+    assert!((0.5..=2.0).contains(&pooled), "mean z² {mean_z2s:?}");
+    assert!(median(&shares) >= 0.93, "within ±2σ: {shares:?}");
 }
 
 #[test]

@@ -16,14 +16,14 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::rejected;
-use super::linear9::{fit_linear9, inverse_gain, n_matrix};
+use super::linear9::{fit_linear9, gradient_through_gain, inverse_gain, n_matrix};
 use super::{
     check_training, Calibrator, Corrected, Correction, EllipsoidMode, Fitted, Method, Model,
-    ParametricOptions, TrainingData,
+    ParametricOptions, TrainingData, VectorModel,
 };
 use crate::error::{Error, Result};
 use crate::linalg::{inverse, mul_vec, norm, Mat3, Vec3};
-use crate::lsq::{self, CorrelatedRows};
+use crate::lsq::{self, CorrelatedRows, Covariance};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CubicStderr {
@@ -67,6 +67,11 @@ pub struct CubicModel {
     /// written before it, which had F from 42 rows on only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub f_dof: Option<usize>,
+    /// The covariance of (z₁, z₂, z₃, s₁, s₂, s₃, N₁₂, N₁₃, N₂₃, c₁, c₂, c₃), from the fit:
+    /// the standard errors above are its diagonal's roots. Absent where the fit had none,
+    /// and in files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Covariance>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
@@ -266,12 +271,6 @@ fn correct_one(gain_inverse: &Mat3, offset: &[f64], cubic: &[f64], field: f64, r
 }
 
 impl CubicModel {
-    /// The parameters fitted: the offset, S's diagonal, N's three entries above it and
-    /// the three cubic coefficients.
-    pub fn parameter_count(&self) -> usize {
-        PARAMETERS
-    }
-
     fn gain_inverse(&self) -> Mat3 {
         let n = &self.nonorthogonality;
         inverse_gain(&self.scale, &[n[0][1], n[0][2], n[1][2]])
@@ -285,6 +284,51 @@ impl CubicModel {
             self.field,
             r,
         )
+    }
+
+    /// The gradient of |B̂| at a reading in the parameters of [`CubicModel::covariance`].
+    /// Each axis's bᵢ solves bᵢ + kᵢbᵢ³ = wᵢ, with w linear9's corrected vector and
+    /// kᵢ = cᵢ/F², so that ∂bᵢ/∂wᵢ = 1/(1 + 3kᵢbᵢ²) and ∂bᵢ/∂cᵢ = −bᵢ³/F² of that. Beyond
+    /// the inverse's reach (see `invert_axis`) bᵢ is held at the turning point, where
+    /// neither moves it.
+    pub fn magnitude_gradient(&self, r: &Vec3) -> [f64; 12] {
+        let b = self.apply(r);
+        let m = norm(&b);
+        let f2 = self.field * self.field;
+        let mut dw = [0.0; 3];
+        let mut g = [0.0; 12];
+        for i in 0..3 {
+            let slope = 1.0 + 3.0 * self.cubic[i] / f2 * b[i] * b[i];
+            let db_dw = if slope > 0.0 { 1.0 / slope } else { 0.0 };
+            dw[i] = b[i] / m * db_dw;
+            g[9 + i] = -dw[i] * b[i].powi(3) / f2;
+        }
+        let n = &self.nonorthogonality;
+        let linear = gradient_through_gain(&dw, r, &self.scale, &[n[0][1], n[0][2], n[1][2]]);
+        g[..9].copy_from_slice(&linear);
+        g
+    }
+}
+
+impl VectorModel for CubicModel {
+    /// The offset, S's diagonal, N's three entries above it and the three cubic
+    /// coefficients.
+    fn parameter_count(&self) -> usize {
+        PARAMETERS
+    }
+
+    fn field(&self) -> f64 {
+        self.field
+    }
+
+    fn residual_rms(&self) -> f64 {
+        self.residual_rms
+    }
+
+    /// F is held: the gains carry the overall scale.
+    fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
+        let c = self.covariance.as_ref()?;
+        Some(c.variance_along(&self.magnitude_gradient(r)) / (self.field * self.field))
     }
 }
 
@@ -385,6 +429,7 @@ pub(crate) fn fit_cubic(
         cubic_share: has_f
             .then(|| (linear_rss - lsq.kept_rss()) / linear_rss.max(f64::MIN_POSITIVE)),
         f_dof: f_test.map(|(_, dof)| dof),
+        covariance: lsq.parameter_covariance(),
     };
     Ok(CubicFit {
         model,
@@ -426,7 +471,83 @@ impl Calibrator for CubicCalibrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calibrate::Linear9Model;
     use crate::simulate::{simulate, Field, Sensor};
+
+    #[test]
+    fn the_magnitude_s_gradient_is_its_central_differences() {
+        // z (nT), s, N's entries, c: a sensor far from ideal on every axis, so that no
+        // term of the gradient is small beside the others.
+        let truth = [
+            40.0, -9.0, 194.0, 1.02, 0.97, 1.01, -0.03, 0.02, 0.04, 2e-3, -1e-3, 5e-4,
+        ];
+        let field = 50_000.0;
+        let model_of = |p: &[f64]| CubicModel {
+            offset: [p[0], p[1], p[2]],
+            scale: [p[3], p[4], p[5]],
+            nonorthogonality: n_matrix(&p[6..9]),
+            cubic: [p[9], p[10], p[11]],
+            stderr: None,
+            mode: EllipsoidMode::Reference,
+            field,
+            residual_rms: 1.0,
+            f_statistic: None,
+            cubic_share: None,
+            f_dof: None,
+            covariance: None,
+        };
+        let linear_of = |p: &[f64]| {
+            let m = model_of(p);
+            Linear9Model {
+                offset: m.offset,
+                scale: m.scale,
+                nonorthogonality: m.nonorthogonality,
+                stderr: None,
+                mode: m.mode,
+                field,
+                residual_rms: 1.0,
+                covariance: None,
+            }
+        };
+        // Steps of about 1e-6 of each parameter's scale: central differences are then
+        // good to ~1e-10 relative, from rounding in a magnitude of 5e4.
+        let steps = [
+            1e-2, 1e-2, 1e-2, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6,
+        ];
+        for reading in [
+            [31_000.0, -27_000.0, 28_500.0],
+            [-800.0, 1_200.0, -49_700.0],
+        ] {
+            let analytic = model_of(&truth).magnitude_gradient(&reading);
+            let linear = linear_of(&truth).magnitude_gradient(&reading);
+            for k in 0..12 {
+                let moved = |sign: f64| {
+                    let mut p = truth;
+                    p[k] += sign * steps[k];
+                    (
+                        norm(&model_of(&p).apply(&reading)),
+                        norm(&linear_of(&p).apply(&reading)),
+                    )
+                };
+                let ((cu, lu), (cd, ld)) = (moved(1.0), moved(-1.0));
+                let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1.0);
+                let numeric = (cu - cd) / (2.0 * steps[k]);
+                assert!(
+                    close(analytic[k], numeric),
+                    "cubic, {k}: {} against {numeric}",
+                    analytic[k]
+                );
+                if k < 9 {
+                    let numeric = (lu - ld) / (2.0 * steps[k]);
+                    assert!(
+                        close(linear[k], numeric),
+                        "linear9, {k}: {} against {numeric}",
+                        linear[k]
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn the_inverse_undoes_the_cubic_on_both_branches() {

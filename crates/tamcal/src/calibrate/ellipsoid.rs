@@ -4,12 +4,12 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     check_training, Calibrator, Corrected, Correction, Fitted, Method, Model, ParametricOptions,
-    TrainingData,
+    TrainingData, VectorModel,
 };
 use crate::coverage::sphere_centre;
 use crate::error::{Error, Result};
 use crate::linalg::{det, inverse, mul_vec, norm, solve_spd, sqrt_spd, sub, Mat3, Vec3};
-use crate::lsq::{self, CorrelatedRows, LsqFit};
+use crate::lsq::{self, CorrelatedRows, Covariance, LsqFit};
 
 /// What the ellipsoid was fitted against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -48,6 +48,11 @@ pub struct EllipsoidModel {
     /// RMS of the magnitude residuals on the training rows (√(RSS/(n − p))).
     pub residual_rms: f64,
     pub stderr: Option<EllipsoidStderr>,
+    /// The covariance of (A₁₁, A₁₂, A₁₃, A₂₂, A₂₃, A₃₃, b₁, b₂, b₃), and of F where it
+    /// was fitted (without a reference), from the fit: the standard errors above are its
+    /// diagonal's roots. Absent where the fit had none, and in files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Covariance>,
 }
 
 impl EllipsoidModel {
@@ -55,13 +60,60 @@ impl EllipsoidModel {
         mul_vec(&self.matrix, &sub(r, &self.offset))
     }
 
-    /// The parameters fitted: A's six entries and b, or for a sphere b and one gain (or,
-    /// without a reference, the field strength in its place).
-    pub fn parameter_count(&self) -> usize {
+    /// |B̂| at a reading, and its gradient in the parameters of
+    /// [`EllipsoidModel::covariance`]: with v = A(x − b), ∂|v|/∂Aᵢⱼ = vᵢ(x − b)ⱼ/|v| (an
+    /// entry off the diagonal stands for two) and ∂|v|/∂b = −Av/|v|, A being symmetric.
+    pub fn magnitude_gradient(&self, r: &Vec3) -> (f64, [f64; 9]) {
+        let u = sub(r, &self.offset);
+        let v = mul_vec(&self.matrix, &u);
+        let m = norm(&v);
+        let mut g = [0.0; 9];
+        for i in 0..3 {
+            for j in i..3 {
+                let both = if i == j {
+                    v[i] * u[i]
+                } else {
+                    v[i] * u[j] + v[j] * u[i]
+                };
+                g[SYM_INDEX[i][j]] = both / m;
+            }
+        }
+        let av = mul_vec(&self.matrix, &v);
+        for i in 0..3 {
+            g[6 + i] = -av[i] / m;
+        }
+        (m, g)
+    }
+}
+
+impl VectorModel for EllipsoidModel {
+    /// A's six entries and b, or for a sphere b and one gain (or, without a reference,
+    /// the field strength in its place).
+    fn parameter_count(&self) -> usize {
         match self.mode {
             EllipsoidMode::Sphere => 4,
             EllipsoidMode::Reference | EllipsoidMode::UnknownField => 9,
         }
+    }
+
+    fn field(&self) -> f64 {
+        self.field
+    }
+
+    fn residual_rms(&self) -> f64 {
+        self.residual_rms
+    }
+
+    /// F's error counts too, where F was fitted.
+    fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
+        let c = self.covariance.as_ref()?;
+        let (m, g) = self.magnitude_gradient(r);
+        let f = self.field;
+        let mut g: Vec<f64> = g.iter().map(|v| v / f).collect();
+        if c.0.len() == 10 {
+            g.push(-m / (f * f));
+        }
+        Some(c.variance_along(&g))
     }
 }
 
@@ -419,41 +471,46 @@ pub(crate) fn fit_ellipsoid(
         None => lsq::fit(&residuals, m, &x0, &scale, robust),
     };
     let p = &lsq.params;
+    let np = p.len();
     let mut a = amat(p);
     let b = [p[na], p[na + 1], p[na + 2]];
-    let se = lsq.stderr();
-    let mut se_a: Mat3 = std::array::from_fn(|i| {
-        std::array::from_fn(|j| match (free_field, sphere_only) {
-            (true, _) => 0.0,
-            (false, true) => {
-                if i == j {
-                    se[0]
-                } else {
-                    0.0
-                }
-            }
-            (false, false) => se[SYM_INDEX[i][j]],
+    let unit = |k: usize| -> Vec<f64> { (0..np).map(|l| f64::from(u8::from(k == l))).collect() };
+    // The file's parameters (A's six entries, then b) as functions of the fit's, by the
+    // rows of their Jacobian, which carry the fit's covariance over to them; and F's row,
+    // where F is fitted.
+    let mut jacobian: Vec<Vec<f64>> = (0..6)
+        .map(|k| match (free_field, sphere_only) {
+            (true, _) => vec![0.0; np],
+            (false, true) if matches!(k, 0 | 3 | 5) => unit(0),
+            (false, true) => vec![0.0; np],
+            (false, false) => unit(k),
         })
-    });
+        .collect();
+    jacobian.extend((0..3).map(|i| unit(na + i)));
+    let mut field_row = free_field.then(|| unit(na + 3));
     let mut field = mean_ref.unwrap_or(if free_field { p[na + 3] } else { 1.0 });
-    let mut field_se = free_field.then(|| se[na + 3]);
     if mode == EllipsoidMode::UnknownField {
         let d = det(&a);
-        if !(d > 0.0) {
+        let c = d.powf(-1.0 / 3.0);
+        let Some((f_row, a_rows)) = unit_determinant_jacobian(&a, c).filter(|_| d > 0.0) else {
             return Err(not_an_ellipsoid(
                 readings,
                 robust,
                 "the readings do not determine an ellipsoid (the fitted shape is degenerate)",
                 MORE_ATTITUDES,
             ));
+        };
+        let padded = |row: &[f64; 6]| -> Vec<f64> {
+            row.iter()
+                .copied()
+                .chain(std::iter::repeat(0.0))
+                .take(np)
+                .collect()
+        };
+        for (k, row) in a_rows.iter().enumerate() {
+            jacobian[k] = padded(row);
         }
-        let c = d.powf(-1.0 / 3.0);
-        let normalised = lsq
-            .covariance
-            .as_ref()
-            .and_then(|cov| unit_determinant_stderr(&a, c, cov, lsq.params.len()));
-        field_se = normalised.map(|(f, _)| f);
-        se_a = normalised.map_or(se_a.map(|row| row.map(|v| v * c)), |(_, m)| m);
+        field_row = Some(padded(&f_row));
         a = a.map(|row| row.map(|v| v * c));
         field = c;
         if let Some(what) = run_off(readings, &a, &b, field) {
@@ -468,35 +525,36 @@ pub(crate) fn fit_ellipsoid(
             MORE_ATTITUDES,
         ));
     }
+    jacobian.extend(field_row);
+    let covariance = lsq.parameter_covariance().map(|c| c.transformed(&jacobian));
+    let stderr = covariance.as_ref().map(|cov| {
+        let se = cov.stderr();
+        EllipsoidStderr {
+            offset: [se[6], se[7], se[8]],
+            matrix: std::array::from_fn(|i| std::array::from_fn(|j| se[SYM_INDEX[i][j]])),
+            field: se.get(9).copied(),
+            correlated_rows: lsq.correlated_rows(),
+        }
+    });
     let model = EllipsoidModel {
         offset: b,
         matrix: a,
         field,
         mode,
         residual_rms: lsq.residual_rms(),
-        stderr: lsq.covariance.as_ref().map(|_| EllipsoidStderr {
-            offset: [se[na], se[na + 1], se[na + 2]],
-            matrix: se_a,
-            field: field_se,
-            correlated_rows: lsq.correlated_rows(),
-        }),
+        stderr,
+        covariance,
     };
     Ok(EllipsoidFit { model, lsq })
 }
 
-/// Standard errors of F = det(A)^(−1/3) and of the unit-determinant matrix F·A, A fitted
-/// against a magnitude of 1 with its six entries first among the `p` parameters of
-/// `covariance`. By the delta method: ∂F/∂A = −(F/3)·A⁻¹ (A symmetric, so an entry off
-/// the diagonal counts twice), and ∂(F·aₖ)/∂aₗ = F·δₖₗ + aₖ·∂F/∂aₗ. The second term takes
-/// out of F·A the overall scale that F holds: on an evenly covered sphere, where the
-/// diagonal's errors have covariance ∝ I − J/5 (from the moments of uᵢ²), it leaves the
-/// diagonal √(5/6) of F times A's own error.
-fn unit_determinant_stderr(
-    a: &Mat3,
-    field: f64,
-    covariance: &[f64],
-    p: usize,
-) -> Option<(f64, Mat3)> {
+/// The Jacobian of F = det(A)^(−1/3) and of the unit-determinant matrix F·A in the six
+/// entries of A, fitted against a magnitude of 1: ∂F/∂A = −(F/3)·A⁻¹ (A symmetric, so an
+/// entry off the diagonal counts twice), and ∂(F·aₖ)/∂aₗ = F·δₖₗ + aₖ·∂F/∂aₗ. The second
+/// term takes out of F·A the overall scale that F holds: on an evenly covered sphere,
+/// where the diagonal's errors have covariance ∝ I − J/5 (from the moments of uᵢ²), it
+/// leaves the diagonal √(5/6) of F times A's own error.
+fn unit_determinant_jacobian(a: &Mat3, field: f64) -> Option<([f64; 6], [[f64; 6]; 6])> {
     let inv = inverse(a)?;
     let (mut gradient, mut entries) = ([0.0; 6], [0.0; 6]);
     for i in 0..3 {
@@ -506,26 +564,10 @@ fn unit_determinant_stderr(
             entries[SYM_INDEX[i][j]] = a[i][j];
         }
     }
-    let cov = |k: usize, l: usize| covariance[k * p + l];
-    let quadratic = |u: &[f64; 6]| -> f64 {
-        (0..36)
-            .map(|kl| u[kl / 6] * cov(kl / 6, kl % 6) * u[kl % 6])
-            .sum()
-    };
-    let field_variance = quadratic(&gradient);
-    // Row k of the Jacobian of F·A.
-    let entry_variance = |k: usize| {
-        let row: [f64; 6] =
-            std::array::from_fn(|l| field * f64::from(u8::from(k == l)) + entries[k] * gradient[l]);
-        quadratic(&row)
-    };
-    if !(field_variance >= 0.0) {
-        return None;
-    }
-    let matrix = std::array::from_fn(|i| {
-        std::array::from_fn(|j| entry_variance(SYM_INDEX[i][j]).max(0.0).sqrt())
+    let rows = std::array::from_fn(|k| {
+        std::array::from_fn(|l| field * f64::from(u8::from(k == l)) + entries[k] * gradient[l])
     });
-    Some((field_variance.sqrt(), matrix))
+    Some((gradient, rows))
 }
 
 /// Training rows a robust fit gave zero weight.
@@ -671,37 +713,73 @@ mod tests {
             );
         }
 
-        // The gradients themselves, entry by entry, against central differences of
-        // det(A)^(−1/3) and of det(A)^(−1/3)·A: a covariance with one unit variance on
-        // entry l gives |∂F/∂pₗ| and |∂(F·pₖ)/∂pₗ|.
+        // The Jacobian itself, entry by entry, against central differences of
+        // det(A)^(−1/3) and of det(A)^(−1/3)·A.
         let p = [0.021, 0.004, -0.002, 0.018, 0.006, 0.025];
         let field = |p: &[f64]| det(&sym(p)).powf(-1.0 / 3.0);
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1e-3);
+        let (f_row, a_rows) = unit_determinant_jacobian(&sym(&p), field(&p)).unwrap();
         for l in 0..6 {
-            let mut covariance = vec![0.0; 36];
-            covariance[l * 6 + l] = 1.0;
-            let (f_se, a_se) =
-                unit_determinant_stderr(&sym(&p), field(&p), &covariance, 6).unwrap();
             let h = 1e-7;
             let (mut up, mut down) = (p, p);
             up[l] += h;
             down[l] -= h;
-            let numeric = ((field(&up) - field(&down)) / (2.0 * h)).abs();
+            let numeric = (field(&up) - field(&down)) / (2.0 * h);
             assert!(
-                close(f_se, numeric),
-                "F, entry {l}: {f_se} against {numeric}"
+                close(f_row[l], numeric),
+                "F, entry {l}: {} against {numeric}",
+                f_row[l]
             );
-            for i in 0..3 {
-                for j in i..3 {
-                    let k = SYM_INDEX[i][j];
-                    let numeric = ((field(&up) * up[k] - field(&down) * down[k]) / (2.0 * h)).abs();
-                    assert!(
-                        close(a_se[i][j], numeric),
-                        "A[{i}][{j}], entry {l}: {} against {numeric}",
-                        a_se[i][j]
-                    );
-                }
+            for (k, row) in a_rows.iter().enumerate() {
+                let numeric = (field(&up) * up[k] - field(&down) * down[k]) / (2.0 * h);
+                assert!(
+                    close(row[l], numeric),
+                    "entry {k} of F·A, by entry {l}: {} against {numeric}",
+                    row[l]
+                );
             }
+        }
+    }
+
+    #[test]
+    fn the_magnitude_s_gradient_is_its_central_differences() {
+        let model = EllipsoidModel {
+            offset: [30.0, -12.0, 80.0],
+            matrix: [[0.83, 0.04, -0.02], [0.04, 1.11, 0.07], [-0.02, 0.07, 0.95]],
+            field: 45.0,
+            mode: EllipsoidMode::Reference,
+            residual_rms: 0.3,
+            stderr: None,
+            covariance: None,
+        };
+        let reading = [52.0, 31.0, 47.0];
+        let (m, g) = model.magnitude_gradient(&reading);
+        assert_eq!(m, norm(&model.apply(&reading)));
+        let entries = |k: usize| -> Vec<(usize, usize)> {
+            (0..3)
+                .flat_map(|i| (0..3).map(move |j| (i, j)))
+                .filter(|&(i, j)| SYM_INDEX[i][j] == k)
+                .collect()
+        };
+        for (k, gk) in g.iter().enumerate() {
+            let h = 1e-6;
+            let moved = |step: f64| {
+                let mut m = model.clone();
+                if k < 6 {
+                    for (i, j) in entries(k) {
+                        m.matrix[i][j] += step;
+                    }
+                } else {
+                    m.offset[k - 6] += step * 100.0;
+                }
+                norm(&m.apply(&reading))
+            };
+            let scale = if k < 6 { 1.0 } else { 100.0 };
+            let numeric = (moved(h) - moved(-h)) / (2.0 * h * scale);
+            assert!(
+                (gk - numeric).abs() <= 1e-7 * numeric.abs().max(1.0),
+                "parameter {k}: {gk} against {numeric}"
+            );
         }
     }
 
@@ -746,6 +824,7 @@ mod tests {
             mode: EllipsoidMode::Reference,
             residual_rms: 0.3,
             stderr: None,
+            covariance: None,
         };
         let readings: Vec<Vec3> = sphere_points(20)
             .iter()

@@ -156,19 +156,34 @@ impl HybridModel {
         }
     }
 
-    /// The variance of a new reading's relative error about the base, beside the GP's
-    /// uncertainty: [`HybridModel::reading_noise`] with what the base's p parameters,
-    /// fitted on the GP's n rows, take from it and add to it. The residuals the GP saw
-    /// are smaller than the noise by (n − p)/n in variance, the degrees of freedom the
-    /// fit used; and at a new reading the base's own error adds p/n of it, the mean
-    /// leverage of a least-squares fit over attitudes spread as the training ones (more
-    /// far from them). Without the two, the hybrid on 80 rows held 90–96 % of held-out
-    /// errors within ±2σ, with them 93–97 % (`bench/std_coverage.py 80 hybrid`).
-    /// `base` is this model's base, as [`HybridModel::base_model`] gives it.
-    pub fn new_reading_variance(&self, base: &Model) -> f64 {
+    /// The variance of a new reading's own relative error, beside the GP's uncertainty
+    /// and the base's error: [`HybridModel::reading_noise`], of residuals that the base's
+    /// p parameters, fitted on the GP's n rows, left smaller than the noise by (n − p)/n
+    /// in variance, the degrees of freedom the fit used. `base` is this model's base, as
+    /// [`HybridModel::base_model`] gives it.
+    pub fn reading_variance(&self, base: &Model) -> f64 {
         let n = self.gp.n_train() as f64;
         let p = parameter_count_of(base).unwrap_or(0) as f64;
-        self.reading_noise().powi(2) * n / (n - p).max(1.0) * (1.0 + p / n)
+        self.reading_noise().powi(2) * n / (n - p).max(1.0)
+    }
+
+    /// The variance of the base's relative magnitude at `reading` from the error of its
+    /// fitted parameters: the reading's leverage on the base ([`VectorModel::leverage`]),
+    /// which grows with its distance from the training attitudes, times the noise the GP
+    /// left. The noise in the base's own residuals is more than that where the base
+    /// misses a non-linearity, which the GP then learns; in units of either, the leverage
+    /// is the same.
+    /// A base without a covariance (in files written before it) takes the mean leverage
+    /// over the training attitudes, p/n. Without either, on 80 rows of the simulated
+    /// sensor, 90–96 % of held-out errors lay within ±2σ, with the mean 93–97 %
+    /// (`bench/std_coverage.py 80 hybrid`); but trained on the quarter of the sphere
+    /// around one pole, with the mean, 22–53 %.
+    pub fn base_variance(&self, base: &Model, reading: &Vec3) -> f64 {
+        let leverage = base.as_vector_model().and_then(|m| m.leverage(reading));
+        let leverage = leverage.unwrap_or_else(|| {
+            parameter_count_of(base).unwrap_or(0) as f64 / self.gp.n_train() as f64
+        });
+        self.reading_variance(base) * leverage
     }
 
     /// The field strength of the base model.
@@ -202,22 +217,12 @@ impl HybridModel {
 
 /// The parameters of a parametric base model.
 fn parameter_count_of(base: &Model) -> Option<usize> {
-    match base {
-        Model::Ellipsoid(m) => Some(m.parameter_count()),
-        Model::Linear9(m) => Some(m.parameter_count()),
-        Model::Cubic(m) => Some(m.parameter_count()),
-        _ => None,
-    }
+    base.as_vector_model().map(|m| m.parameter_count())
 }
 
 /// The field strength a parametric base model fitted.
 fn field_of(base: &Model) -> Option<f64> {
-    match base {
-        Model::Ellipsoid(m) => Some(m.field),
-        Model::Linear9(m) => Some(m.field),
-        Model::Cubic(m) => Some(m.field),
-        _ => None,
-    }
+    base.as_vector_model().map(|m| m.field())
 }
 
 impl Correction for HybridModel {
@@ -234,19 +239,21 @@ impl Correction for HybridModel {
             .flat_map(|v| self.gp_inputs.of(v, field))
             .collect();
         let p = self.gp.predict(&Inputs::new(dirs, 3)?, true)?;
-        // As gpr's: the GP's uncertainty and a reading's noise (and the base's error).
-        let reading_noise_var = self.new_reading_variance(&base_model);
+        // As gpr's: the GP's uncertainty and a reading's noise, and the base's error.
+        let reading_variance = self.reading_variance(&base_model);
         let var = p.variance.unwrap_or_default();
         let mut magnitude = Vec::with_capacity(vectors.len());
         let mut std = Vec::with_capacity(vectors.len());
         let mut vector = Vec::with_capacity(vectors.len());
-        for (i, v) in vectors.iter().enumerate() {
+        for (i, (v, r)) in vectors.iter().zip(readings).enumerate() {
             let m = norm(v);
             let g = 1.0 + p.mean[i];
             let c = m / g;
             magnitude.push(c);
             // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order.
-            let variance = var.get(i).copied().unwrap_or(0.0) + reading_noise_var;
+            let variance = var.get(i).copied().unwrap_or(0.0)
+                + reading_variance
+                + self.base_variance(&base_model, r);
             std.push(m / (g * g) * variance.sqrt());
             vector.push(v.map(|x| x / g));
         }
@@ -922,6 +929,44 @@ mod tests {
     use crate::simulate::{simulate, Field, Sensor};
 
     #[test]
+    fn the_mean_leverage_of_the_training_rows_is_p_over_n() {
+        // With independent errors the base's covariance is s²(JᵀJ)⁻¹, so the leverages
+        // gᵀ(JᵀJ)⁻¹g of its own rows sum to the trace of the hat matrix, p, whatever the
+        // parametrisation: which checks each model's gradient and its covariance (carried
+        // over from the fit's parameters to the file's) against each other. Rounding in the
+        // fit's central-difference Jacobian is ~1e-10; without a reference the fit's
+        // residuals are divided by det(A)^(1/3), or F is a parameter, which leaves terms of
+        // the order of the residuals, σ/F = 2e-5 relative (measured: at most 4e-8 with a
+        // reference, 6e-6 without).
+        let sensor = Sensor {
+            k3: 1e-3,
+            ..Sensor::default()
+        };
+        let rows = simulate(&sensor, Field::Constant(50_000.0), 96, 3);
+        let x: Vec<Vec3> = rows.iter().map(|s| s.measured).collect();
+        let r: Vec<f64> = rows.iter().map(|s| s.reference).collect();
+        for reference in [Some(r.as_slice()), None] {
+            let bases = [
+                Model::Ellipsoid(fit_ellipsoid(&x, reference, false, false).unwrap().model),
+                Model::Ellipsoid(fit_ellipsoid(&x, reference, true, false).unwrap().model),
+                Model::Linear9(fit_linear9(&x, reference, false).unwrap().0),
+                Model::Cubic(fit_cubic(&x, reference, false).unwrap().model),
+            ];
+            for base in bases {
+                let name = base.method().name();
+                let p = parameter_count_of(&base).unwrap() as f64;
+                let base = base.as_vector_model().unwrap();
+                let sum: f64 = x.iter().map(|v| base.leverage(v).unwrap()).sum();
+                assert!(
+                    (sum / p - 1.0).abs() < 1e-4,
+                    "{name} with reference {}: leverages sum to {sum}, not {p}",
+                    reference.is_some()
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_given_sensor_noise_is_taken_through_the_base_to_the_relative_target() {
         // Readings in counts at 0.2 per nT against a reference in nT: the ellipsoid is
         // A = 5I nT per count, so σ counts of noise are 5σ nT on the corrected magnitude,
@@ -1169,6 +1214,7 @@ mod tests {
             f_statistic: f,
             cubic_share: share,
             f_dof: Some(68),
+            covariance: None,
         };
         let strong = crate::calibrate::CUBIC_STRONG_F;
         let share = crate::calibrate::CUBIC_SHARE;

@@ -7,11 +7,11 @@ use serde::{Deserialize, Serialize};
 use super::ellipsoid::{fit_ellipsoid, rejected};
 use super::{
     check_training, Calibrator, Corrected, Correction, EllipsoidMode, Fitted, Method, Model,
-    ParametricOptions, TrainingData,
+    ParametricOptions, TrainingData, VectorModel,
 };
 use crate::error::{Error, Result};
 use crate::linalg::{cholesky_upper, inverse, mul, mul_vec, norm, transpose, Mat3, Vec3};
-use crate::lsq::{self, CorrelatedRows};
+use crate::lsq::{self, CorrelatedRows, Covariance};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Linear9Stderr {
@@ -39,6 +39,11 @@ pub struct Linear9Model {
     pub mode: EllipsoidMode,
     pub field: f64,
     pub residual_rms: f64,
+    /// The covariance of (z₁, z₂, z₃, s₁, s₂, s₃, N₁₂, N₁₃, N₂₃), from the fit: the
+    /// standard errors above are its diagonal's roots. Absent where the fit had none,
+    /// and in files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Covariance>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3).
@@ -56,18 +61,66 @@ pub(super) fn inverse_gain(s: &[f64], n: &[f64]) -> Mat3 {
     std::array::from_fn(|i| std::array::from_fn(|j| ninv[i][j] / s[i]))
 }
 
-impl Linear9Model {
-    /// The parameters fitted: the offset, S's diagonal and N's three entries above it
-    /// (with an unknown field, F comes from an ellipsoid fit beforehand).
-    pub fn parameter_count(&self) -> usize {
-        PARAMETERS
-    }
+/// The gradient in (z, s, N₁₂, N₁₃, N₂₃) of a function of w = S⁻¹N⁻¹x − z whose gradient
+/// in w is `dw`, at the reading x: with y = N⁻¹x, ∂wᵢ/∂zᵢ = −1, ∂wᵢ/∂sᵢ = −yᵢ/sᵢ², and
+/// N⁻¹'s entries (above) give the rest.
+pub(super) fn gradient_through_gain(dw: &Vec3, x: &Vec3, s: &[f64], n: &[f64]) -> [f64; 9] {
+    let (a, b, c) = (n[0], n[1], n[2]);
+    let y = [x[0] - a * x[1] + (a * c - b) * x[2], x[1] - c * x[2], x[2]];
+    [
+        -dw[0],
+        -dw[1],
+        -dw[2],
+        -dw[0] * y[0] / (s[0] * s[0]),
+        -dw[1] * y[1] / (s[1] * s[1]),
+        -dw[2] * y[2] / (s[2] * s[2]),
+        dw[0] * (c * x[2] - x[1]) / s[0],
+        -dw[0] * x[2] / s[0],
+        dw[0] * a * x[2] / s[0] - dw[1] * x[2] / s[1],
+    ]
+}
 
+impl Linear9Model {
     pub fn apply(&self, r: &Vec3) -> Vec3 {
         let n = &self.nonorthogonality;
         let t = inverse_gain(&self.scale, &[n[0][1], n[0][2], n[1][2]]);
         let v = mul_vec(&t, r);
         std::array::from_fn(|i| v[i] - self.offset[i])
+    }
+
+    /// The gradient of |B̂| at a reading in the parameters of [`Linear9Model::covariance`].
+    pub fn magnitude_gradient(&self, r: &Vec3) -> [f64; 9] {
+        let v = self.apply(r);
+        let m = norm(&v);
+        let n = &self.nonorthogonality;
+        gradient_through_gain(
+            &v.map(|c| c / m),
+            r,
+            &self.scale,
+            &[n[0][1], n[0][2], n[1][2]],
+        )
+    }
+}
+
+impl VectorModel for Linear9Model {
+    /// The offset, S's diagonal and N's three entries above it (with an unknown field, F
+    /// comes from an ellipsoid fit beforehand).
+    fn parameter_count(&self) -> usize {
+        PARAMETERS
+    }
+
+    fn field(&self) -> f64 {
+        self.field
+    }
+
+    fn residual_rms(&self) -> f64 {
+        self.residual_rms
+    }
+
+    /// F is held: the gains carry the overall scale.
+    fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
+        let c = self.covariance.as_ref()?;
+        Some(c.variance_along(&self.magnitude_gradient(r)) / (self.field * self.field))
     }
 }
 
@@ -143,6 +196,7 @@ pub(crate) fn fit_linear9(
         },
         field,
         residual_rms: lsq.residual_rms(),
+        covariance: lsq.parameter_covariance(),
     };
     Ok((model, rejected(&lsq)))
 }

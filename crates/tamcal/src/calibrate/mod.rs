@@ -148,6 +148,34 @@ pub trait Correction {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected>;
 }
 
+/// What the parametric vector models (`ellipsoid`, `linear9`, `cubic`) share, for the
+/// hybrid, which builds on any of them.
+pub trait VectorModel {
+    /// The parameters fitted.
+    fn parameter_count(&self) -> usize;
+
+    /// F: the field strength fitted, or the mean reference.
+    fn field(&self) -> f64;
+
+    /// √(RSS/(n − p)) of the magnitude on the training rows.
+    fn residual_rms(&self) -> f64;
+
+    /// The variance of |B̂|/F at a reading from the error of the fitted parameters, to
+    /// first order, where the model holds their covariance.
+    fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64>;
+
+    /// A reading's leverage, where the model holds its parameters' covariance: the
+    /// variance of its |B̂|/F from the error of the parameters, in units of the variance
+    /// of the model's residuals. With independent errors its mean over the training rows
+    /// is p/n, and it grows away from them.
+    fn leverage(&self, r: &Vec3) -> Option<f64> {
+        let relative_residual = self.residual_rms() / self.field();
+        Some(
+            self.relative_magnitude_variance(r)? / relative_residual.powi(2).max(f64::MIN_POSITIVE),
+        )
+    }
+}
+
 /// A fitted model of any method.
 #[derive(Clone, Debug)]
 pub enum Model {
@@ -166,6 +194,16 @@ impl Model {
             Model::Linear9(_) => Method::Linear9,
             Model::Cubic(_) => Method::Cubic,
             Model::Hybrid(_) => Method::Hybrid,
+        }
+    }
+
+    /// This model as a parametric vector model; `None` for `gpr` and the hybrid.
+    pub fn as_vector_model(&self) -> Option<&dyn VectorModel> {
+        match self {
+            Model::Ellipsoid(m) => Some(m),
+            Model::Linear9(m) => Some(m),
+            Model::Cubic(m) => Some(m),
+            Model::Gpr(_) | Model::Hybrid(_) => None,
         }
     }
 
@@ -190,11 +228,8 @@ impl Model {
     /// its base's); `None` for gpr.
     pub fn fitted_field(&self) -> Option<f64> {
         match self {
-            Model::Ellipsoid(m) => Some(m.field),
-            Model::Linear9(m) => Some(m.field),
-            Model::Cubic(m) => Some(m.field),
             Model::Hybrid(m) => m.base_field(),
-            Model::Gpr(_) => None,
+            _ => self.as_vector_model().map(|m| m.field()),
         }
     }
 
@@ -309,25 +344,33 @@ impl Model {
             Some(x) => Err(format!("{name} must be positive, and is {x}")),
             None => Ok(()),
         };
+        let covariance = |c: &Option<crate::lsq::Covariance>, p: usize| match c {
+            Some(c) => c.check(p),
+            None => Ok(()),
+        };
         match self {
             Model::Ellipsoid(m) => {
                 finite("offset", &m.offset)?;
                 finite("matrix", m.matrix.as_flattened())?;
                 positive("field", &[m.field])?;
-                positive("the matrix's determinant", &[crate::linalg::det(&m.matrix)])
+                positive("the matrix's determinant", &[crate::linalg::det(&m.matrix)])?;
+                // With F's row and column where it was fitted.
+                covariance(&m.covariance, 9).or_else(|_| covariance(&m.covariance, 10))
             }
             Model::Linear9(m) => {
                 finite("offset", &m.offset)?;
                 finite("nonorthogonality", m.nonorthogonality.as_flattened())?;
                 positive("scale", &m.scale)?;
-                positive("field", &[m.field])
+                positive("field", &[m.field])?;
+                covariance(&m.covariance, 9)
             }
             Model::Cubic(m) => {
                 finite("offset", &m.offset)?;
                 finite("nonorthogonality", m.nonorthogonality.as_flattened())?;
                 finite("cubic", &m.cubic)?;
                 positive("scale", &m.scale)?;
-                positive("field", &[m.field])
+                positive("field", &[m.field])?;
+                covariance(&m.covariance, 12)
             }
             Model::Gpr(_) | Model::Hybrid(_) => Ok(()),
         }
