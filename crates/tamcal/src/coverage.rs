@@ -53,6 +53,18 @@ pub fn cell_of(dir: &Vec3) -> usize {
     band * SECTORS + sector
 }
 
+/// `n` unit directions spread evenly over the sphere (the Fibonacci lattice: equal steps
+/// in z, the golden angle between neighbours in longitude).
+pub fn even_directions(n: usize) -> impl Iterator<Item = Vec3> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n).map(move |i| {
+        let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+        let r = (1.0 - z * z).sqrt();
+        let phi = golden * i as f64;
+        [r * phi.cos(), r * phi.sin(), z]
+    })
+}
+
 /// Centre of the best-fitting sphere, |x|² = 2c·x + k by linear least squares, or the
 /// mean of the readings when the sphere is not determined. Readings whose distance from
 /// it is a gross error from the median distance ([`crate::lsq::GROSS_ERROR_SCALES`]) are
@@ -187,14 +199,9 @@ mod tests {
     #[test]
     fn cells_have_equal_area() {
         // A fine uniform (Fibonacci) point set falls evenly into equal-area cells.
-        let n = 32_000;
         let mut counts = [0usize; CELLS];
-        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-        for i in 0..n {
-            let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
-            let r = (1.0 - z * z).sqrt();
-            let phi = golden * i as f64;
-            counts[cell_of(&[r * phi.cos(), r * phi.sin(), z])] += 1;
+        for u in even_directions(32_000) {
+            counts[cell_of(&u)] += 1;
         }
         for c in counts {
             assert!((c as f64 / 1000.0 - 1.0).abs() < 0.02, "{c}");

@@ -645,6 +645,19 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             }
         }
     }
+    if let Some((least, most)) = model
+        .as_vector_model()
+        .and_then(|m| m.magnitude_std_over_sphere())
+    {
+        rows.push(vec![
+            "|B̂|'s σ from these errors".into(),
+            format!(
+                "{} to {} over the sphere of directions, least near the attitudes recorded",
+                crate::metrics::significant(least, 2),
+                crate::metrics::significant(most, 2)
+            ),
+        ]);
+    }
     // A hybrid's rows leave out its base's parameters, and so their errors (and its
     // correlated_rows would rebuild the base from its JSON for nothing).
     let correlated = match model {

@@ -2,7 +2,7 @@
 
 use std::fmt::Write;
 
-use crate::calibrate::{EllipsoidMode, Model};
+use crate::calibrate::{EllipsoidMode, Model, VectorModel};
 use crate::linalg::Mat3;
 use crate::metrics::{significant, Metrics};
 use crate::model_file::ModelFile;
@@ -210,14 +210,17 @@ pub fn vector_parameters(model: &Model) -> Vec<String> {
                     se.map_or(String::new(), |s| format!(" ± {}", significant(s, 2)))
                 ));
             }
+            lines.extend(magnitude_std_line(m));
             lines
         }
         Model::Linear9(m) => {
             let se = m.stderr.as_ref();
-            eq13_lines(
+            let mut lines = eq13_lines(
                 [m.offset, m.scale, above_diagonal(&m.nonorthogonality)],
                 se.map(|s| [s.offset, s.scale, above_diagonal(&s.nonorthogonality)]),
-            )
+            );
+            lines.extend(magnitude_std_line(m));
+            lines
         }
         Model::Cubic(m) => {
             let se = m.stderr.as_ref();
@@ -226,6 +229,7 @@ pub fn vector_parameters(model: &Model) -> Vec<String> {
                 se.map(|s| [s.offset, s.scale, above_diagonal(&s.nonorthogonality)]),
             );
             lines.push(format!("cubic c: {}", triple(m.cubic, se.map(|s| s.cubic))));
+            lines.extend(magnitude_std_line(m));
             lines
         }
         Model::Hybrid(m) => m
@@ -234,6 +238,18 @@ pub fn vector_parameters(model: &Model) -> Vec<String> {
             .unwrap_or_default(),
         Model::Gpr(_) => Vec::new(),
     }
+}
+
+/// How far the error of a vector model's parameters moves its corrected magnitude over
+/// the sphere, where the model holds their covariance: on part of the sphere, far more
+/// away from the attitudes recorded than near them.
+fn magnitude_std_line(model: &dyn VectorModel) -> Option<String> {
+    let (least, most) = model.magnitude_std_over_sphere()?;
+    Some(format!(
+        "their error moves the corrected magnitude by {} to {} (1σ) over the sphere of directions, least near the attitudes recorded",
+        significant(least, 2),
+        significant(most, 2)
+    ))
 }
 
 /// Eq. 13's offset z, scale S and non-orthogonality N (above its diagonal).

@@ -956,6 +956,23 @@ fn fit_prints_the_vector_parameters_it_saved() {
             // Five significant digits: within half a unit of the fifth.
             assert!((s - k).abs() <= 5e-5 * k.abs(), "{method}: {s} vs {k}");
         }
+        // And what the parameters' error does to the corrected magnitude over the sphere
+        // (the unit tests check the numbers).
+        let range: Vec<f64> = err
+            .lines()
+            .find_map(|l| {
+                l.trim()
+                    .strip_prefix("their error moves the corrected magnitude by ")
+            })
+            .and_then(|rest| rest.split(" (1σ) over the sphere").next())
+            .unwrap_or_else(|| panic!("no error over the sphere in {err}"))
+            .split(" to ")
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert!(
+            range.len() == 2 && 0.0 < range[0] && range[0] <= range[1],
+            "{method}: {range:?}"
+        );
     }
     let hybrid = ok_stderr(
         &d,

@@ -325,6 +325,16 @@ impl VectorModel for CubicModel {
         self.residual_rms
     }
 
+    /// N·S·(h(v) + z), hᵢ(b) = b + cᵢ·F·(b/F)³.
+    fn reading_at(&self, v: &Vec3) -> Vec3 {
+        let f = self.field;
+        let scaled = std::array::from_fn(|i| {
+            let h = v[i] + self.cubic[i] * f * (v[i] / f).powi(3);
+            self.scale[i] * (h + self.offset[i])
+        });
+        mul_vec(&self.nonorthogonality, &scaled)
+    }
+
     /// F is held: the gains carry the overall scale.
     fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
         let c = self.covariance.as_ref()?;

@@ -104,6 +104,12 @@ impl VectorModel for EllipsoidModel {
         self.residual_rms
     }
 
+    /// b + A⁻¹v (NaN for a singular A, which a fit does not give nor a file load).
+    fn reading_at(&self, v: &Vec3) -> Vec3 {
+        let x = inverse(&self.matrix).map_or([f64::NAN; 3], |inv| mul_vec(&inv, v));
+        std::array::from_fn(|i| x[i] + self.offset[i])
+    }
+
     /// F's error counts too, where F was fitted.
     fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
         let c = self.covariance.as_ref()?;

@@ -117,6 +117,12 @@ impl VectorModel for Linear9Model {
         self.residual_rms
     }
 
+    /// Eq. 13 itself: N·S·(v + z).
+    fn reading_at(&self, v: &Vec3) -> Vec3 {
+        let scaled = std::array::from_fn(|i| self.scale[i] * (v[i] + self.offset[i]));
+        mul_vec(&self.nonorthogonality, &scaled)
+    }
+
     /// F is held: the gains carry the overall scale.
     fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64> {
         let c = self.covariance.as_ref()?;

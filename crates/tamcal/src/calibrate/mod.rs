@@ -148,6 +148,9 @@ pub trait Correction {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected>;
 }
 
+/// Directions at which [`VectorModel::magnitude_std_over_sphere`] looks: about 4° apart.
+pub const SPHERE_DIRECTIONS: usize = 2_000;
+
 /// What the parametric vector models (`ellipsoid`, `linear9`, `cubic`) share, for the
 /// hybrid, which builds on any of them.
 pub trait VectorModel {
@@ -163,6 +166,25 @@ pub trait VectorModel {
     /// The variance of |B̂|/F at a reading from the error of the fitted parameters, to
     /// first order, where the model holds their covariance.
     fn relative_magnitude_variance(&self, r: &Vec3) -> Option<f64>;
+
+    /// The reading the model expects where the field is `v` (in the model's frame): its
+    /// correction undone.
+    fn reading_at(&self, v: &Vec3) -> Vec3;
+
+    /// The least and the largest standard deviation of |B̂| that the parameters' error
+    /// gives over the sphere of directions, in a field of F (at [`SPHERE_DIRECTIONS`]
+    /// directions spread evenly), where the model holds the parameters' covariance. The
+    /// least lies near the attitudes the fit saw, the largest far from them.
+    fn magnitude_std_over_sphere(&self) -> Option<(f64, f64)> {
+        let f = self.field();
+        let mut range = (f64::INFINITY, 0.0f64);
+        for u in coverage::even_directions(SPHERE_DIRECTIONS) {
+            let reading = self.reading_at(&u.map(|c| c * f));
+            let std = f * self.relative_magnitude_variance(&reading)?.max(0.0).sqrt();
+            range = (range.0.min(std), range.1.max(std));
+        }
+        Some(range)
+    }
 
     /// A reading's leverage, where the model holds its parameters' covariance: the
     /// variance of its |B̂|/F from the error of the parameters, in units of the variance
@@ -554,6 +576,90 @@ pub fn magnitude_noise_gains(model: &dyn Correction, readings: &[Vec3]) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::simulate::{simulate, Field, Sensor};
+
+    /// Readings of a cubic sensor (K3 = 1e-3, σ = 1 nT) at 50 000 nT and their
+    /// references: 600 rows over the sphere, or those of them within 60° of one pole.
+    fn rows(cap: bool) -> (Vec<Vec3>, Vec<f64>) {
+        let sensor = Sensor {
+            k3: 1e-3,
+            ..Sensor::default()
+        };
+        simulate(&sensor, Field::Constant(50_000.0), 600, 2)
+            .into_iter()
+            .filter(|s| !cap || s.truth[2] > 25_000.0)
+            .map(|s| (s.measured, s.reference))
+            .unzip()
+    }
+
+    fn vector_models(x: &[Vec3], r: &[f64]) -> [Model; 3] {
+        [
+            Model::Ellipsoid(
+                ellipsoid::fit_ellipsoid(x, Some(r), false, false)
+                    .unwrap()
+                    .model,
+            ),
+            Model::Linear9(linear9::fit_linear9(x, Some(r), false).unwrap().0),
+            Model::Cubic(cubic::fit_cubic(x, Some(r), false).unwrap().model),
+        ]
+    }
+
+    #[test]
+    fn a_vector_model_s_expected_reading_is_what_it_corrects_to_the_field() {
+        let (x, r) = rows(false);
+        for model in vector_models(&x, &r) {
+            let m = model.as_vector_model().unwrap();
+            for u in coverage::even_directions(50) {
+                let v = u.map(|c| c * 50_000.0);
+                let back = model.correct(&[m.reading_at(&v)]).unwrap().vector.unwrap()[0];
+                let miss = norm(&std::array::from_fn(|i| back[i] - v[i]));
+                // Rounding, and for the cubic the inverse's Newton steps, to ~1e-15 of F.
+                assert!(
+                    miss < 1e-8,
+                    "{}: {v:?} came back as {back:?}",
+                    model.method().name()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_magnitude_s_error_over_the_sphere_is_the_mean_leverage_s_where_rows_cover_it() {
+        // Over an evenly covered sphere a reading's mean leverage is p/n, so the standard
+        // deviation s·√(p/n) must lie between the least and the largest, and these close
+        // together (measured: 1.11 apart for the ellipsoid and linear9, 1.61 for the cubic,
+        // whose terms move the magnitude most along the axes); over a quarter of it the
+        // largest, far from the rows, is many times the least. The ellipsoid and linear9 are one family of corrections in two
+        // parametrisations (their vectors differ by a rotation only), so they must agree to
+        // what two fits' convergence leaves (measured on this cap: 0.63 to 45 nT for both,
+        // 71 times, to 2.5e-4).
+        let (x, r) = rows(false);
+        let [ellipsoid, linear9, cubic] = vector_models(&x, &r);
+        for model in [&ellipsoid, &linear9, &cubic] {
+            let m = model.as_vector_model().unwrap();
+            let (least, most) = m.magnitude_std_over_sphere().unwrap();
+            let mean = m.residual_rms() * (m.parameter_count() as f64 / x.len() as f64).sqrt();
+            let name = model.method().name();
+            assert!(
+                least < mean && mean < most,
+                "{name}: {least} < {mean} < {most}"
+            );
+            assert!(most < 2.0 * least, "{name}: {least} to {most}");
+        }
+        let (x, r) = rows(true);
+        let [ellipsoid, linear9, _] = vector_models(&x, &r);
+        let range = |m: &Model| {
+            m.as_vector_model()
+                .unwrap()
+                .magnitude_std_over_sphere()
+                .unwrap()
+        };
+        let ((e_least, e_most), (l_least, l_most)) = (range(&ellipsoid), range(&linear9));
+        assert!(e_most > 20.0 * e_least, "{e_least} to {e_most}");
+        for (e, l) in [(e_least, l_least), (e_most, l_most)] {
+            assert!((e / l - 1.0).abs() < 1e-3, "ellipsoid {e}, linear9 {l}");
+        }
+    }
 
     #[test]
     fn a_repeated_observation_is_counted_once() {
