@@ -171,7 +171,7 @@ pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit:
     Figure {
         name: "error".into(),
         caption: match std {
-            Some(_) => "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction and a reading's noise), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).",
+            Some(_) => "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction, a reading's noise and, for the hybrid, its base's error), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).",
             None => "Error of the corrected magnitude per row (paper Fig. 1b / 4b).",
         }
         .into(),

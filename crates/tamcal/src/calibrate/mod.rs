@@ -125,8 +125,8 @@ pub fn distinct_rows(readings: &[Vec3], reference: Option<&[f64]>, rows: &[usize
 pub struct Corrected {
     pub magnitude: Vec<f64>,
     /// Standard deviation of the corrected magnitude as a measurement of the field
-    /// (methods with a GP): the GP's uncertainty about the correction and a reading's
-    /// own noise.
+    /// (methods with a GP): the GP's uncertainty about the correction, a reading's own
+    /// noise and, for the hybrid, its base's error at the reading.
     pub std: Option<Vec<f64>>,
     /// The corrected vectors (methods with a vector model).
     pub vector: Option<Vec<Vec3>>,
