@@ -292,8 +292,9 @@ fn lambert(u: &Vec3, upper: bool) -> (f64, f64) {
 }
 
 /// The readings' directions on the sphere, each hemisphere in an equal-area projection,
-/// with the cells coverage counts (filled when covered).
-pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
+/// with the cells coverage counts (filled when covered). `which` says what the readings
+/// are, for the caption.
+pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> Figure {
     let mut svg = String::new();
     let result = (|| -> Result<(), Box<dyn std::error::Error + '_>> {
         let root = SVGBackend::with_string(&mut svg, (900, 470)).into_drawing_area();
@@ -394,7 +395,7 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
     Figure {
         name: "coverage".into(),
         caption: format!(
-            "Directions of the training readings, seen from the fitted centre, in Lambert equal-area projections of the two hemispheres. Lines mark the {} cells; shaded cells count as covered ({:.0} %).",
+            "Directions of the {which}, seen from the fitted centre, in Lambert equal-area projections of the two hemispheres. Lines mark the {} cells; shaded cells count as covered ({:.0} %).",
             coverage.cells,
             100.0 * coverage.fraction
         ),
@@ -404,6 +405,118 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage) -> Figure {
         },
         series: 1,
     }
+}
+
+/// The corrected magnitude's standard deviation from the error of a vector model's fitted
+/// parameters, by the field's direction in the model's frame, in the coverage figure's
+/// projections, over the directions of the training readings as the model corrects them:
+/// where the rows determine the calibration and where it is extrapolated. `None` where
+/// the model holds no covariance. `whose` says whose parameters they are and `which` what
+/// the readings are, for the caption.
+pub fn parameter_error_figure(
+    model: &dyn crate::calibrate::VectorModel,
+    corrected: &[Vec3],
+    unit: &str,
+    whose: &str,
+    which: &str,
+) -> Option<Figure> {
+    // Pixels of the projected discs (radius √2), each at the direction its centre maps to.
+    const PIXELS: usize = 40;
+    let r = 2f64.sqrt();
+    let step = 2.0 * r / PIXELS as f64;
+    let field = model.field();
+    let mut pixels = Vec::new();
+    for upper in [true, false] {
+        for (i, j) in (0..PIXELS).flat_map(|i| (0..PIXELS).map(move |j| (i, j))) {
+            let (x, y) = (-r + (i as f64 + 0.5) * step, -r + (j as f64 + 0.5) * step);
+            let rho2 = x * x + y * y;
+            if rho2 > 2.0 {
+                continue;
+            }
+            // Lambert's inverse: |p|² = 2(1 − z) for the projected hemisphere's z.
+            let z = 1.0 - rho2 / 2.0;
+            let k = (2.0 / (1.0 + z)).sqrt();
+            let u = [x / k, y / k, if upper { z } else { -z }];
+            let reading = model.reading_at(&u.map(|c| c * field));
+            let std = field * model.relative_magnitude_variance(&reading)?.max(0.0).sqrt();
+            pixels.push((upper, x, y, std));
+        }
+    }
+    // The numbers the fit and the parameter table give; the pixels' own lie within them.
+    let (least, most) = model.magnitude_std_over_sphere()?;
+    // Shades span at least a factor of 10, so that an evenly covered sphere, where the
+    // least and the largest are close, comes out light all over.
+    let span = (most / least).ln().max(10f64.ln());
+    let darkest = least * span.exp();
+    let shade = |std: f64| {
+        let t = (std / least).ln() / span;
+        let mix =
+            |a: u8, b: u8| (a as f64 + t.clamp(0.0, 1.0) * (b as f64 - a as f64)).round() as u8;
+        // Light cream to dark red, colours no data series uses.
+        RGBColor(mix(255, 127), mix(247, 0), mix(236, 0))
+    };
+    let mut svg = String::new();
+    let result = (|| -> Result<(), Box<dyn std::error::Error + '_>> {
+        let root = SVGBackend::with_string(&mut svg, (900, 470)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let sig = |v: f64| crate::metrics::significant(v, 2);
+        let title = format!(
+            "|B̂|'s σ from the parameters' error: {} to {} {unit} (shades: log, {} light to {} dark)",
+            sig(least),
+            sig(most),
+            sig(least),
+            sig(darkest)
+        );
+        let root = root.titled(&title, ("sans-serif", 18))?;
+        for (h, area) in root.split_evenly((1, 2)).iter().enumerate() {
+            let upper = h == 0;
+            let caption = if upper {
+                "upper hemisphere (z > 0)"
+            } else {
+                "lower hemisphere (z < 0)"
+            };
+            let bound = r * 1.05;
+            let mut chart = ChartBuilder::on(area)
+                .caption(caption, ("sans-serif", 14))
+                .margin(10)
+                .build_cartesian_2d(-bound..bound, -bound..bound)?;
+            chart.draw_series(
+                pixels
+                    .iter()
+                    .filter(|p| p.0 == upper)
+                    .map(|&(_, x, y, std)| {
+                        let half = step / 2.0;
+                        Rectangle::new(
+                            [(x - half, y - half), (x + half, y + half)],
+                            shade(std).filled(),
+                        )
+                    }),
+            )?;
+            let dots: Vec<(f64, f64)> = corrected
+                .iter()
+                .filter_map(|v| {
+                    let n = norm(v);
+                    (n > 0.0).then(|| v.map(|c| c / n))
+                })
+                .filter(|u| (u[2] > 0.0) == upper)
+                .map(|u| lambert(&u, upper))
+                .collect();
+            chart.draw_series(dots.iter().map(|&p| Circle::new(p, 2, PALETTE[0].filled())))?;
+        }
+        root.present()?;
+        Ok(())
+    })();
+    Some(Figure {
+        name: "parameter_error".into(),
+        caption: format!(
+            "The standard deviation of the corrected magnitude that the error of {whose} fitted parameters gives, by the field's direction (in the model's frame, in the projections of the coverage figure); the dots are the {which}, as the model corrects them. Away from the training readings the parameters are extrapolated: where those cover part of the sphere, the calibration holds near them only, and a sensor the model does not describe (a non-linear one) can miss by far more than this there."
+        ),
+        svg: match result {
+            Ok(()) => svg,
+            Err(e) => plot_error(e),
+        },
+        series: 1,
+    })
 }
 
 /// An HTML table. Cells are written as given.
@@ -739,7 +852,7 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         .map(|s| s.reference)
         .collect();
     let cov = crate::coverage::coverage(&train, None);
-    let f5 = coverage_figure(&train, &cov);
+    let f5 = coverage_figure(&train, &cov, "training readings");
 
     let mut sections = Vec::new();
     sections.push(Section {
@@ -1146,15 +1259,33 @@ pub fn model_report(
         html: transfer_html,
         figures: vec![],
     });
-    let train_readings = r
-        .train
-        .as_ref()
-        .map_or(&r.eval.readings, |(t, _)| &t.readings);
+    let (train_readings, which) = match &r.train {
+        Some((t, _)) => (&t.readings, "training readings"),
+        None => (
+            &r.eval.readings,
+            "evaluated readings (this file does not hold the model's training rows)",
+        ),
+    };
     let cov = crate::coverage::coverage(train_readings, None);
+    let mut coverage_figures = vec![coverage_figure(train_readings, &cov, which)];
+    // A hybrid's base, whose parameters' error its b_std holds.
+    let base = match r.model {
+        crate::calibrate::Model::Hybrid(h) => Some(h.base_model()?),
+        _ => None,
+    };
+    let (vector_model, whose) = match &base {
+        Some(b) => (b, "its base's"),
+        None => (r.model, "the model's"),
+    };
+    if let Some(v) = vector_model.as_vector_model() {
+        if let Some(c) = vector_model.correct(train_readings)?.vector {
+            coverage_figures.extend(parameter_error_figure(v, &c, r.unit, whose, which));
+        }
+    }
     sections.push(Section {
         heading: "Orientation coverage".into(),
         html: format!("<p>Coverage of the model's training rows as recorded in the model: {:.0} % of the sphere.</p>\n", 100.0 * r.file.coverage.fraction),
-        figures: vec![coverage_figure(train_readings, &cov)],
+        figures: coverage_figures,
     });
     let figures: Vec<Figure> = sections
         .iter()

@@ -80,6 +80,8 @@ fn model_report_figures_and_tables() {
         assert_eq!(series_colours(&svg).len(), series, "{name}");
         assert!(html.contains(&format!("<figure id=\"{name}\">")));
     }
+    // gpr has no parameters whose error it could map.
+    assert!(!html.contains("<figure id=\"parameter_error\">"));
     // The comparison draws every method that is not off the scale: at least the vector
     // methods and the RBF GP.
     let cmp = std::fs::read_to_string(d.join("rep/comparison.svg")).unwrap();
@@ -150,6 +152,34 @@ fn model_report_figures_and_tables() {
         html.contains("<strong>In-sample:</strong> sim.csv: ") && html.contains(said),
         "no in-sample note in the report"
     );
+}
+
+#[test]
+fn a_vector_model_s_report_maps_its_parameters_error_over_the_sphere() {
+    let d = scratch("report_parameter_error");
+    simulate_96(&d, 1, "sim.csv");
+    for (method, whose) in [("ellipsoid", "the model's"), ("hybrid", "its base's")] {
+        let printed = ok_stderr(
+            &d,
+            &[
+                "fit", "sim.csv", "--method", method, "--rows", ":80", "-o", "m.json",
+            ],
+        );
+        let (html, _) = report_and_evaluation(&d, "m.json", "sim.csv", "80:");
+        let svg = std::fs::read_to_string(d.join("rep/parameter_error.svg")).unwrap();
+        // The training rows' directions: the one data series; the shades are no series'.
+        assert_eq!(series_colours(&svg).len(), 1, "{method}");
+        let figure = &html[html.find("<figure id=\"parameter_error\">").unwrap()..];
+        assert!(figure.contains(&format!("the error of {whose} fitted parameters")));
+        // Its range is the one fit prints.
+        let said = "their error moves the corrected magnitude by ";
+        let line = &printed[printed.find(said).unwrap() + said.len()..];
+        let range = &line[..line.find(" (1σ)").unwrap()];
+        assert!(
+            svg.contains(&format!("from the parameters&apos; error: {range} ")),
+            "{method}: {range}"
+        );
+    }
 }
 
 #[test]
