@@ -442,8 +442,11 @@ pub fn parameter_error_figure(
             pixels.push((upper, x, y, std));
         }
     }
-    // The numbers the fit and the parameter table give; the pixels' own lie within them.
-    let (least, most) = model.magnitude_std_over_sphere()?;
+    // The numbers the fit and the parameter table give (the pixels', at other
+    // directions, come close). Readings without noise leave nothing to map.
+    let (least, most) = model
+        .magnitude_std_over_sphere()
+        .filter(|(least, _)| *least > 0.0)?;
     // Shades span at least a factor of 10, so that an evenly covered sphere, where the
     // least and the largest are close, comes out light all over.
     let span = (most / least).ln().max(10f64.ln());
@@ -509,7 +512,7 @@ pub fn parameter_error_figure(
     Some(Figure {
         name: "parameter_error".into(),
         caption: format!(
-            "The standard deviation of the corrected magnitude that the error of {whose} fitted parameters gives, by the field's direction (in the model's frame, in the projections of the coverage figure); the dots are the {which}, as the model corrects them. Away from the training readings the parameters are extrapolated: where those cover part of the sphere, the calibration holds near them only, and a sensor the model does not describe (a non-linear one) can miss by far more than this there."
+            "The standard deviation of the corrected magnitude that the error of {whose} fitted parameters gives, by the field's direction (in the model's frame, in the projections of the coverage figure); the dots are the {which}, corrected. Away from the training readings the parameters are extrapolated: where those cover part of the sphere, the calibration holds near them only, and a sensor the model does not describe (a non-linear one) can miss by far more than this there."
         ),
         svg: match result {
             Ok(()) => svg,

@@ -151,8 +151,8 @@ pub trait Correction {
 /// Directions at which [`VectorModel::magnitude_std_over_sphere`] looks: about 4° apart.
 pub const SPHERE_DIRECTIONS: usize = 2_000;
 
-/// What the parametric vector models (`ellipsoid`, `linear9`, `cubic`) share, for the
-/// hybrid, which builds on any of them.
+/// What the parametric vector models (`ellipsoid`, `linear9`, `cubic`) share: what the
+/// hybrid builds on, and what `fit` and the report say of their parameters' error.
 pub trait VectorModel {
     /// The parameters fitted.
     fn parameter_count(&self) -> usize;
@@ -629,10 +629,10 @@ mod tests {
         // deviation s·√(p/n) must lie between the least and the largest, and these close
         // together (measured: 1.11 apart for the ellipsoid and linear9, 1.61 for the cubic,
         // whose terms move the magnitude most along the axes); over a quarter of it the
-        // largest, far from the rows, is many times the least. The ellipsoid and linear9 are one family of corrections in two
-        // parametrisations (their vectors differ by a rotation only), so they must agree to
-        // what two fits' convergence leaves (measured on this cap: 0.63 to 45 nT for both,
-        // 71 times, to 2.5e-4).
+        // largest, far from the rows, is many times the least. The ellipsoid and linear9
+        // are one family of corrections in two parametrisations (their vectors differ by
+        // a rotation only), so they must agree to what two fits' convergence leaves
+        // (measured on this cap: 0.63 to 45 nT for both, 71 times, to 2.5e-4).
         let (x, r) = rows(false);
         let [ellipsoid, linear9, cubic] = vector_models(&x, &r);
         for model in [&ellipsoid, &linear9, &cubic] {
