@@ -747,9 +747,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_magnitude_s_gradient_is_its_central_differences() {
-        let model = EllipsoidModel {
+    /// An ellipsoid with every entry of A and b set, none small.
+    fn skewed_model() -> EllipsoidModel {
+        EllipsoidModel {
             offset: [30.0, -12.0, 80.0],
             matrix: [[0.83, 0.04, -0.02], [0.04, 1.11, 0.07], [-0.02, 0.07, 0.95]],
             field: 45.0,
@@ -757,7 +757,12 @@ mod tests {
             residual_rms: 0.3,
             stderr: None,
             covariance: None,
-        };
+        }
+    }
+
+    #[test]
+    fn the_magnitude_s_gradient_is_its_central_differences() {
+        let model = skewed_model();
         let reading = [52.0, 31.0, 47.0];
         let (m, g) = model.magnitude_gradient(&reading);
         assert_eq!(m, norm(&model.apply(&reading)));
@@ -823,15 +828,7 @@ mod tests {
     fn the_magnitude_noise_gain_of_an_ellipsoid_is_a_closed_form() {
         // d|A(Bs − b)| = ûᵀA·dBs, û the corrected direction and A symmetric, so noise of σ
         // on each axis becomes σ·|Aû|, which the central differences must reproduce.
-        let model = EllipsoidModel {
-            offset: [30.0, -12.0, 80.0],
-            matrix: [[0.83, 0.04, -0.02], [0.04, 1.11, 0.07], [-0.02, 0.07, 0.95]],
-            field: 45.0,
-            mode: EllipsoidMode::Reference,
-            residual_rms: 0.3,
-            stderr: None,
-            covariance: None,
-        };
+        let model = skewed_model();
         let readings: Vec<Vec3> = sphere_points(20)
             .iter()
             .map(|u| std::array::from_fn(|i| 45.0 * u[i] + model.offset[i] + 10.0))
