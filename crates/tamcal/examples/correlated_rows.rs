@@ -16,7 +16,8 @@
 //! with independent noise (`simulate`, seed + 100): whether the hybrid's GP, which takes
 //! the rows as independent, learnt their shared noise. Each line also gives the noise
 //! the hybrid chose on held-out blocks (`BlockValidation`): the factor over the
-//! likelihood's, then factor:held-out RMS residual over the base's for each one tried.
+//! likelihood's, then factor:held-out RMS residual over the base's for each one tried,
+//! and the share of the test rows' errors within ±2 `b_std`.
 //!
 //! `cargo run --release --example correlated_rows -- N RHO S [T] [K3] [hybrid]`, e.g.
 //! `-- 2000 0.9 200` or `-- 1500 0.9 6 20 0 hybrid`
@@ -88,6 +89,16 @@ fn main() -> Result<(), tamcal::Error> {
             .fit(&data)?
             .model;
             let hybrid = score(&fitted)?;
+            // Of the test rows' errors, the share within ±2 b_std (95 % where it is right).
+            let c = fitted.correct(&x)?;
+            let std = c.std.expect("the hybrid has a b_std");
+            let within = c
+                .magnitude
+                .iter()
+                .zip(&std)
+                .filter(|(m, s)| (*m - field).abs() <= 2.0 * *s)
+                .count() as f64
+                / x.len() as f64;
             let chosen = match &fitted {
                 Model::Hybrid(h) => h.block_validation.as_ref().map_or("none".into(), |v| {
                     let held: Vec<String> = v
@@ -100,8 +111,9 @@ fn main() -> Result<(), tamcal::Error> {
                 _ => unreachable!(),
             };
             println!(
-                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %); {chosen}",
-                100.0 * (hybrid / ellipsoid - 1.0)
+                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %), {:.0} % within ±2 b_std; {chosen}",
+                100.0 * (hybrid / ellipsoid - 1.0),
+                100.0 * within
             );
         }
         let mut shuffled = recorded.clone();

@@ -488,6 +488,33 @@ fn hybrid_on_real_data_holds_out_blocks() {
 }
 
 #[test]
+fn on_correlated_real_rows_b_std_holds_what_held_out_blocks_miss() {
+    // The hybrid fitted on the first 70 % of the full-sphere HMC5883L recording (lag-1
+    // autocorrelation 0.58), scored on the rest against the field strength it fitted. Its
+    // likelihood's noise, which takes the rows as independent, is 0.31 % of the field,
+    // and held 86 % of the errors within ±2 b_std; what it missed on held-out blocks of
+    // consecutive rows, 0.42 %, holds 93 %. Rows recorded later also share errors the
+    // earlier ones do not show, which is why not 95 %.
+    let ds = Dataset::load(
+        &common::real("hmc5883l-full-sphere.csv"),
+        &VectorColumns::default(),
+    )
+    .unwrap();
+    let cut = ds.len() * 7 / 10;
+    let f = fitted(
+        &FitSpec::with_method(Method::Hybrid),
+        &ds.readings[..cut],
+        None,
+    );
+    let Model::Hybrid(h) = &f.model else { panic!() };
+    let blocks = h.block_validation.as_ref().expect("correlated rows");
+    assert_eq!(h.reading_noise(), blocks.held_out_rms().unwrap());
+    let field = vec![h.base_field().unwrap(); ds.len() - cut];
+    let (_, within) = standardised_errors(&f.model, &ds.readings[cut..], &field);
+    assert!(within >= 0.90, "{within} within ±2σ");
+}
+
+#[test]
 fn sparse_gpr_on_2000_rows_is_within_5_percent_of_exact() {
     // A survey-like set: the same sensor in a field that varies, so that gpr's target is
     // not an exact function of its input and both fits have something real to learn.

@@ -146,12 +146,24 @@ impl HybridModel {
         parameter_count_of(&self.base_model().ok()?)
     }
 
-    /// The noise of one reading's relative magnitude error, as the likelihood found it:
-    /// [`HybridModel::noise_std`] is that, unless held-out blocks raised it to smooth
-    /// the GP (on correlated rows, where it still counts the rows as independent).
+    /// The noise of one reading's relative magnitude error: [`HybridModel::noise_std`],
+    /// as the likelihood found it, unless the rows were correlated. Held-out blocks then
+    /// raised the GP's noise to smooth it, and the likelihood's, which counts the rows as
+    /// independent, leaves out the noise they share; what the GP misses on a block of rows
+    /// it did not see holds it ([`BlockValidation::held_out_rms`]). On the last 30 % of
+    /// the full-sphere HMC5883L file (the hybrid fitted on the rest), 86 % of errors lay
+    /// within ±2 `b_std` with the likelihood's noise (0.31 % of the field against
+    /// 0.42 % missed on held-out blocks), and 93 % with the blocks'. Where the noise the
+    /// rows share is all there is, as on a simulated spiral scored at independent
+    /// attitudes, this errs on the safe side: 98–100 % against 96–99 % (K3 = 1e-3; the
+    /// `correlated_rows` example).
     pub fn reading_noise(&self) -> f64 {
         match &self.block_validation {
-            Some(v) => self.noise_std / v.noise_factor.sqrt(),
+            Some(v) => {
+                let likelihood = self.noise_std / v.noise_factor.sqrt();
+                v.held_out_rms()
+                    .map_or(likelihood, |rms| rms.max(likelihood))
+            }
             None => self.noise_std,
         }
     }
@@ -407,6 +419,15 @@ pub struct BlockValidation {
 }
 
 impl BlockValidation {
+    /// The RMS of what the GP, at the chosen noise, missed of the target on each block
+    /// predicted from the others: a relative magnitude error.
+    pub fn held_out_rms(&self) -> Option<f64> {
+        self.rms_by_factor
+            .iter()
+            .find(|(f, _)| *f == self.noise_factor)
+            .map(|(_, rms)| *rms)
+    }
+
     /// Whether the largest factor was chosen, at which the GP corrects nothing: at no
     /// noise tried did it predict the blocks better than its base by more than the blocks
     /// can tell.
