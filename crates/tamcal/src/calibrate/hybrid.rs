@@ -179,23 +179,22 @@ impl HybridModel {
         self.reading_noise().powi(2) * n / (n - p).max(1.0)
     }
 
-    /// The variance of the base's relative magnitude at `reading` from the error of its
-    /// fitted parameters: the reading's leverage on the base ([`VectorModel::leverage`]),
-    /// which grows with its distance from the training attitudes, times the noise the GP
-    /// left. The noise in the base's own residuals is more than that where the base
-    /// misses a non-linearity, which the GP then learns; in units of either, the leverage
-    /// is the same.
-    /// A base without a covariance (in files written before it) takes the mean leverage
-    /// over the training attitudes, p/n. Without either, on 80 rows of the simulated
-    /// sensor, 90–96 % of held-out errors lay within ±2σ, with the mean 93–97 %
-    /// (`bench/std_coverage.py 80 hybrid`); but trained on the quarter of the sphere
-    /// around one pole, with the mean, 22–53 %.
-    pub fn base_variance(&self, base: &Model, reading: &Vec3) -> f64 {
+    /// The reading's leverage on the base ([`VectorModel::leverage`]): the variance of
+    /// the base's relative magnitude at `reading` from the error of its fitted
+    /// parameters, in units of [`HybridModel::reading_variance`]. It grows with the
+    /// reading's distance from the training attitudes. (The noise in the base's own
+    /// residuals is more than the GP leaves where the base misses a non-linearity, which
+    /// the GP then learns; in units of either, the leverage is the same.) A base without
+    /// a covariance, in files written before it, takes the mean over the training
+    /// attitudes, p/n. Without either, on 80 rows of the simulated sensor, 90–96 % of
+    /// held-out errors lay within ±2σ, with the mean 93–97 % (`bench/std_coverage.py 80
+    /// hybrid`); but trained on the quarter of the sphere around one pole, with the mean,
+    /// 22–53 %.
+    pub fn base_leverage(&self, base: &Model, reading: &Vec3) -> f64 {
         let leverage = base.as_vector_model().and_then(|m| m.leverage(reading));
-        let leverage = leverage.unwrap_or_else(|| {
+        leverage.unwrap_or_else(|| {
             parameter_count_of(base).unwrap_or(0) as f64 / self.gp.n_train() as f64
-        });
-        self.reading_variance(base) * leverage
+        })
     }
 
     /// The field strength of the base model.
@@ -264,8 +263,7 @@ impl Correction for HybridModel {
             magnitude.push(c);
             // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order.
             let variance = var.get(i).copied().unwrap_or(0.0)
-                + reading_variance
-                + self.base_variance(&base_model, r);
+                + reading_variance * (1.0 + self.base_leverage(&base_model, r));
             std.push(m / (g * g) * variance.sqrt());
             vector.push(v.map(|x| x / g));
         }
