@@ -89,7 +89,7 @@ pub struct Covariance(pub Vec<Vec<f64>>);
 impl Covariance {
     /// From the row-major p×p form [`LsqFit::covariance`] holds.
     pub fn from_row_major(flat: &[f64], p: usize) -> Self {
-        Covariance(flat.chunks(p).map(<[f64]>::to_vec).collect())
+        Covariance(flat.chunks(p).map(<[f64]>::to_vec).collect()).symmetrised()
     }
 
     /// T·C·Tᵀ: to first order (the delta method), the covariance of parameters that are
@@ -101,6 +101,21 @@ impl Covariance {
                 .map(|row| ct.iter().map(|c| dot(row, c)).collect())
                 .collect(),
         )
+        .symmetrised()
+    }
+
+    /// (C + Cᵀ)/2: products computed in two orders round apart, and a file holds the
+    /// covariance as it is written.
+    fn symmetrised(mut self) -> Self {
+        let p = self.0.len();
+        for i in 0..p {
+            for j in 0..i {
+                let mean = (self.0[i][j] + self.0[j][i]) / 2.0;
+                self.0[i][j] = mean;
+                self.0[j][i] = mean;
+            }
+        }
+        self
     }
 
     /// gᵀ·C·g: to first order, the variance of a function of the parameters whose
@@ -127,8 +142,9 @@ impl Covariance {
         if !c.iter().flatten().all(|v| v.is_finite()) {
             return Err("the covariance holds a number that is not finite".into());
         }
+        // A fit writes it symmetric; an edit may leave rounding.
         let asymmetric = (0..p)
-            .any(|i| (0..i).any(|j| (c[i][j] - c[j][i]).abs() > 1e-9 * (c[i][i] * c[j][j]).sqrt()));
+            .any(|i| (0..i).any(|j| (c[i][j] - c[j][i]).abs() > 1e-6 * (c[i][i] * c[j][j]).sqrt()));
         if asymmetric || (0..p).any(|i| c[i][i] < 0.0) {
             return Err(
                 "the covariance is not one: it is asymmetric or has a negative variance".into(),

@@ -1286,6 +1286,20 @@ fn bad_model_files_are_refused_and_old_outputs_kept() {
         &edited(&model, &|p| p["field"] = 0.0.into()),
         "field must be positive, and is 0",
     );
+    // A covariance cut short, or with a negative variance, would give b_std and the
+    // parameters' error over the sphere from nonsense.
+    check(
+        "cov-short.json",
+        &edited(&model, &|p| {
+            p["covariance"].as_array_mut().unwrap().pop();
+        }),
+        "the covariance must be 9×9",
+    );
+    check(
+        "cov-negative.json",
+        &edited(&model, &|p| p["covariance"][0][0] = (-1.0).into()),
+        "the covariance is not one",
+    );
     for (method, extra) in [("cubic", &[][..]), ("hybrid", &["--base", "cubic"][..])] {
         let name = format!("{method}.json");
         let mut args = vec!["fit", "sim.csv", "--method", method, "-o", &name];

@@ -366,8 +366,16 @@ impl Model {
             Some(x) => Err(format!("{name} must be positive, and is {x}")),
             None => Ok(()),
         };
-        let covariance = |c: &Option<crate::lsq::Covariance>, p: usize| match c {
-            Some(c) => c.check(p),
+        let covariance = |c: &Option<crate::lsq::Covariance>, sizes: &[usize]| match c {
+            Some(c) if sizes.contains(&c.0.len()) => c.check(c.0.len()),
+            Some(_) => Err(format!(
+                "the covariance must be {}",
+                sizes
+                    .iter()
+                    .map(|p| format!("{p}×{p}"))
+                    .collect::<Vec<_>>()
+                    .join(" or ")
+            )),
             None => Ok(()),
         };
         match self {
@@ -376,15 +384,21 @@ impl Model {
                 finite("matrix", m.matrix.as_flattened())?;
                 positive("field", &[m.field])?;
                 positive("the matrix's determinant", &[crate::linalg::det(&m.matrix)])?;
-                // With F's row and column where it was fitted.
-                covariance(&m.covariance, 9).or_else(|_| covariance(&m.covariance, 10))
+                // With F's row and column where F was fitted: without a reference (a sphere
+                // may have had one).
+                let sizes: &[usize] = match m.mode {
+                    EllipsoidMode::Reference => &[9],
+                    EllipsoidMode::UnknownField => &[10],
+                    EllipsoidMode::Sphere => &[9, 10],
+                };
+                covariance(&m.covariance, sizes)
             }
             Model::Linear9(m) => {
                 finite("offset", &m.offset)?;
                 finite("nonorthogonality", m.nonorthogonality.as_flattened())?;
                 positive("scale", &m.scale)?;
                 positive("field", &[m.field])?;
-                covariance(&m.covariance, 9)
+                covariance(&m.covariance, &[9])
             }
             Model::Cubic(m) => {
                 finite("offset", &m.offset)?;
@@ -392,7 +406,7 @@ impl Model {
                 finite("cubic", &m.cubic)?;
                 positive("scale", &m.scale)?;
                 positive("field", &[m.field])?;
-                covariance(&m.covariance, 12)
+                covariance(&m.covariance, &[12])
             }
             Model::Gpr(_) | Model::Hybrid(_) => Ok(()),
         }
