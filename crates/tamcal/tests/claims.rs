@@ -779,7 +779,7 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
     // standard deviation of √(2/300) = 0.08) and 95.4 % of errors lie within ±2 b_std
     // (binomial sd 1.2 %). The bounds leave about 4 of those standard deviations for
     // sampling and for what the GP does not know about itself (measured over seeds 1–8
-    // with `bench/std_coverage.py` for these cases: mean z² 0.80–1.24, 93–99 %, but for
+    // with `bench/std_coverage.py` for these cases: mean z² 0.77–1.24, 93–99 %, but for
     // two gpr fits that learnt the constant reference, seeds 4 and 6 of the cubic
     // sensor, which sit far inside their b_std: 0.18 and 0.24). The latent function's
     // uncertainty alone held 39–45 % of gpr's errors and 0–1 % of the hybrid's; without

@@ -289,8 +289,8 @@ impl CubicModel {
     /// The gradient of |B̂| at a reading in the parameters of [`CubicModel::covariance`].
     /// Each axis's bᵢ solves bᵢ + kᵢbᵢ³ = wᵢ, with w linear9's corrected vector and
     /// kᵢ = cᵢ/F², so that ∂bᵢ/∂wᵢ = 1/(1 + 3kᵢbᵢ²) and ∂bᵢ/∂cᵢ = −bᵢ³/F² of that. Beyond
-    /// the inverse's reach (see `invert_axis`) bᵢ is held at the turning point, where
-    /// neither moves it.
+    /// the inverse's reach (see `invert_axis`, 3.8·F at c = −0.01) bᵢ is held at the
+    /// turning point, which w does not move; how cᵢ moves it is left out there.
     pub fn magnitude_gradient(&self, r: &Vec3) -> [f64; 12] {
         let b = self.apply(r);
         let m = norm(&b);
