@@ -291,6 +291,21 @@ fn lambert(u: &Vec3, upper: bool) -> (f64, f64) {
     (k * u[0], k * u[1])
 }
 
+/// The directions of `vectors` in one hemisphere, projected, as the dots of a series.
+fn direction_dots(
+    vectors: impl Iterator<Item = Vec3>,
+    upper: bool,
+) -> Vec<Circle<(f64, f64), u32>> {
+    vectors
+        .filter_map(|v| {
+            let n = norm(&v);
+            (n > 0.0).then(|| v.map(|c| c / n))
+        })
+        .filter(|u| (u[2] > 0.0) == upper)
+        .map(|u| Circle::new(lambert(&u, upper), 2, PALETTE[0].filled()))
+        .collect()
+}
+
 /// The readings' directions on the sphere, each hemisphere in an equal-area projection,
 /// with the cells coverage counts (filled when covered). `which` says what the readings
 /// are, for the caption.
@@ -377,17 +392,8 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> F
                     BLACK.mix(0.25),
                 )))?;
             }
-            let pts: Vec<(f64, f64)> = readings
-                .iter()
-                .filter_map(|x| {
-                    let d = sub(x, &coverage.centre);
-                    let n = norm(&d);
-                    (n > 0.0).then(|| d.map(|c| c / n))
-                })
-                .filter(|u| (u[2] > 0.0) == upper)
-                .map(|u| lambert(&u, upper))
-                .collect();
-            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, PALETTE[0].filled())))?;
+            let seen = readings.iter().map(|x| sub(x, &coverage.centre));
+            chart.draw_series(direction_dots(seen, upper))?;
         }
         root.present()?;
         Ok(())
@@ -495,16 +501,7 @@ pub fn parameter_error_figure(
                         )
                     }),
             )?;
-            let dots: Vec<(f64, f64)> = corrected
-                .iter()
-                .filter_map(|v| {
-                    let n = norm(v);
-                    (n > 0.0).then(|| v.map(|c| c / n))
-                })
-                .filter(|u| (u[2] > 0.0) == upper)
-                .map(|u| lambert(&u, upper))
-                .collect();
-            chart.draw_series(dots.iter().map(|&p| Circle::new(p, 2, PALETTE[0].filled())))?;
+            chart.draw_series(direction_dots(corrected.iter().copied(), upper))?;
         }
         root.present()?;
         Ok(())
