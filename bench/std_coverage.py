@@ -13,7 +13,9 @@ the rows whose true field lies within DEG degrees of the +z axis train, and the 
 the sphere is held out, as where a sensor was turned through only part of it.
 
 The README's numbers, seeds 1-8: `300 gpr`, `300 hybrid`, `80 gpr`, `80 hybrid`, and each
-with `-- --nonlinear 1e-3`; `pole:60 hybrid`. Only the standard library: no venv needed.
+with `-- --nonlinear 1e-3`; `pole:60 hybrid`; and for the vector models, `300`, `80`, `40`
+and `pole:60` with `ellipsoid`, `linear9` and `cubic`, and with `ellipsoid` and `cubic`
+`-- --nonlinear 1e-3`. Only the standard library: no venv needed.
 """
 
 import csv

@@ -244,8 +244,8 @@ pub struct Evaluation {
     pub rows: usize,
     pub before: Metrics,
     pub after: Metrics,
-    /// GP methods: the share of rows whose reference lies within ±2 `b_std` of the
-    /// corrected magnitude (not in the JSON, whose fields the issue fixes).
+    /// Models with a `b_std`: the share of rows whose reference lies within ±2 `b_std`
+    /// of the corrected magnitude (not in the JSON, whose fields the issue fixes).
     #[serde(skip)]
     pub within_two_std: Option<f64>,
 }
@@ -674,14 +674,14 @@ pub fn compare(
     ))
 }
 
-/// The columns `apply` adds for a method.
-pub fn added_columns(method: Method) -> Vec<&'static str> {
+/// The columns `apply` adds for a model.
+pub fn added_columns(model: &Model) -> Vec<&'static str> {
     let mut v = vec!["b_corr"];
-    if method.has_kernel() {
+    if model.has_std() {
         v.push("b_std");
     }
     if matches!(
-        method,
+        model.method(),
         Method::Ellipsoid | Method::Linear9 | Method::Cubic | Method::Hybrid
     ) {
         v.extend(["cx", "cy", "cz"]);
@@ -909,8 +909,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     out_path: &str,
     on_rows: &dyn Fn(usize),
 ) -> Result<ApplySummary> {
-    let method = model.method();
-    let added = added_columns(method);
+    let added = added_columns(model);
     let mut header: Vec<String> = reader.header().to_vec();
     for name in &added {
         if header.iter().any(|h| h == name) {

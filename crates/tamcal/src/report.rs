@@ -171,7 +171,7 @@ pub fn error_figure(after: &[f64], reference: &[f64], std: Option<&[f64]>, unit:
     Figure {
         name: "error".into(),
         caption: match std {
-            Some(_) => "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: the GP's uncertainty about the correction, a reading's noise and, for the hybrid, its base's error), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).",
+            Some(_) => "Error of the corrected magnitude per row; the grey band is ±2σ of the corrected magnitude (b_std: a reading's noise and the fitted correction's error at the reading, for the GP methods the GP's uncertainty), so that it holds 0 on about 95 % of the rows where the model describes the sensor (paper Fig. 1b / 4b).",
             None => "Error of the corrected magnitude per row (paper Fig. 1b / 4b).",
         }
         .into(),
@@ -1268,7 +1268,7 @@ pub fn model_report(
     };
     let cov = crate::coverage::coverage(train_readings, None);
     let mut coverage_figures = vec![coverage_figure(train_readings, &cov, which)];
-    // A hybrid's base, whose parameters' error its b_std holds.
+    // A hybrid's base, whose parameters' error the hybrid's b_std holds.
     let base = match r.model {
         crate::calibrate::Model::Hybrid(h) => Some(h.base_model()?),
         _ => None,
@@ -1278,9 +1278,8 @@ pub fn model_report(
         None => (r.model, "the model's"),
     };
     if let Some(v) = vector_model.as_vector_model() {
-        if let Some(c) = vector_model.correct(train_readings)?.vector {
-            coverage_figures.extend(parameter_error_figure(v, &c, r.unit, whose, which));
-        }
+        let corrected = v.correct_vectors(train_readings);
+        coverage_figures.extend(parameter_error_figure(v, &corrected, r.unit, whose, which));
     }
     sections.push(Section {
         heading: "Orientation coverage".into(),

@@ -773,13 +773,15 @@ fn gpr_bounds_its_noise_by_the_sensor_noise_also_where_the_sensor_is_non_linear(
 #[test]
 fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
     // Held-out rows of the sensor the model was fitted on: the corrected magnitude
-    // misses the reference by the GP's error about the correction, by the reading's own
-    // noise and, for the hybrid, by its base's error, so b_std must hold them all. If
+    // misses the reference by the error of the fitted correction (the GP's; for the
+    // hybrid, its base's too; for a vector model, its parameters') and by the reading's
+    // own noise (with, for the ellipsoid of the cubic sensor, the misfit its residual
+    // shows), so b_std must hold them all. If
     // it is right, (error / b_std)² averages 1 (over 300 Gaussian errors its mean has a
     // standard deviation of √(2/300) = 0.08) and 95.4 % of errors lie within ±2 b_std
     // (binomial sd 1.2 %). The bounds leave about 4 of those standard deviations for
     // sampling and for what the GP does not know about itself (measured over seeds 1–8
-    // with `bench/std_coverage.py` for these cases: mean z² 0.77–1.24, 93–99 %, but for
+    // with `bench/std_coverage.py` for these cases: mean z² 0.77–1.25, 91–99 %, but for
     // two gpr fits that learnt the constant reference, seeds 4 and 6 of the cubic
     // sensor, which sit far inside their b_std: 0.18 and 0.24). The latent function's
     // uncertainty alone held 39–45 % of gpr's errors and 0–1 % of the hybrid's; without
@@ -797,6 +799,8 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
                 (Method::Gpr, 300),
                 (Method::Hybrid, 300),
                 (Method::Hybrid, 80),
+                (Method::Ellipsoid, 80),
+                (Method::Cubic, 80),
             ] {
                 let f = fitted(
                     &FitSpec::with_method(method),
@@ -820,7 +824,7 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
 /// of (error / b_std)² and the share within ±2.
 fn standardised_errors(model: &Model, readings: &[[f64; 3]], reference: &[f64]) -> (f64, f64) {
     let c = model.correct(readings).unwrap();
-    let std = c.std.expect("a GP method has a standard deviation");
+    let std = c.std.expect("the model has a standard deviation");
     let z: Vec<f64> = c
         .magnitude
         .iter()

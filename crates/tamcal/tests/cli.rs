@@ -1021,7 +1021,10 @@ fn vector_methods_write_components_and_parameters() {
         ok(&d, &["apply", "m.json", "sim.csv", "-o", "out.csv"]);
         let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
         let header = text.lines().next().unwrap();
-        assert!(header.ends_with("cx,cy,cz"), "{method}: {header}");
+        assert!(
+            header.ends_with(",b_corr,b_std,cx,cy,cz"),
+            "{method}: {header}"
+        );
         let m = read_json(d.join("m.json"));
         match method {
             "ellipsoid" => {
@@ -1051,6 +1054,23 @@ fn vector_methods_write_components_and_parameters() {
             let len = (v[n - 3].powi(2) + v[n - 2].powi(2) + v[n - 1].powi(2)).sqrt();
             let b_corr = v[7];
             assert!((len - b_corr).abs() < 1e-6 * b_corr);
+        }
+        // A vector model's file from before it held its parameters' covariance corrects
+        // as it did, without a b_std.
+        if method != "hybrid" {
+            let mut old = m.clone();
+            old["params"].as_object_mut().unwrap().remove("covariance");
+            std::fs::write(d.join("old.json"), old.to_string()).unwrap();
+            ok(&d, &["apply", "old.json", "sim.csv", "-o", "old.csv"]);
+            let old_text = std::fs::read_to_string(d.join("old.csv")).unwrap();
+            let mut old_lines = old_text.lines();
+            assert!(old_lines.next().unwrap().ends_with(",b_corr,cx,cy,cz"));
+            for (new, old) in text.lines().skip(1).zip(old_lines) {
+                let new: Vec<&str> = new.split(',').collect();
+                let old: Vec<&str> = old.split(',').collect();
+                assert_eq!(old[..8], new[..8], "{method}: b_corr");
+                assert_eq!(old[8..], new[9..], "{method}: cx,cy,cz");
+            }
         }
     }
 }
@@ -1510,7 +1530,7 @@ fn apply_in_a_pipe_writes_each_row_while_its_input_is_still_open() {
             let header = rx
                 .recv_timeout(wait)
                 .expect("no header while the input is open");
-            assert!(header.ends_with(",b_corr,cx,cy,cz"), "{header}");
+            assert!(header.ends_with(",b_corr,b_std,cx,cy,cz"), "{header}");
         }
         let out = rx
             .recv_timeout(wait)

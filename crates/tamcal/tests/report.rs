@@ -238,11 +238,18 @@ fn report_on_real_data_without_a_reference() {
     assert!(!magnitude.contains("nT"));
     let e = json(&d, &["evaluate", "h.json", &data, "--json"]);
     assert!(e["after"]["rmse"].as_f64().unwrap() < 0.2 * e["before"]["rmse"].as_f64().unwrap());
-    // A method without a σ has no band, and neither its caption nor the text speaks of one.
     let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
     assert!(html.contains("the grey band is ±2σ") && html.contains("±2 b_std"));
     ok(&d, &["fit", &data, "--method", "ellipsoid", "-o", "e.json"]);
     ok(&d, &["report", "e.json", &data, "-o", "rep_e"]);
+    let html = std::fs::read_to_string(d.join("rep_e/report.html")).unwrap();
+    assert!(html.contains("the grey band is ±2σ") && html.contains("±2 b_std"));
+    // A model without a σ (a vector model's file from before it held its parameters'
+    // covariance) has no band, and neither its caption nor the text speaks of one.
+    let mut old = read_json(d.join("e.json"));
+    old["params"].as_object_mut().unwrap().remove("covariance");
+    std::fs::write(d.join("old.json"), old.to_string()).unwrap();
+    ok(&d, &["report", "old.json", &data, "-o", "rep_e"]);
     let html = std::fs::read_to_string(d.join("rep_e/report.html")).unwrap();
     assert!(
         !html.contains("grey band") && !html.contains("b_std"),

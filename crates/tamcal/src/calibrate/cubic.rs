@@ -340,17 +340,23 @@ impl VectorModel for CubicModel {
         let c = self.covariance.as_ref()?;
         Some(c.variance_along(&self.magnitude_gradient(r)) / (self.field * self.field))
     }
+
+    fn correct_vectors(&self, readings: &[Vec3]) -> Vec<Vec3> {
+        let t = self.gain_inverse();
+        readings
+            .iter()
+            .map(|r| correct_one(&t, &self.offset, &self.cubic, self.field, r))
+            .collect()
+    }
+
+    fn has_covariance(&self) -> bool {
+        self.covariance.is_some()
+    }
 }
 
 impl Correction for CubicModel {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
-        let t = self.gain_inverse();
-        Ok(Corrected::from_vectors(
-            readings
-                .iter()
-                .map(|r| correct_one(&t, &self.offset, &self.cubic, self.field, r))
-                .collect(),
-        ))
+        Ok(Corrected::by_vector_model(self, readings))
     }
 }
 

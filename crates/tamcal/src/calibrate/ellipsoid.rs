@@ -121,13 +121,19 @@ impl VectorModel for EllipsoidModel {
         }
         Some(c.variance_along(&g))
     }
+
+    fn correct_vectors(&self, readings: &[Vec3]) -> Vec<Vec3> {
+        readings.iter().map(|r| self.apply(r)).collect()
+    }
+
+    fn has_covariance(&self) -> bool {
+        self.covariance.is_some()
+    }
 }
 
 impl Correction for EllipsoidModel {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
-        Ok(Corrected::from_vectors(
-            readings.iter().map(|r| self.apply(r)).collect(),
-        ))
+        Ok(Corrected::by_vector_model(self, readings))
     }
 }
 

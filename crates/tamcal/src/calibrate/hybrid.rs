@@ -239,12 +239,12 @@ fn field_of(base: &Model) -> Option<f64> {
 impl Correction for HybridModel {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
         let base_model = self.base_model()?;
-        let field = field_of(&base_model)
+        let base = base_model
+            .as_vector_model()
             .ok_or_else(|| Error::Unsupported("hybrid base is not parametric".into()))?;
-        let base = base_model.correct(readings)?;
-        let vectors = base
-            .vector
-            .ok_or_else(|| Error::Unsupported("hybrid base has no vector".into()))?;
+        let field = base.field();
+        // The base's vectors alone: the hybrid's b_std holds its base's error its own way.
+        let vectors = base.correct_vectors(readings);
         let dirs: Vec<f64> = vectors
             .iter()
             .flat_map(|v| self.gp_inputs.of(v, field))

@@ -128,13 +128,19 @@ impl VectorModel for Linear9Model {
         let c = self.covariance.as_ref()?;
         Some(c.variance_along(&self.magnitude_gradient(r)) / (self.field * self.field))
     }
+
+    fn correct_vectors(&self, readings: &[Vec3]) -> Vec<Vec3> {
+        readings.iter().map(|r| self.apply(r)).collect()
+    }
+
+    fn has_covariance(&self) -> bool {
+        self.covariance.is_some()
+    }
 }
 
 impl Correction for Linear9Model {
     fn correct(&self, readings: &[Vec3]) -> Result<Corrected> {
-        Ok(Corrected::from_vectors(
-            readings.iter().map(|r| self.apply(r)).collect(),
-        ))
+        Ok(Corrected::by_vector_model(self, readings))
     }
 }
 

@@ -61,7 +61,7 @@ impl Method {
             Method::Hybrid => "hybrid",
         }
     }
-    /// Whether the method has a GP (and so a kernel and a `b_std`).
+    /// Whether the method has a GP (and so a kernel).
     pub fn has_kernel(self) -> bool {
         matches!(self, Method::Gpr | Method::Hybrid)
     }
@@ -124,20 +124,32 @@ pub fn distinct_rows(readings: &[Vec3], reference: Option<&[f64]>, rows: &[usize
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Corrected {
     pub magnitude: Vec<f64>,
-    /// Standard deviation of the corrected magnitude as a measurement of the field
-    /// (methods with a GP): the GP's uncertainty about the correction, a reading's own
-    /// noise and, for the hybrid, its base's error at the reading.
+    /// Standard deviation of the corrected magnitude as a measurement of the field: a
+    /// reading's own noise and the error of the fitted correction at the reading (for
+    /// the GP methods, the GP's uncertainty and, for the hybrid, its base's error too).
+    /// `None` for a vector model without its parameters' covariance (older files).
     pub std: Option<Vec<f64>>,
     /// The corrected vectors (methods with a vector model).
     pub vector: Option<Vec<Vec3>>,
 }
 
 impl Corrected {
-    /// The correction of a vector model: the corrected vectors and their lengths.
-    pub fn from_vectors(vector: Vec<Vec3>) -> Corrected {
+    /// A vector model's correction of `readings`: the corrected vectors, their lengths
+    /// and, where the model holds its parameters' covariance, each length's standard
+    /// deviation ([`VectorModel::magnitude_std`]).
+    pub fn by_vector_model(model: &(impl VectorModel + ?Sized), readings: &[Vec3]) -> Corrected {
+        let vector = model.correct_vectors(readings);
+        let magnitude: Vec<f64> = vector.iter().map(norm).collect();
+        let std = model.has_covariance().then(|| {
+            readings
+                .iter()
+                .zip(&magnitude)
+                .map(|(r, &m)| model.magnitude_std(r, m))
+                .collect()
+        });
         Corrected {
-            magnitude: vector.iter().map(norm).collect(),
-            std: None,
+            magnitude,
+            std,
             vector: Some(vector),
         }
     }
@@ -170,6 +182,25 @@ pub trait VectorModel {
     /// The reading the model expects where the field is `v` (in the model's frame): its
     /// correction undone.
     fn reading_at(&self, v: &Vec3) -> Vec3;
+
+    /// The corrected vectors of `readings`.
+    fn correct_vectors(&self, readings: &[Vec3]) -> Vec<Vec3>;
+
+    /// Whether the model holds its parameters' covariance (files written before it did
+    /// not), and so [`VectorModel::relative_magnitude_variance`].
+    fn has_covariance(&self) -> bool;
+
+    /// The standard deviation of the corrected magnitude `m` of reading `r` as a
+    /// measurement of the field, to first order: a new reading's own noise, which the
+    /// residual RMS estimates (with any misfit the model leaves on average over its
+    /// training attitudes), and the parameters' error at the reading, which scales with
+    /// the field (`m`/F times its value in a field of F). Its square is s²(1 + h) at
+    /// F, h the reading's [`VectorModel::leverage`]: the variance of a prediction in
+    /// least squares. 0 without the covariance.
+    fn magnitude_std(&self, r: &Vec3, m: f64) -> f64 {
+        let parameters = self.relative_magnitude_variance(r).unwrap_or(0.0).max(0.0);
+        (self.residual_rms().powi(2) + m * m * parameters).sqrt()
+    }
 
     /// The least and the largest standard deviation of |B̂| that the parameters' error
     /// gives over the sphere of directions, in a field of F (at [`SPHERE_DIRECTIONS`]
@@ -227,6 +258,12 @@ impl Model {
             Model::Cubic(m) => Some(m),
             Model::Gpr(_) | Model::Hybrid(_) => None,
         }
+    }
+
+    /// Whether the model gives its corrected magnitudes' standard deviation (`b_std`):
+    /// the GP methods, and the vector models that hold their parameters' covariance.
+    pub fn has_std(&self) -> bool {
+        self.as_vector_model().is_none_or(|m| m.has_covariance())
     }
 
     /// The kernel's short description, for methods with a GP.

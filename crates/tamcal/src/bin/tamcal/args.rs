@@ -45,8 +45,9 @@ pub enum Command {
     ///
     /// Example: tamcal fit sim.csv --method gpr --kernel rbf --rows :80 -o model.json
     Fit(FitArgs),
-    /// Correct every row of a data file with a model: all input columns plus b_corr
-    /// (b_std for GP methods, cx,cy,cz for vector methods). Streams: any file size.
+    /// Correct every row of a data file with a model: all input columns plus b_corr,
+    /// b_std (its standard deviation) and, for vector methods, cx,cy,cz. Streams: any
+    /// file size.
     ///
     /// Example: tamcal apply model.json sim.csv -o corrected.csv
     Apply(ApplyArgs),
