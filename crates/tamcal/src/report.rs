@@ -912,13 +912,14 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
     sections.push(Section {
         heading: "Protocol over seeds, and transfer to other fields".into(),
         html: format!(
-            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has a higher likelihood (by more than {}) on {} of {} seeds. {}.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
+            "<p>Medians over seeds {}–{} (96 samples, 80 train / 16 test). The unconstrained gpr fit has a higher likelihood (by more than {}) on {} of {} seeds. {}. {}.</p>\n{}\n<p>Transfer: median RMSE (nT) on the same held-out attitudes of the same sensor in other fields, all models trained at 50 000 nT.</p>\n{}",
             pr.seeds.first().unwrap_or(&0),
             pr.seeds.last().unwrap_or(&0),
             crate::paper::LML_TIE,
             pr.unconstrained_higher_lml,
             pr.seeds.len(),
             upper_first(crate::paper::NOISE_KEPT_MEANING),
+            crate::paper::PROTOCOL_LML_MEANING,
             table(&["method", "RMSE", "MAE", "p2p", "LML", "noise kept"], &prow),
             table(&theader, &trows)
         ),

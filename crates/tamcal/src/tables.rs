@@ -406,6 +406,7 @@ pub fn paper(p: &PaperResults) -> String {
         );
     }
     let _ = writeln!(s, "{}", crate::paper::NOISE_KEPT_MEANING);
+    let _ = writeln!(s, "{}", crate::paper::PROTOCOL_LML_MEANING);
     let _ = writeln!(
         s,
         "the unconstrained gpr fit has a higher likelihood (by more than {}) on {} of {} seeds",
