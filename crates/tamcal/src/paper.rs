@@ -261,17 +261,17 @@ pub fn noise_sums(
         }))
 }
 
+/// What the protocol table's LML column compares, and what it does not.
+pub const PROTOCOL_LML_MEANING: &str = "LML: the median over seeds of each GP's log marginal likelihood of its own normalised targets; gpr's compares with gpr-unconstrained's, but the hybrid's with neither, for its GP models the relative error its base leaves, which on this linear sensor is little beyond noise (white noise scores -(n/2)(1 + ln 2π) = -113.5 on 80 rows)";
+
+/// What [`noise_kept`] means, for the tables and the report.
+pub const NOISE_KEPT_MEANING: &str = "noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0";
+
 /// The slope of a correction's errors on its rows' radial noise, from [`noise_sums`]. A
 /// correction cannot remove noise, so a real one leaves about all of it (1); a model in
 /// the trap of the paper's formulation maps every reading to the training field, its
 /// noise included, and leaves about none (0). Unlike the transfer table this needs no
 /// second field, only the simulation's noise-free readings.
-/// What [`noise_kept`] means, for the tables and the report.
-/// What the protocol table's LML column compares, and what it does not.
-pub const PROTOCOL_LML_MEANING: &str = "LML: the median over seeds of each GP's log marginal likelihood of its own normalised targets; gpr's compares with gpr-unconstrained's, but the hybrid's with neither, for its GP models the relative error its base leaves, which on this linear sensor is little beyond noise (white noise scores -(n/2)(1 + ln 2π) = -113.5 on 80 rows)";
-
-pub const NOISE_KEPT_MEANING: &str = "noise kept: the slope of the held-out errors on each row's own noise, over all seeds; a real correction cannot remove noise and keeps about 1, a model that maps every reading to the training field keeps about 0";
-
 pub fn noise_kept((en, nn): (f64, f64)) -> f64 {
     en / nn
 }

@@ -776,16 +776,18 @@ fn the_standard_deviation_of_a_corrected_magnitude_is_its_error_s() {
     // misses the reference by the error of the fitted correction (the GP's; for the
     // hybrid, its base's too; for a vector model, its parameters') and by the reading's
     // own noise (with, for the ellipsoid of the cubic sensor, the misfit its residual
-    // shows), so b_std must hold them all. If
-    // it is right, (error / b_std)² averages 1 (over 300 Gaussian errors its mean has a
-    // standard deviation of √(2/300) = 0.08) and 95.4 % of errors lie within ±2 b_std
-    // (binomial sd 1.2 %). The bounds leave about 4 of those standard deviations for
-    // sampling and for what the GP does not know about itself (measured over seeds 1–8
-    // with `bench/std_coverage.py` for these cases: mean z² 0.77–1.25, 91–99 %, but for
-    // two gpr fits that learnt the constant reference, seeds 4 and 6 of the cubic
-    // sensor, which sit far inside their b_std: 0.18 and 0.24). The latent function's
-    // uncertainty alone held 39–45 % of gpr's errors and 0–1 % of the hybrid's; without
-    // its base's error the hybrid on 80 rows scored mean z² 1.44 and 1.55 on seed 3.
+    // shows), so b_std must hold them all. If it is right, (error / b_std)² averages 1
+    // (over 300 Gaussian errors its mean has a standard deviation of √(2/300) = 0.08)
+    // and 95.4 % of errors lie within ±2 b_std (binomial sd 1.2 %). The bounds leave
+    // about 4 of those standard deviations for sampling and for what a model does not
+    // know about itself (measured over seeds 1–8 with `bench/std_coverage.py` for these
+    // cases: mean z² 0.77–1.25, 91–99 %, but for two gpr fits that learnt the constant
+    // reference, seeds 4 and 6 of the cubic sensor, which sit far inside their b_std:
+    // 0.18 and 0.24; the least share, 91 % on seed 3, is the ellipsoid's of the cubic
+    // sensor, whose errors are a pattern over directions more than Gaussian noise, with
+    // a mean z² of 1.19). The latent function's uncertainty alone held 39–45 % of gpr's
+    // errors and 0–1 % of the hybrid's; without its base's error the hybrid on 80 rows
+    // scored mean z² 1.44 and 1.55 on seed 3.
     for seed in 1..=3 {
         for k3 in [0.0, 1e-3] {
             let sensor = Sensor {

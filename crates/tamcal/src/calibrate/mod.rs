@@ -196,7 +196,7 @@ pub trait VectorModel {
     /// training attitudes), and the parameters' error at the reading, which scales with
     /// the field (`m`/F times its value in a field of F). Its square is s²(1 + h) at
     /// F, h the reading's [`VectorModel::leverage`]: the variance of a prediction in
-    /// least squares. 0 without the covariance.
+    /// least squares. Without the covariance, the noise alone.
     fn magnitude_std(&self, r: &Vec3, m: f64) -> f64 {
         let parameters = self.relative_magnitude_variance(r).unwrap_or(0.0).max(0.0);
         (self.residual_rms().powi(2) + m * m * parameters).sqrt()
