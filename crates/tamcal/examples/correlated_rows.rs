@@ -16,8 +16,9 @@
 //! with independent noise (`simulate`, seed + 100): whether the hybrid's GP, which takes
 //! the rows as independent, learnt their shared noise. Each line also gives the noise
 //! the hybrid chose on held-out blocks (`BlockValidation`): the factor over the
-//! likelihood's, then factor:held-out RMS residual over the base's for each one tried,
-//! and the share of the test rows' errors within ±2 `b_std`.
+//! likelihood's, then factor:held-out RMS residual over the base's for each one tried;
+//! for both, the share of the test rows' errors within ±2 `b_std`; and the ellipsoid's
+//! noise in its `b_std`: its residual RMS, and what refits missed on held-out blocks.
 //!
 //! `cargo run --release --example correlated_rows -- N RHO S [T] [K3] [hybrid]`, e.g.
 //! `-- 2000 0.9 200` or `-- 1500 0.9 6 20 0 hybrid`
@@ -80,7 +81,29 @@ fn main() -> Result<(), tamcal::Error> {
             let score = |model: &Model| -> Result<f64, tamcal::Error> {
                 Ok(Metrics::of(&model.correct(&x)?.magnitude, &vec![field; x.len()]).rmse)
             };
-            let ellipsoid = score(&EllipsoidCalibrator::default().fit(&data)?.model)?;
+            // Of the test rows' errors, the share within ±2 b_std (95 % where it is right).
+            let within = |model: &Model| -> Result<f64, tamcal::Error> {
+                let c = model.correct(&x)?;
+                let std = c.std.expect("the model has a b_std");
+                let inside = c
+                    .magnitude
+                    .iter()
+                    .zip(&std)
+                    .filter(|(m, s)| (*m - field).abs() <= 2.0 * *s)
+                    .count();
+                Ok(inside as f64 / x.len() as f64)
+            };
+            let ellipsoid_model = EllipsoidCalibrator::default().fit(&data)?.model;
+            let ellipsoid = score(&ellipsoid_model)?;
+            let ellipsoid_within = within(&ellipsoid_model)?;
+            let Model::Ellipsoid(e) = &ellipsoid_model else {
+                unreachable!()
+            };
+            let ellipsoid_noise = format!(
+                "residual {:.3}, held-out blocks {}",
+                e.residual_rms,
+                e.held_out_rms.map_or("-".into(), |h| format!("{h:.3}"))
+            );
             // The GP on the ellipsoid's residual, which these numbers are about.
             let fitted = HybridCalibrator {
                 base: HybridBase::Given(Method::Ellipsoid),
@@ -89,16 +112,7 @@ fn main() -> Result<(), tamcal::Error> {
             .fit(&data)?
             .model;
             let hybrid = score(&fitted)?;
-            // Of the test rows' errors, the share within ±2 b_std (95 % where it is right).
-            let c = fitted.correct(&x)?;
-            let std = c.std.expect("the hybrid has a b_std");
-            let within = c
-                .magnitude
-                .iter()
-                .zip(&std)
-                .filter(|(m, s)| (*m - field).abs() <= 2.0 * *s)
-                .count() as f64
-                / x.len() as f64;
+            let hybrid_within = within(&fitted)?;
             let chosen = match &fitted {
                 Model::Hybrid(h) => h.block_validation.as_ref().map_or("none".into(), |v| {
                     let held: Vec<String> = v
@@ -111,9 +125,10 @@ fn main() -> Result<(), tamcal::Error> {
                 _ => unreachable!(),
             };
             println!(
-                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %), {:.0} % within ±2 b_std; {chosen}",
+                "seed {seed}: held-out RMSE ellipsoid {ellipsoid:.4}, hybrid {hybrid:.4} ({:+.1} %); within ±2 b_std: ellipsoid {:.0} % (noise: {ellipsoid_noise}), hybrid {:.0} %; {chosen}",
                 100.0 * (hybrid / ellipsoid - 1.0),
-                100.0 * within
+                100.0 * ellipsoid_within,
+                100.0 * hybrid_within
             );
         }
         let mut shuffled = recorded.clone();

@@ -26,6 +26,9 @@ pub struct LsqFit {
     pub lag1_autocorrelation: f64,
     /// The number of blocks `covariance` comes from, where it does.
     pub blocks: Option<usize>,
+    /// Where `blocks` is given: what the fit misses on each block were it fitted without
+    /// it ([`held_out_block_rms`]).
+    pub held_out_rms: Option<f64>,
     /// Residuals at the solution.
     pub residuals: Vec<f64>,
     /// Weights used in the last pass (all 1 unless robust).
@@ -313,9 +316,19 @@ pub fn levenberg_marquardt(
     } else {
         None
     };
+    let held_out_rms = blocks.filter(|_| covariance.is_some()).and_then(|g| {
+        held_out_block_rms(
+            &jac,
+            &r,
+            weights,
+            g,
+            block_margin(lag1_autocorrelation, used),
+        )
+    });
     LsqFit {
         params: x,
         covariance,
+        held_out_rms,
         residuals: r,
         weights: weights.to_vec(),
         iterations,
@@ -342,6 +355,75 @@ pub const BLOCKS: usize = 20;
 /// Rows each block needs, at least, for the blocks to be used: with fewer the blocks are
 /// shorter than the correlation they are there to hold.
 pub const BLOCK_ROWS: usize = 10;
+
+/// Rows either side of a held-out block that are left out with it: those within which
+/// the noise of rows with lag-1 autocorrelation ρ, taken as AR(1), is still correlated
+/// by 5 % or more (ρ^h ≥ 0.05). Without them the GP predicts a block's first and last
+/// rows from its neighbours' shared noise, along a path that also runs on in direction:
+/// on a spiral of 8 turns in 800 rows at ρ = 0.9, blocks without a margin rated the
+/// likelihood's noise best on three of six seeds, where the hybrid scored 21–22 % worse
+/// than the ellipsoid on independent rows. At most two blocks' rows either side, so that
+/// three quarters of the rows are left to predict each block from. The vector fits'
+/// held-out noise ([`held_out_block_rms`]) leaves out the same.
+pub fn block_margin(lag1: f64, n: usize) -> usize {
+    let cap = 2 * (n / BLOCKS);
+    if !(lag1 > 0.0) {
+        return 0;
+    }
+    if lag1 >= 1.0 {
+        return cap;
+    }
+    ((0.05f64.ln() / lag1.ln()).ceil() as usize).min(cap)
+}
+
+/// What a fit misses, RMS, on each of `g` runs of consecutive kept rows, were it fitted
+/// without the run and `margin` rows either side ([`block_margin`]): one Gauss–Newton
+/// step from the solution on the rows left, Δ = −(H − H_M)⁻¹(g − g_M) with H = JᵀWJ and
+/// g = JᵀWr over all kept rows and H_M, g_M over those left out, then the run's
+/// residuals r + JΔ. Exact for a model linear in its parameters (the leave-block-out
+/// form of the PRESS residuals), to first order otherwise: on the HMC5883L files it is
+/// within 0.1 % of what refits of the ellipsoid and of `cubic` miss (`claims.rs`), at
+/// the cost of a pass over the Jacobian instead of 20 fits (cubic on 98 280 rows:
+/// 0.9 s for the fit, against 16 s with refits). Rows recorded along a path share
+/// errors, which a fit to all of them partly takes up and its residual then leaves out;
+/// a run it was not fitted on shows them. `None` where the rows left do not determine
+/// the parameters.
+fn held_out_block_rms(jac: &[f64], r: &[f64], w: &[f64], g: usize, margin: usize) -> Option<f64> {
+    let p = jac.len() / r.len().max(1);
+    let kept: Vec<usize> = (0..r.len()).filter(|&i| w[i] > 0.0).collect();
+    let m = kept.len();
+    let normal = |rows: &[usize]| {
+        let (mut h, mut grad) = (vec![0.0; p * p], vec![0.0; p]);
+        for &i in rows {
+            let row = &jac[i * p..(i + 1) * p];
+            for a in 0..p {
+                grad[a] += w[i] * row[a] * r[i];
+                for b in 0..p {
+                    h[a * p + b] += w[i] * row[a] * row[b];
+                }
+            }
+        }
+        (h, grad)
+    };
+    let (h, grad) = normal(&kept);
+    let mut ss = 0.0;
+    for b in 0..g {
+        let (lo, hi) = (b * m / g, (b + 1) * m / g);
+        let (h_out, grad_out) = normal(&kept[lo.saturating_sub(margin)..(hi + margin).min(m)]);
+        let left: Vec<f64> = h.iter().zip(&h_out).map(|(a, b)| a - b).collect();
+        let minus_grad: Vec<f64> = grad.iter().zip(&grad_out).map(|(a, b)| b - a).collect();
+        let step = solve_spd(&left, &minus_grad, p)?;
+        for &i in &kept[lo..hi] {
+            let moved: f64 = jac[i * p..(i + 1) * p]
+                .iter()
+                .zip(&step)
+                .map(|(j, s)| j * s)
+                .sum();
+            ss += (r[i] + moved).powi(2);
+        }
+    }
+    (m > 0).then(|| (ss / m as f64).sqrt())
+}
 
 fn rows_correlated(lag1: f64, rows: usize) -> bool {
     lag1 * (rows as f64).sqrt() > CORRELATED_Z
@@ -602,6 +684,50 @@ mod tests {
             }
         };
         levenberg_marquardt(&f, m, &[0.0, 0.0], &[1.0, 1.0], &vec![1.0; m])
+    }
+
+    #[test]
+    fn held_out_blocks_of_a_straight_line_are_what_its_refits_miss() {
+        // For a model linear in its parameters the one Gauss–Newton step is the refit
+        // itself, so the fit's number is the closed-form least-squares line through the
+        // rows outside each block and its margin, scored on the block, to rounding.
+        let (m, rho) = (1000, 0.9_f64);
+        let fit = ar1_line(m, rho, 3);
+        let held_out = fit.held_out_rms.expect("correlated rows");
+        // ar1_line's rows again: y = the fitted line plus the residual (r = line − y).
+        let t: Vec<f64> = (0..m).map(|i| i as f64 / m as f64).collect();
+        let y: Vec<f64> = (0..m)
+            .map(|i| fit.params[0] + fit.params[1] * t[i] - fit.residuals[i])
+            .collect();
+        let margin = block_margin(fit.lag1_autocorrelation, m);
+        assert!(margin > 0);
+        let mut ss = 0.0;
+        for b in 0..BLOCKS {
+            let block = b * m / BLOCKS..(b + 1) * m / BLOCKS;
+            let outside: Vec<usize> = (0..m)
+                .filter(|&i| i + margin < block.start || i >= block.end + margin)
+                .collect();
+            let k = outside.len() as f64;
+            let tm = outside.iter().map(|&i| t[i]).sum::<f64>() / k;
+            let ym = outside.iter().map(|&i| y[i]).sum::<f64>() / k;
+            let sxy: f64 = outside.iter().map(|&i| (t[i] - tm) * (y[i] - ym)).sum();
+            let sxx: f64 = outside.iter().map(|&i| (t[i] - tm).powi(2)).sum();
+            let slope = sxy / sxx;
+            let intercept = ym - slope * tm;
+            ss += block
+                .map(|i| (intercept + slope * t[i] - y[i]).powi(2))
+                .sum::<f64>();
+        }
+        let refits = (ss / m as f64).sqrt();
+        assert!(
+            (held_out / refits - 1.0).abs() < 1e-9,
+            "{held_out} against {refits}"
+        );
+        // The shared errors a fit to every row partly takes up, a block it was not
+        // fitted on shows.
+        assert!(held_out > fit.residual_rms());
+        // Independent rows take no blocks, and so no held-out noise.
+        assert_eq!(ar1_line(m, 0.0, 3).held_out_rms, None);
     }
 
     #[test]

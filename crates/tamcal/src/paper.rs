@@ -616,6 +616,7 @@ mod tests {
             field: FIELD,
             residual_rms: 0.0,
             covariance: None,
+            held_out_rms: None,
         };
         // The sensor's own inverse leaves each row's noise, divided by a gain within
         // 0.5 % of 1 (Table 1's scale factors): a slope within 1 % of 1.

@@ -1335,6 +1335,7 @@ mod tests {
             cubic_share: Some(0.01),
             f_dof: Some(84),
             covariance: None,
+            held_out_rms: None,
         };
         let rows = parameter_rows(&Model::Cubic(model.clone()));
         let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();

@@ -1300,6 +1300,12 @@ fn bad_model_files_are_refused_and_old_outputs_kept() {
         &edited(&model, &|p| p["covariance"][0][0] = (-1.0).into()),
         "the covariance is not one",
     );
+    // A reading's noise in b_std.
+    check(
+        "held-out-negative.json",
+        &edited(&model, &|p| p["held_out_rms"] = (-1.0).into()),
+        "held_out_rms must be a number 0 or above, and is -1",
+    );
     for (method, extra) in [("cubic", &[][..]), ("hybrid", &["--base", "cubic"][..])] {
         let name = format!("{method}.json");
         let mut args = vec!["fit", "sim.csv", "--method", method, "-o", &name];

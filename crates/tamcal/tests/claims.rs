@@ -512,6 +512,66 @@ fn on_correlated_real_rows_b_std_holds_what_held_out_blocks_miss() {
     let field = vec![h.base_field().unwrap(); ds.len() - cut];
     let (_, within) = standardised_errors(&f.model, &ds.readings[cut..], &field);
     assert!(within >= 0.90, "{within} within ±2σ");
+    // The ellipsoid alone, on the same rows: its residual RMS held 86 % of the errors;
+    // what refits missed on held-out blocks, 1.24 times that, holds 92 %.
+    let f = fitted(
+        &FitSpec::with_method(Method::Ellipsoid),
+        &ds.readings[..cut],
+        None,
+    );
+    let Model::Ellipsoid(e) = &f.model else {
+        panic!()
+    };
+    let held_out = e.held_out_rms.expect("correlated rows");
+    assert!(
+        (1.1..1.4).contains(&(held_out / e.residual_rms)),
+        "held out {held_out}, residual {}",
+        e.residual_rms
+    );
+    let field = vec![e.field; ds.len() - cut];
+    let (_, within) = standardised_errors(&f.model, &ds.readings[cut..], &field);
+    assert!(within >= 0.90, "ellipsoid: {within} within ±2σ");
+}
+
+#[test]
+fn the_noise_b_std_takes_from_held_out_blocks_is_what_refits_miss() {
+    // The fit takes it by one Gauss–Newton step from its solution on all the rows, for
+    // each block; here each block's rows are scored by a model fitted anew, as `fit`
+    // fits one, on the rows outside the block and its margin. Exact for a model linear
+    // in its parameters; these are not, but near their solution nearly so: measured
+    // within 0.1 % (the full-sphere file's ellipsoid, 0.0028404 against 0.0028401; the
+    // tilt file's cubic, 0.0050725 against 0.0050727). The bound leaves ten times that.
+    use tamcal::lsq::{block_margin, BLOCKS};
+    for (file, method) in [
+        ("hmc5883l-full-sphere.csv", Method::Ellipsoid),
+        ("hmc5883l-tilt-sphere.csv", Method::Cubic),
+    ] {
+        let ds = Dataset::load(&common::real(file), &VectorColumns::default()).unwrap();
+        let x = &ds.readings[..ds.len() * 7 / 10];
+        let n = x.len();
+        let spec = FitSpec::with_method(method);
+        let model = fitted(&spec, x, None).model;
+        let held_out = model.as_vector_model().unwrap().held_out_rms().unwrap();
+        let lag1 = model.correlated_rows().unwrap().lag1_autocorrelation;
+        let margin = block_margin(lag1, n);
+        let mut ss = 0.0;
+        for b in 0..BLOCKS {
+            let block = b * n / BLOCKS..(b + 1) * n / BLOCKS;
+            let outside: Vec<[f64; 3]> = (0..n)
+                .filter(|&i| i + margin < block.start || i >= block.end + margin)
+                .map(|i| x[i])
+                .collect();
+            let refit = fitted(&spec, &outside, None).model;
+            let field = refit.fitted_field().unwrap();
+            let corrected = refit.correct(&x[block]).unwrap().magnitude;
+            ss += corrected.iter().map(|m| (m - field).powi(2)).sum::<f64>();
+        }
+        let refits = (ss / n as f64).sqrt();
+        assert!(
+            (held_out / refits - 1.0).abs() < 0.01,
+            "{file}, {method:?}: {held_out} from the fit, {refits} from refits"
+        );
+    }
 }
 
 #[test]

@@ -72,6 +72,14 @@ pub struct CubicModel {
     /// and in files written before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub covariance: Option<Covariance>,
+    /// On training rows whose residuals were correlated (its standard errors then come
+    /// from blocks): the RMS of what the fit would miss on each block of consecutive rows
+    /// were it fitted without the block and a margin either side
+    /// ([`crate::lsq::LsqFit::held_out_rms`]). A new reading's noise in `b_std` is the
+    /// larger of this and `residual_rms`. Absent on independent rows, and in files
+    /// written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_rms: Option<f64>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3), c (3).
@@ -352,6 +360,10 @@ impl VectorModel for CubicModel {
     fn has_covariance(&self) -> bool {
         self.covariance.is_some()
     }
+
+    fn held_out_rms(&self) -> Option<f64> {
+        self.held_out_rms
+    }
 }
 
 impl Correction for CubicModel {
@@ -446,6 +458,7 @@ pub(crate) fn fit_cubic(
             .then(|| (linear_rss - lsq.kept_rss()) / linear_rss.max(f64::MIN_POSITIVE)),
         f_dof: f_test.map(|(_, dof)| dof),
         covariance: lsq.parameter_covariance(),
+        held_out_rms: lsq.held_out_rms,
     };
     Ok(CubicFit {
         model,
@@ -511,6 +524,7 @@ mod tests {
             cubic_share: None,
             f_dof: None,
             covariance: None,
+            held_out_rms: None,
         };
         let linear_of = |p: &[f64]| {
             let m = model_of(p);
@@ -523,6 +537,7 @@ mod tests {
                 field,
                 residual_rms: 1.0,
                 covariance: None,
+                held_out_rms: None,
             }
         };
         // Steps of about 1e-6 of each parameter's scale: central differences are then

@@ -53,6 +53,14 @@ pub struct EllipsoidModel {
     /// diagonal's roots. Absent where the fit had none, and in files written before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub covariance: Option<Covariance>,
+    /// On training rows whose residuals were correlated (its standard errors then come
+    /// from blocks): the RMS of what the fit would miss on each block of consecutive rows
+    /// were it fitted without the block and a margin either side
+    /// ([`crate::lsq::LsqFit::held_out_rms`]). A new reading's noise in `b_std` is the
+    /// larger of this and `residual_rms`. Absent on independent rows, and in files
+    /// written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_rms: Option<f64>,
 }
 
 impl EllipsoidModel {
@@ -128,6 +136,10 @@ impl VectorModel for EllipsoidModel {
 
     fn has_covariance(&self) -> bool {
         self.covariance.is_some()
+    }
+
+    fn held_out_rms(&self) -> Option<f64> {
+        self.held_out_rms
     }
 }
 
@@ -556,6 +568,7 @@ pub(crate) fn fit_ellipsoid(
         residual_rms: lsq.residual_rms(),
         stderr,
         covariance,
+        held_out_rms: lsq.held_out_rms,
     };
     Ok(EllipsoidFit { model, lsq })
 }
@@ -763,6 +776,7 @@ mod tests {
             residual_rms: 0.3,
             stderr: None,
             covariance: None,
+            held_out_rms: None,
         }
     }
 

@@ -25,7 +25,7 @@ use super::{
 use crate::coverage::Coverage;
 use crate::error::{Error, Result};
 use crate::linalg::{norm, Vec3};
-use crate::lsq::{CorrelatedRows, BLOCKS};
+use crate::lsq::{block_margin, CorrelatedRows, BLOCKS};
 use crate::metrics::{rms, significant, variance};
 
 /// What the hybrid's GP reads of a base-corrected reading B̂.
@@ -475,25 +475,6 @@ pub const NOISE_STEPS: i32 = 8;
 /// rose at 60–120 rows and ρ = 0.9 (1.84 → 2.02 nT at 60, 1.54 → 1.63 at 120). Blocks of
 /// 2 rows (40–50 rows) changed the mean by under 1 %.
 pub const NOISE_BLOCK_ROWS: usize = 3;
-
-/// Rows either side of a held-out block that are left out with it: those within which
-/// the noise of rows with lag-1 autocorrelation ρ, taken as AR(1), is still correlated
-/// by 5 % or more (ρ^h ≥ 0.05). Without them the GP predicts a block's first and last
-/// rows from its neighbours' shared noise, along a path that also runs on in direction:
-/// on a spiral of 8 turns in 800 rows at ρ = 0.9, blocks without a margin rated the
-/// likelihood's noise best on three of six seeds, where the hybrid scored 21–22 % worse
-/// than the ellipsoid on independent rows. At most two blocks' rows either side, so that
-/// three quarters of the rows are left to predict each block from.
-pub fn block_margin(lag1: f64, n: usize) -> usize {
-    let cap = 2 * (n / BLOCKS);
-    if !(lag1 > 0.0) {
-        return 0;
-    }
-    if lag1 >= 1.0 {
-        return cap;
-    }
-    ((0.05f64.ln() / lag1.ln()).ceil() as usize).min(cap)
-}
 
 /// The note of a hybrid whose base found its rows correlated.
 fn correlated_note(c: &CorrelatedRows, v: Option<&BlockValidation>, base: Method) -> String {
@@ -1234,6 +1215,7 @@ mod tests {
             cubic_share: share,
             f_dof: Some(68),
             covariance: None,
+            held_out_rms: None,
         };
         let strong = crate::calibrate::CUBIC_STRONG_F;
         let share = crate::calibrate::CUBIC_SHARE;

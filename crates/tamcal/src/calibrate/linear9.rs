@@ -44,6 +44,14 @@ pub struct Linear9Model {
     /// and in files written before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub covariance: Option<Covariance>,
+    /// On training rows whose residuals were correlated (its standard errors then come
+    /// from blocks): the RMS of what the fit would miss on each block of consecutive rows
+    /// were it fitted without the block and a margin either side
+    /// ([`crate::lsq::LsqFit::held_out_rms`]). A new reading's noise in `b_std` is the
+    /// larger of this and `residual_rms`. Absent on independent rows, and in files
+    /// written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_rms: Option<f64>,
 }
 
 /// z (3), S's diagonal (3), N above its diagonal (3).
@@ -136,6 +144,10 @@ impl VectorModel for Linear9Model {
     fn has_covariance(&self) -> bool {
         self.covariance.is_some()
     }
+
+    fn held_out_rms(&self) -> Option<f64> {
+        self.held_out_rms
+    }
 }
 
 impl Correction for Linear9Model {
@@ -209,6 +221,7 @@ pub(crate) fn fit_linear9(
         field,
         residual_rms: lsq.residual_rms(),
         covariance: lsq.parameter_covariance(),
+        held_out_rms: lsq.held_out_rms,
     };
     Ok((model, rejected(&lsq)))
 }

@@ -190,16 +190,30 @@ pub trait VectorModel {
     /// not), and so [`VectorModel::relative_magnitude_variance`].
     fn has_covariance(&self) -> bool;
 
+    /// What the fit would miss on held-out blocks of consecutive training rows, where the
+    /// rows were correlated ([`crate::lsq::LsqFit::held_out_rms`]).
+    fn held_out_rms(&self) -> Option<f64>;
+
+    /// A new reading's noise, as `b_std` takes it: the residual RMS, which holds any
+    /// misfit the model leaves on average over its training attitudes; or, on
+    /// correlated rows, what the fit would miss on held-out blocks where that is more.
+    /// Rows recorded along a path share errors, which a fit to all of them partly takes
+    /// up and its residual then leaves out.
+    fn reading_noise(&self) -> f64 {
+        let s = self.residual_rms();
+        self.held_out_rms().map_or(s, |h| h.max(s))
+    }
+
     /// The standard deviation of the corrected magnitude `m` of reading `r` as a
-    /// measurement of the field, to first order: a new reading's own noise, which the
-    /// residual RMS estimates (with any misfit the model leaves on average over its
-    /// training attitudes), and the parameters' error at the reading, which scales with
-    /// the field (`m`/F times its value in a field of F). Its square is s²(1 + h) at
-    /// F, h the reading's [`VectorModel::leverage`]: the variance of a prediction in
-    /// least squares. Without the covariance, the noise alone.
+    /// measurement of the field, to first order: a new reading's own noise
+    /// ([`VectorModel::reading_noise`]), and the parameters' error at the reading,
+    /// which scales with the field (`m`/F times its value in a field of F). On
+    /// independent rows its square is s²(1 + h) at F, h the reading's
+    /// [`VectorModel::leverage`]: the variance of a prediction in least squares.
+    /// Without the covariance, the noise alone.
     fn magnitude_std(&self, r: &Vec3, m: f64) -> f64 {
         let parameters = self.relative_magnitude_variance(r).unwrap_or(0.0).max(0.0);
-        (self.residual_rms().powi(2) + m * m * parameters).sqrt()
+        (self.reading_noise().powi(2) + m * m * parameters).sqrt()
     }
 
     /// The least and the largest standard deviation of |B̂| that the parameters' error
@@ -306,7 +320,19 @@ impl Model {
 
     /// The note a vector model's fit gives where its rows were correlated.
     pub fn correlation_note(&self) -> Option<String> {
-        self.correlated_rows().map(|c| c.note())
+        let note = self.correlated_rows()?.note();
+        let noise = self
+            .as_vector_model()
+            .and_then(|m| Some((m.held_out_rms()?, m.residual_rms())))
+            .filter(|(held_out, residual)| held_out > residual);
+        Some(match noise {
+            Some((held_out, residual)) => format!(
+                "{note}; b_std takes a new reading's noise as {}, what the fit would miss on held-out blocks of consecutive rows, over the residual RMS, {}, which errors the rows share leave smaller",
+                crate::metrics::significant(held_out, 5),
+                crate::metrics::significant(residual, 5)
+            ),
+            None => note,
+        })
     }
 
     /// Training rows that repeated an earlier one exactly, which the GP counted once
@@ -415,6 +441,20 @@ impl Model {
             )),
             None => Ok(()),
         };
+        // A reading's noise in b_std.
+        if let Some(v) = self.as_vector_model() {
+            for (name, noise) in [
+                ("residual_rms", Some(v.residual_rms())),
+                ("held_out_rms", v.held_out_rms()),
+            ] {
+                match noise {
+                    Some(x) if !(x.is_finite() && x >= 0.0) => {
+                        return Err(format!("{name} must be a number 0 or above, and is {x}"))
+                    }
+                    _ => {}
+                }
+            }
+        }
         match self {
             Model::Ellipsoid(m) => {
                 finite("offset", &m.offset)?;
