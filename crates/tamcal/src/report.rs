@@ -771,6 +771,19 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
             ),
         ]);
     }
+    // Older files, without the covariance, give no b_std.
+    if let Some(m) = model.as_vector_model().filter(|m| m.has_covariance()) {
+        let noise = crate::metrics::significant(m.reading_noise(), 3);
+        let residual = crate::metrics::significant(m.residual_rms(), 3);
+        rows.push(vec![
+            "a reading's noise in b_std".into(),
+            if m.reading_noise() > m.residual_rms() {
+                format!("{noise}, what the fit would miss on held-out blocks of consecutive rows (the residual RMS is {residual})")
+            } else {
+                format!("{noise}, the residual RMS")
+            },
+        ]);
+    }
     // A hybrid's rows leave out its base's parameters, and so their errors (and its
     // correlated_rows would rebuild the base from its JSON for nothing).
     let correlated = match model {
@@ -1334,7 +1347,12 @@ mod tests {
             f_statistic: Some(1.5),
             cubic_share: Some(0.01),
             f_dof: Some(84),
-            covariance: None,
+            // Only that the model has one matters here.
+            covariance: Some(crate::lsq::Covariance(
+                (0..12)
+                    .map(|i| (0..12).map(|j| if i == j { 1e-12 } else { 0.0 }).collect())
+                    .collect(),
+            )),
             held_out_rms: None,
         };
         let rows = parameter_rows(&Model::Cubic(model.clone()));
@@ -1354,9 +1372,12 @@ mod tests {
                 "cubic c[0]",
                 "cubic c[1]",
                 "cubic c[2]",
-                "F of the cubic terms"
+                "F of the cubic terms",
+                "|B̂|'s σ from these errors",
+                "a reading's noise in b_std"
             ]
         );
+        assert_eq!(rows[14][1], "1.00, the residual RMS");
         assert_eq!(rows[0][1], format!("{} ± {}", num(40.0), num(0.1)));
         assert_eq!(rows[7][1], format!("{} ± {}", num(0.02), num(5e-6)));
         assert_eq!(rows[11][1], format!("{} ± {}", num(3e-3), num(2e-5)));
@@ -1369,13 +1390,18 @@ mod tests {
             blocks: Some(20),
         });
         model.f_statistic = Some(3.0);
+        model.held_out_rms = Some(1.25);
         let rows = parameter_rows(&Model::Cubic(model));
         assert_eq!(
             rows[12][1],
             format!("{} (not told from noise, from 20 blocks of rows)", num(3.0))
         );
         assert_eq!(
-            rows[13],
+            rows[14][1],
+            "1.25, what the fit would miss on held-out blocks of consecutive rows (the residual RMS is 1.00)"
+        );
+        assert_eq!(
+            rows[15],
             [
                 "standard errors",
                 "from 20 blocks of consecutive rows (the residuals' lag-1 autocorrelation is 0.65)"

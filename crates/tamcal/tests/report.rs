@@ -244,6 +244,14 @@ fn report_on_real_data_without_a_reference() {
     ok(&d, &["report", "e.json", &data, "-o", "rep_e"]);
     let html = std::fs::read_to_string(d.join("rep_e/report.html")).unwrap();
     assert!(html.contains("the grey band is ±2σ") && html.contains("±2 b_std"));
+    // 24 shots, taken one by one: a reading's noise is the residual's.
+    let model = read_json(d.join("e.json"));
+    assert!(model["params"]["held_out_rms"].is_null());
+    let residual = model["params"]["residual_rms"].as_f64().unwrap();
+    assert!(html.contains(&format!(
+        "{}, the residual RMS",
+        tamcal::metrics::significant(residual, 3)
+    )));
     // A model without a σ (a vector model's file from before it held its parameters'
     // covariance) has no band, and neither its caption nor the text speaks of one.
     let mut old = read_json(d.join("e.json"));
