@@ -321,15 +321,14 @@ impl Model {
     /// The note a vector model's fit gives where its rows were correlated.
     pub fn correlation_note(&self) -> Option<String> {
         let note = self.correlated_rows()?.note();
-        let noise = self
+        let held_out = self
             .as_vector_model()
-            .and_then(|m| Some((m.held_out_rms()?, m.residual_rms())))
-            .filter(|(held_out, residual)| held_out > residual);
-        Some(match noise {
-            Some((held_out, residual)) => format!(
+            .filter(|m| m.reading_noise() > m.residual_rms());
+        Some(match held_out {
+            Some(m) => format!(
                 "{note}; b_std takes a new reading's noise as {}, what the fit would miss on held-out blocks of consecutive rows, over the residual RMS, {}, which errors the rows share leave smaller",
-                crate::metrics::significant(held_out, 5),
-                crate::metrics::significant(residual, 5)
+                crate::metrics::significant(m.reading_noise(), 5),
+                crate::metrics::significant(m.residual_rms(), 5)
             ),
             None => note,
         })
