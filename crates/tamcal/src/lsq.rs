@@ -232,26 +232,7 @@ pub fn levenberg_marquardt(
             }
         }
     };
-    let normal = |jac: &[f64], r: &[f64]| {
-        let mut h = vec![0.0; p * p];
-        let mut g = vec![0.0; p];
-        for i in 0..m {
-            let row = &jac[i * p..(i + 1) * p];
-            let w = weights[i];
-            for a in 0..p {
-                g[a] += w * row[a] * r[i];
-                for b in 0..=a {
-                    h[a * p + b] += w * row[a] * row[b];
-                }
-            }
-        }
-        for a in 0..p {
-            for b in 0..a {
-                h[b * p + a] = h[a * p + b];
-            }
-        }
-        (h, g)
-    };
+    let normal = |jac: &[f64], r: &[f64]| normal_equations(jac, r, weights, 0..m);
     if c.is_finite() {
         'outer: for _ in 0..200 {
             iterations += 1;
@@ -337,6 +318,33 @@ pub fn levenberg_marquardt(
     }
 }
 
+/// JᵀWJ (row-major p×p) and JᵀWr over `rows`, J the m×p Jacobian `jac` row by row.
+fn normal_equations(
+    jac: &[f64],
+    r: &[f64],
+    w: &[f64],
+    rows: impl IntoIterator<Item = usize>,
+) -> (Vec<f64>, Vec<f64>) {
+    let p = jac.len() / r.len().max(1);
+    let mut h = vec![0.0; p * p];
+    let mut g = vec![0.0; p];
+    for i in rows {
+        let row = &jac[i * p..(i + 1) * p];
+        for a in 0..p {
+            g[a] += w[i] * row[a] * r[i];
+            for b in 0..=a {
+                h[a * p + b] += w[i] * row[a] * row[b];
+            }
+        }
+    }
+    for a in 0..p {
+        for b in 0..a {
+            h[b * p + a] = h[a * p + b];
+        }
+    }
+    (h, g)
+}
+
 /// Residuals whose lag-1 autocorrelation exceeds this many of its standard errors for
 /// independent rows (1/√m) are taken as correlated: the one-sided 0.13 % point. A
 /// negative one makes s²(JᵀJ)⁻¹ err on the safe side, and is left to it.
@@ -392,19 +400,7 @@ fn held_out_block_rms(jac: &[f64], r: &[f64], w: &[f64], g: usize, margin: usize
     let p = jac.len() / r.len().max(1);
     let kept: Vec<usize> = (0..r.len()).filter(|&i| w[i] > 0.0).collect();
     let m = kept.len();
-    let normal = |rows: &[usize]| {
-        let (mut h, mut grad) = (vec![0.0; p * p], vec![0.0; p]);
-        for &i in rows {
-            let row = &jac[i * p..(i + 1) * p];
-            for a in 0..p {
-                grad[a] += w[i] * row[a] * r[i];
-                for b in 0..p {
-                    h[a * p + b] += w[i] * row[a] * row[b];
-                }
-            }
-        }
-        (h, grad)
-    };
+    let normal = |rows: &[usize]| normal_equations(jac, r, w, rows.iter().copied());
     let (h, grad) = normal(&kept);
     let mut ss = 0.0;
     for b in 0..g {
