@@ -664,6 +664,21 @@ fn eq13_rows(
     rows
 }
 
+/// What a GP's hyperparameters act on, for the methods with one. They are those of its
+/// own scaled problem; without saying so, a noise variance of 1e-5 next to a sensor
+/// noise of 1 nT reads as a contradiction.
+pub fn hyperparameter_scales(model: &crate::calibrate::Model) -> Option<&'static str> {
+    use crate::calibrate::{HybridInputs, Model};
+    Some(match model {
+        Model::Gpr(_) => "The kernel's hyperparameters act on inputs min-max scaled to [0, 1] and on targets normalised to zero mean and unit variance. The noise σ is in the data's units.",
+        Model::Hybrid(m) => match m.gp_inputs {
+            HybridInputs::Direction => "The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.",
+            HybridInputs::VectorOverField => "The kernel's hyperparameters act on the corrected vectors over the fitted field strength (the direction, and the relative field strength, which varied over the training rows) and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.",
+        },
+        _ => return None,
+    })
+}
+
 /// Parameters of a vector model with their standard errors, as table rows.
 pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
     use crate::calibrate::Model;
@@ -1119,19 +1134,10 @@ pub fn model_report(
             figures: vec![],
         });
     }
-    // The GP's hyperparameters are those of its own scaled problem; without saying so,
-    // a noise variance of 1e-5 next to a sensor noise of 1 nT reads as a contradiction.
-    let scales = match r.model {
-        crate::calibrate::Model::Gpr(_) => "<p>The kernel's hyperparameters act on inputs min-max scaled to [0, 1] and on targets normalised to zero mean and unit variance. The noise σ is in the data's units.</p>\n",
-        crate::calibrate::Model::Hybrid(m) => match m.gp_inputs {
-            crate::calibrate::HybridInputs::Direction => "<p>The kernel's hyperparameters act on unit directions and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.</p>\n",
-            crate::calibrate::HybridInputs::VectorOverField => "<p>The kernel's hyperparameters act on the corrected vectors over the fitted field strength (the direction, and the relative field strength, which varied over the training rows) and on targets normalised to zero mean and unit variance. The GP's noise σ is relative: a fraction of the field strength.</p>\n",
-        },
-        _ => "",
-    };
+    let scales = hyperparameter_scales(r.model).map_or(String::new(), |t| format!("<p>{t}</p>\n"));
     sections.push(Section {
         heading: "Fitted parameters".into(),
-        html: scales.to_string()
+        html: scales
             + &table(
                 &["parameter", "value ± standard error"],
                 &parameter_rows(r.model),

@@ -273,6 +273,127 @@ pub fn evaluation(e: &Evaluation) -> String {
     s
 }
 
+/// What `tamcal show` prints of a model file: what it was fitted on and how well, its
+/// parameters with their standard errors, and what its fit warned of.
+pub fn model_description(path: &str, file: &ModelFile, model: &Model) -> String {
+    let mut s = String::new();
+    let t = &file.training;
+    let gp = match (model.kernel(), model.inducing()) {
+        (None, _) => String::new(),
+        (Some(k), None) => format!(", kernel {}, exact GP", k.replace("const*", "")),
+        (Some(k), Some(m)) => format!(
+            ", kernel {}, sparse GP with {m} inducing points",
+            k.replace("const*", "")
+        ),
+    };
+    let _ = writeln!(
+        s,
+        "{path}: {} model{gp}, written by tamcal {} (model file version {})",
+        file.method.name(),
+        file.tamcal_version,
+        file.version
+    );
+    let _ = writeln!(
+        s,
+        "trained on {} rows (rows {}) of {}, columns {}",
+        t.rows, t.row_range, t.source, file.input_columns
+    );
+    let _ = writeln!(s, "reference: {}", t.reference);
+    let c = &file.coverage;
+    let _ = writeln!(
+        s,
+        "coverage: {:.0} % of the sphere ({} of {} cells)",
+        100.0 * c.fraction,
+        c.occupied_cells,
+        c.cells
+    );
+    if let Some((least, most)) = t.magnitude_range() {
+        let _ = writeln!(
+            s,
+            "|Bs| as read on the training rows: {} to {} (apply and evaluate warn of readings far outside)",
+            significant(least, 5),
+            significant(most, 5)
+        );
+    }
+    if let Some(lml) = file.log_marginal_likelihood {
+        let _ = writeln!(
+            s,
+            "log marginal likelihood of the GP: {}",
+            significant(lml, 8)
+        );
+    }
+    if let Some(m) = &file.training_metrics {
+        let against = match model.fitted_field() {
+            Some(f) if t.reference_min.is_none() => {
+                format!(", against the field strength fitted, {}", significant(f, 6))
+            }
+            _ => String::new(),
+        };
+        let _ = writeln!(s, "\non the training rows{against}:");
+        let _ = writeln!(s, "{}", metrics_header(LABEL_WIDTH, ""));
+        let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "before", &m.before));
+        let _ = writeln!(s, "{}", metrics_line(LABEL_WIDTH, "after", &m.after));
+    }
+    let _ = writeln!(s, "\nparameters (value ± standard error):");
+    if let Some(scales) = crate::report::hyperparameter_scales(model) {
+        let _ = writeln!(s, "  {scales}");
+    }
+    write_rows(&mut s, &crate::report::parameter_rows(model));
+    if let Model::Hybrid(h) = model {
+        match h.base_model() {
+            Ok(base) => {
+                let _ = writeln!(s, "\nits {} base:", h.base_method.name());
+                write_rows(&mut s, &crate::report::parameter_rows(&base));
+            }
+            Err(e) => {
+                let _ = writeln!(s, "\nits {} base cannot be read: {e}", h.base_method.name());
+            }
+        }
+    }
+    if !file.warnings.is_empty() {
+        let _ = writeln!(s, "\nits fit warned:");
+        for w in &file.warnings {
+            let _ = writeln!(s, "  {w}");
+        }
+    }
+    if !file.rejected_rows.is_empty() {
+        let shown: Vec<String> = file
+            .rejected_rows
+            .iter()
+            .take(10)
+            .map(|r| r.to_string())
+            .collect();
+        let more = file.rejected_rows.len().saturating_sub(10);
+        let _ = writeln!(
+            s,
+            "\n--robust set aside {} training rows (data rows, 0-based: {}{})",
+            file.rejected_rows.len(),
+            shown.join(", "),
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
+        );
+    }
+    s
+}
+
+/// Two columns, the names padded to the longest.
+fn write_rows(s: &mut String, rows: &[Vec<String>]) {
+    // A combining mark (the hat of B̂) takes no column of its own.
+    let width_of = |t: &str| {
+        t.chars()
+            .filter(|c| !('\u{0300}'..='\u{036f}').contains(c))
+            .count()
+    };
+    let width = rows.iter().map(|r| width_of(&r[0])).max().unwrap_or(0);
+    for r in rows {
+        let pad = width - width_of(&r[0]);
+        let _ = writeln!(s, "  {}{}  {}", r[0], " ".repeat(pad), r[1..].join(" "));
+    }
+}
+
 /// What the share of rows within ±2 `b_std` says, for `evaluate` and the report.
 pub fn within_two_std_sentence(share: f64) -> String {
     format!(

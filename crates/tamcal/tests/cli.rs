@@ -1008,6 +1008,124 @@ fn fit_prints_the_vector_parameters_it_saved() {
 }
 
 #[test]
+fn show_prints_what_a_model_file_holds() {
+    let d = scratch("show");
+    simulate_96(&d, 2, "sim.csv");
+    // The value and standard error on the row `name` of the section that starts with
+    // `section`, as `show` prints them (six significant digits).
+    let row = |out: &str, section: &str, name: &str| -> (f64, f64) {
+        let rest = &out[out
+            .find(section)
+            .unwrap_or_else(|| panic!("no {section} in {out}"))..];
+        let line = rest
+            .lines()
+            .find_map(|l| l.trim().strip_prefix(name))
+            .unwrap_or_else(|| panic!("no `{name}` in {out}"));
+        let (v, se) = line.trim().split_once(" ± ").expect("value ± error");
+        (v.parse().unwrap(), se.parse().unwrap())
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 5e-6 * b.abs();
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "ellipsoid",
+            "--rows",
+            ":80",
+            "-o",
+            "e.json",
+            "-q",
+        ],
+    );
+    let out = ok(&d, &["show", "e.json"]);
+    let saved = read_json(d.join("e.json"));
+    assert!(
+        out.starts_with("e.json: ellipsoid model, written by tamcal "),
+        "{out}"
+    );
+    assert!(
+        out.contains("trained on 80 rows (rows 0:80) of sim.csv, columns bx,by,bz\n"),
+        "{out}"
+    );
+    for i in 0..3 {
+        let (v, se) = row(&out, "parameters", &format!("offset b[{i}]"));
+        let p = &saved["params"];
+        assert!(close(v, p["offset"][i].as_f64().unwrap()), "{v} in {out}");
+        assert!(
+            close(se, p["stderr"]["offset"][i].as_f64().unwrap()),
+            "{se} in {out}"
+        );
+    }
+    let after: f64 = out
+        .lines()
+        .find_map(|l| l.strip_prefix("after"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let rmse = saved["training_metrics"]["after"]["rmse"].as_f64().unwrap();
+    assert!((after - rmse).abs() <= 5e-5 * rmse, "{after} vs {rmse}");
+
+    // A hybrid shows its GP and then its base's parameters.
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "hybrid",
+            "--base",
+            "ellipsoid",
+            "-o",
+            "h.json",
+            "-q",
+        ],
+    );
+    let out = ok(&d, &["show", "h.json"]);
+    let base = &read_json(d.join("h.json"))["params"]["base"];
+    // With a reference, the hybrid's default kernel.
+    assert!(
+        out.starts_with("h.json: hybrid model, kernel rbf+poly3+poly4, exact GP, "),
+        "{out}"
+    );
+    assert!(out.contains("act on unit directions"), "{out}");
+    let (v, se) = row(&out, "its ellipsoid base:", "A[1][2]");
+    assert!(
+        close(v, base["matrix"][1][2].as_f64().unwrap()),
+        "{v} in {out}"
+    );
+    assert!(
+        close(se, base["stderr"]["matrix"][1][2].as_f64().unwrap()),
+        "{se} in {out}"
+    );
+
+    // gpr on a constant reference: the file's warnings, word for word.
+    ok(&d, &["fit", "sim.csv", "-o", "g.json", "-q"]);
+    let out = ok(&d, &["show", "g.json"]);
+    let warnings = read_json(d.join("g.json"))["warnings"].clone();
+    let warnings = warnings.as_array().unwrap();
+    assert!(!warnings.is_empty());
+    for w in warnings {
+        assert!(
+            out.contains(&format!("  {}\n", w.as_str().unwrap())),
+            "{w} in {out}"
+        );
+    }
+    assert!(out.contains("noise bound σ"), "{out}");
+
+    // What is not a model file is refused as `apply` refuses it.
+    let o = run(&d, &["show", "sim.csv"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("sim.csv: line 1, column 1: not a readable model file"),
+        "{err}"
+    );
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");
@@ -1147,10 +1265,10 @@ fn compare_lists_every_method_and_kernel() {
     // The hybrid's rows name the base its `auto` took: the ellipsoid, on a linear sensor.
     assert!(!line("hybrid-ellipsoid rbf").contains('*'), "{table}");
     // A note is advice and marks nothing: this sensor is linear, and on these rows its
-    // cubic terms are not told from noise (F = 0.77).
+    // cubic terms are not told from noise (F statistic 0.77).
     assert!(!line("cubic").contains('*'), "{table}");
     assert!(
-        err.contains("note: cubic: the cubic terms are not told from noise (F = "),
+        err.contains("note: cubic: the cubic terms are not told from noise (F statistic "),
         "{err}"
     );
     // Against another file: the same sensor in a 45 000 nT field.
@@ -1565,7 +1683,7 @@ fn the_readme_s_worked_example_runs_as_written() {
     let names: Vec<&str> = commands.iter().map(|(c, _)| c[0]).collect();
     assert_eq!(
         names,
-        ["simulate", "fit", "evaluate", "apply", "compare"],
+        ["simulate", "fit", "show", "evaluate", "apply", "compare"],
         "the README's example changed: update this test with it"
     );
     let header = |name: &str| -> String {
@@ -1577,6 +1695,12 @@ fn the_readme_s_worked_example_runs_as_written() {
         let out = ok(&d, args);
         match args[0] {
             "simulate" => assert_eq!(header("data.csv"), *comment),
+            "show" => {
+                assert_eq!(*comment, "its rows, scores, parameters");
+                assert!(out.contains("trained on 80 rows (rows 0:80) of data.csv"), "{out}");
+                assert!(out.contains("\non the training rows:\n"), "{out}");
+                assert!(out.contains("\nparameters (value ± standard error):\n"), "{out}");
+            }
             "evaluate" => {
                 assert!(comment.contains("16 rows"), "{comment}");
                 assert!(out.starts_with("16 rows"), "{out}");

@@ -203,7 +203,7 @@ impl CubicModel {
         let (f, share) = self.cubic_error()?;
         let [x, y, z] = self.cubic;
         Some(format!(
-            "the sensor has a cubic error on its axes (F = {f:.0} for the cubic terms, which take {:.0} % of what linear9 leaves; c = {x:.3e}, {y:.3e}, {z:.3e})",
+            "the sensor has a cubic error on its axes (F statistic {f:.0} for the cubic terms, which take {:.0} % of what linear9 leaves; c = {x:.3e}, {y:.3e}, {z:.3e})",
             100.0 * share
         ))
     }
@@ -231,7 +231,7 @@ impl CubicModel {
         let significant = self.f_points().0;
         let f = self.f_statistic.filter(|f| *f < significant)?;
         Some(format!(
-            "the cubic terms are not told from noise (F = {f:.2}, below {significant:.2}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
+            "the cubic terms are not told from noise (F statistic {f:.2}, below {significant:.2}): this sensor shows no cubic error on these rows, and linear9 or ellipsoid corrects it with three parameters fewer"
         ))
     }
 }

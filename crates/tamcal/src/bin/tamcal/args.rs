@@ -58,6 +58,11 @@ pub enum Command {
     ///
     /// Example: tamcal evaluate model.json sim.csv --rows 80: --json
     Evaluate(EvaluateArgs),
+    /// What a model file holds: the rows it was fitted on, how well, its parameters with
+    /// their standard errors, and what its fit warned of.
+    ///
+    /// Example: tamcal show model.json
+    Show(ShowArgs),
     /// Fit every method and kernel on the same split and compare them (the paper's Table 3).
     ///
     /// Example: tamcal compare sim.csv --train :80 --test 80:
@@ -352,6 +357,12 @@ pub struct EvaluateArgs {
     /// Print {"rows", "before", "after"} as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args)]
+pub struct ShowArgs {
+    /// Model file written by `tamcal fit`.
+    pub model: String,
 }
 
 #[derive(Args)]

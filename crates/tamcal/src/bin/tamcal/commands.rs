@@ -472,6 +472,11 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
     Ok(())
 }
 
+pub fn cmd_show(a: &ShowArgs) -> Result<()> {
+    let (file, model) = load_model(&a.model)?;
+    print_out(&tamcal::tables::model_description(&a.model, &file, &model))
+}
+
 pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let ds = a.data_args.load(&a.data, log)?;
     let trained = a

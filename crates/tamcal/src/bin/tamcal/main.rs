@@ -11,7 +11,8 @@ use clap::Parser;
 
 use args::{Cli, Command};
 use commands::{
-    cmd_apply, cmd_bench, cmd_compare, cmd_evaluate, cmd_fit, cmd_paper, cmd_report, cmd_simulate,
+    cmd_apply, cmd_bench, cmd_compare, cmd_evaluate, cmd_fit, cmd_paper, cmd_report, cmd_show,
+    cmd_simulate,
 };
 use log::Log;
 
@@ -26,6 +27,7 @@ fn main() -> ExitCode {
         Command::Fit(a) => cmd_fit(a, &log),
         Command::Apply(a) => cmd_apply(a, &log),
         Command::Evaluate(a) => cmd_evaluate(a, &log),
+        Command::Show(a) => cmd_show(a),
         Command::Compare(a) => cmd_compare(a, &log),
         Command::Paper(a) => cmd_paper(a, &log),
         Command::Report(a) => cmd_report(a, &log),
