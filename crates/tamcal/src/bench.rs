@@ -376,6 +376,8 @@ fn apply_timings(
     let train = simulate(&Sensor::default(), Field::Constant(50_000.0), 80, 1);
     let x: Vec<[f64; 3]> = train.iter().map(|p| p.measured).collect();
     let r: Vec<f64> = train.iter().map(|p| p.reference).collect();
+    // As `tamcal apply` does, the rows far from the training attitudes are counted.
+    let coverage = crate::coverage::coverage(&x, None);
     let mut out = Vec::new();
     for method in [
         crate::calibrate::Method::Ellipsoid,
@@ -412,6 +414,7 @@ fn apply_timings(
             crate::io::write_atomically(&out_file, |w| {
                 rows = apply_stream(
                     &model,
+                    Some(&coverage),
                     &mut reader,
                     w,
                     &in_path,

@@ -53,6 +53,21 @@ pub fn cell_of(dir: &Vec3) -> usize {
     band * SECTORS + sector
 }
 
+/// Whether two cells are near: the same or adjacent bands and sectors at most one apart
+/// around the circle, or any two sectors of a polar band, which meet at the pole.
+fn cells_near(a: usize, b: usize) -> bool {
+    let (band_a, sector_a) = (a / SECTORS, a % SECTORS);
+    let (band_b, sector_b) = (b / SECTORS, b % SECTORS);
+    let apart = (sector_a + SECTORS - sector_b) % SECTORS;
+    let polar = band_a == band_b && (band_a == 0 || band_a == BANDS - 1);
+    band_a.abs_diff(band_b) <= 1 && (apart <= 1 || apart == SECTORS - 1) || polar
+}
+
+/// A direction in a cell near no cell that holds a reading lies at least this far from
+/// every reading, in degrees (the least distance from a cell to the cells not near it is
+/// 30.2° on a fine lattice; a unit test checks it).
+pub const FAR_DEGREES: f64 = 30.0;
+
 /// `n` unit directions spread evenly over the sphere (the Fibonacci lattice: equal steps
 /// in z, the golden angle between neighbours in longitude).
 pub fn even_directions(n: usize) -> impl Iterator<Item = Vec3> {
@@ -63,6 +78,38 @@ pub fn even_directions(n: usize) -> impl Iterator<Item = Vec3> {
         let phi = golden * i as f64;
         [r * phi.cos(), r * phi.sin(), z]
     })
+}
+
+impl Coverage {
+    /// For each cell, whether it is near none that holds a reading (any reading, not
+    /// only the [`min_per_cell`] that make a cell covered). `None` for counts that are
+    /// not [`CELLS`] long (an edited model file).
+    fn far_cells(&self) -> Option<[bool; CELLS]> {
+        (self.counts.len() == CELLS).then(|| {
+            std::array::from_fn(|c| {
+                (0..CELLS).all(|other| self.counts[other] == 0 || !cells_near(c, other))
+            })
+        })
+    }
+
+    /// How many of `readings`, seen from this coverage's centre, point at least
+    /// [`FAR_DEGREES`] away from every reading it counted: where a calibration fitted
+    /// on those readings extrapolates.
+    pub fn far_readings(&self, readings: &[Vec3]) -> usize {
+        // Where training covered every cell's neighbourhood, as it usually does, no
+        // reading needs looking at.
+        let Some(far) = self.far_cells().filter(|f| f.contains(&true)) else {
+            return 0;
+        };
+        readings
+            .iter()
+            .filter(|r| {
+                let d = sub(r, &self.centre);
+                let n = norm(&d);
+                n > 0.0 && far[cell_of(&d.map(|c| c / n))]
+            })
+            .count()
+    }
 }
 
 /// Centre of the best-fitting sphere, |x|² = 2c·x + k by linear least squares, or the
@@ -238,6 +285,59 @@ mod tests {
         let upper: Vec<_> = full.iter().copied().filter(|p| p[2] > offset[2]).collect();
         assert_eq!(coverage(&upper, Some(offset)).fraction, 0.5);
         assert!(coverage(&ring, None).thickness < FLAT_BELOW);
+    }
+
+    fn degrees_between(a: &Vec3, b: &Vec3) -> f64 {
+        let cos = a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        cos.clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn far_readings_are_far_from_every_training_reading() {
+        // Brute force on a lattice: every direction in a cell that `far_cells` marks
+        // lies FAR_DEGREES or more from every direction of the training readings. The
+        // training sets are one reading in each single cell, and a cap of 60°.
+        let lattice: Vec<Vec3> = even_directions(6_000).collect();
+        let centre = [0.0; 3];
+        let mut sets: Vec<Vec<Vec3>> = (0..CELLS)
+            .map(|c| {
+                let one = lattice.iter().find(|u| cell_of(u) == c).unwrap();
+                vec![*one]
+            })
+            .collect();
+        sets.push(lattice.iter().copied().filter(|u| u[2] >= 0.5).collect());
+        for train in &sets {
+            let cov = coverage(train, Some(centre));
+            let far = cov.far_cells().unwrap();
+            for u in lattice.iter().filter(|u| far[cell_of(u)]) {
+                let nearest = train
+                    .iter()
+                    .map(|t| degrees_between(u, t))
+                    .fold(f64::INFINITY, f64::min);
+                assert!(nearest >= FAR_DEGREES, "{u:?}: {nearest}°");
+            }
+            assert!(
+                far.iter().any(|&f| f),
+                "nothing far from {} readings",
+                train.len()
+            );
+        }
+        // The cap reaches down to z = 0.5: the band below it is near, the two lower
+        // bands (z < 0, 90° and more from the pole) far.
+        let cap = coverage(sets.last().unwrap(), Some(centre));
+        let below: Vec<Vec3> = lattice.iter().copied().filter(|u| u[2] < 0.0).collect();
+        assert_eq!(cap.far_readings(&below), below.len());
+        let near: Vec<Vec3> = lattice.iter().copied().filter(|u| u[2] >= 0.0).collect();
+        assert_eq!(cap.far_readings(&near), 0);
+        // Nothing is far from readings over the whole sphere, nor from an edited file's
+        // counts of another length.
+        let full = coverage(&lattice, Some(centre));
+        assert_eq!(full.far_readings(&lattice), 0);
+        let edited = Coverage {
+            counts: vec![0; 5],
+            ..cap
+        };
+        assert_eq!(edited.far_readings(&below), 0);
     }
 
     #[test]

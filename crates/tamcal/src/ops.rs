@@ -829,6 +829,9 @@ pub struct ApplySummary {
     pub raw: RunningSpread,
     /// The corrected magnitude.
     pub corrected: RunningSpread,
+    /// Rows [`crate::coverage::FAR_DEGREES`] or more from every training attitude,
+    /// where the model's coverage was given.
+    pub far_rows: usize,
 }
 
 impl ApplySummary {
@@ -898,11 +901,35 @@ pub fn magnitude_mismatch(data: &str, mean: f64, training: (f64, f64)) -> Option
     })
 }
 
+/// Why the rows scored or corrected are not vouched for where `far` of their `rows`
+/// point far from every attitude of the model's training rows
+/// ([`crate::coverage::Coverage::far_readings`]), if any do. A calibration is fitted
+/// where its rows were; elsewhere it extrapolates, and `b_std` holds the noise and the
+/// parameters' error there, not what the model gets wrong of the sensor: fitted within
+/// 60° of a pole, on a sensor with a cubic error, 3–9 % of the other rows' errors lay
+/// within ±2 `b_std` (README, the pole case).
+pub fn far_attitudes_warning(data: &str, far: usize, rows: usize) -> Option<String> {
+    far_attitudes(far, rows).map(|text| format!("{data}: {text}"))
+}
+
+/// [`far_attitudes_warning`] without the file's name, as the report says it.
+pub fn far_attitudes(far: usize, rows: usize) -> Option<String> {
+    (far > 0 && rows > 0).then(|| {
+        format!(
+            "{far} of {rows} rows ({} %) point {:.0}° or more away from every attitude of the model's training rows: the correction is extrapolated there, and b_std holds the noise and the fitted parameters' error but not a sensor's departures from the model, which can be many times larger there; fit on readings that take in these attitudes too",
+            significant(100.0 * far as f64 / rows as f64, 2),
+            crate::coverage::FAR_DEGREES
+        )
+    })
+}
+
 /// Streams every row of `reader` through `model` into `out`: each input row's fields
 /// unchanged, then the added columns. A second thread reads the next batch while this
 /// one checks, corrects and writes the last, so memory is constant and both cores work.
+/// With the model's training `coverage`, the summary counts the rows far from it.
 pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
     model: &Model,
+    coverage: Option<&crate::coverage::Coverage>,
     reader: &mut crate::dataset::DataReader<R>,
     mut out: W,
     data_path: &str,
@@ -968,6 +995,9 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                     for (v, &m) in vecs.iter().zip(&c.magnitude) {
                         summary.raw.push(norm(v));
                         summary.corrected.push(m);
+                    }
+                    if let Some(cov) = coverage {
+                        summary.far_rows += cov.far_readings(&vecs);
                     }
                     let recs = batch.records();
                     if decimal_comma.is_none() {

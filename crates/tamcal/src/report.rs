@@ -1301,9 +1301,14 @@ pub fn model_report(
         let corrected = v.correct_vectors(train_readings);
         coverage_figures.extend(parameter_error_figure(v, &corrected, r.unit, whose, which));
     }
+    let far =
+        crate::ops::far_attitudes(r.file.coverage.far_readings(&r.eval.readings), r.eval.len())
+            .map_or(String::new(), |t| {
+                format!("<p>{}.</p>\n", escape(&upper_first(&t)))
+            });
     sections.push(Section {
         heading: "Orientation coverage".into(),
-        html: format!("<p>Coverage of the model's training rows as recorded in the model: {:.0} % of the sphere.</p>\n", 100.0 * r.file.coverage.fraction),
+        html: format!("<p>Coverage of the model's training rows as recorded in the model: {:.0} % of the sphere.</p>\n{far}", 100.0 * r.file.coverage.fraction),
         figures: coverage_figures,
     });
     let figures: Vec<Figure> = sections

@@ -1126,6 +1126,96 @@ fn show_prints_what_a_model_file_holds() {
 }
 
 #[test]
+fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report() {
+    // A sensor recorded over its upper half (true direction's z ≥ 0) and scored on the
+    // lower: the band z < −0.5 is more than a cell from any training attitude, the band
+    // −0.5 ≤ z < 0 next to one. The readings are seen from the centre of the training
+    // readings, within a degree of the true directions on this sensor; so the rows whose
+    // true z is below −0.53 must be counted and those above −0.47 not.
+    let d = scratch("far_attitudes");
+    ok(
+        &d,
+        &[
+            "simulate",
+            "--samples",
+            "400",
+            "--seed",
+            "5",
+            "-o",
+            "sim.csv",
+            "-q",
+        ],
+    );
+    let text = std::fs::read_to_string(d.join("sim.csv")).unwrap();
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header = lines.next().unwrap();
+    let (mut upper, mut lower) = (vec![header], vec![header]);
+    let (mut surely, mut maybe) = (0, 0);
+    for line in lines {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        let z = v[6] / (v[4] * v[4] + v[5] * v[5] + v[6] * v[6]).sqrt();
+        if z >= 0.0 {
+            upper.push(line);
+        } else {
+            lower.push(line);
+            surely += usize::from(z < -0.53);
+            maybe += usize::from(z < -0.47);
+        }
+    }
+    std::fs::write(d.join("upper.csv"), upper.join("\n") + "\n").unwrap();
+    std::fs::write(d.join("lower.csv"), lower.join("\n") + "\n").unwrap();
+    let rows = lower.len() - 1;
+    ok(
+        &d,
+        &[
+            "fit",
+            "upper.csv",
+            "--method",
+            "ellipsoid",
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    // "K of N rows (P %) point 30° or more away": K.
+    let counted = |err: &str| -> usize {
+        let at = err
+            .find(&format!(" of {rows} rows ("))
+            .unwrap_or_else(|| panic!("no count in {err}"));
+        let before = &err[..at];
+        let from = before.rfind(' ').unwrap() + 1;
+        assert!(err.contains("point 30° or more away from every attitude of the model's training rows: the correction is extrapolated there"), "{err}");
+        before[from..].parse().unwrap()
+    };
+    let err = ok_stderr(&d, &["evaluate", "m.json", "lower.csv"]);
+    let k = counted(&err);
+    assert!(
+        surely <= k && k <= maybe && surely > rows / 3,
+        "{surely} ≤ {k} ≤ {maybe}"
+    );
+    let err = ok_stderr(&d, &["apply", "m.json", "lower.csv", "-o", "out.csv"]);
+    assert_eq!(counted(&err), k, "{err}");
+    ok(&d, &["report", "m.json", "lower.csv", "-o", "rep", "-q"]);
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    assert!(
+        html.contains(&format!("<p>{k} of {rows} rows (")),
+        "no far rows in the report"
+    );
+    // Nothing is far on the attitudes the model was fitted on, nor on the whole sphere
+    // fitted on the whole sphere.
+    for (model, data) in [("m.json", "upper.csv"), ("all.json", "sim.csv")] {
+        if model == "all.json" {
+            ok(
+                &d,
+                &["fit", "sim.csv", "--method", "ellipsoid", "-o", model, "-q"],
+            );
+        }
+        let err = ok_stderr(&d, &["evaluate", model, data]);
+        assert!(!err.contains("or more away from every attitude"), "{err}");
+    }
+}
+
+#[test]
 fn vector_methods_write_components_and_parameters() {
     let d = scratch("vector");
     simulate_96(&d, 2, "sim.csv");
@@ -1697,9 +1787,15 @@ fn the_readme_s_worked_example_runs_as_written() {
             "simulate" => assert_eq!(header("data.csv"), *comment),
             "show" => {
                 assert_eq!(*comment, "its rows, scores, parameters");
-                assert!(out.contains("trained on 80 rows (rows 0:80) of data.csv"), "{out}");
+                assert!(
+                    out.contains("trained on 80 rows (rows 0:80) of data.csv"),
+                    "{out}"
+                );
                 assert!(out.contains("\non the training rows:\n"), "{out}");
-                assert!(out.contains("\nparameters (value ± standard error):\n"), "{out}");
+                assert!(
+                    out.contains("\nparameters (value ± standard error):\n"),
+                    "{out}"
+                );
             }
             "evaluate" => {
                 assert!(comment.contains("16 rows"), "{comment}");

@@ -330,11 +330,27 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     if to_stdout {
         // A pipe cannot be written atomically: a reader downstream sees rows as they come.
         let mut out = std::io::BufWriter::with_capacity(1 << 20, std::io::stdout().lock());
-        summary = ops::apply_stream(&model, &mut reader, &mut out, shown_data, &shown, &progress)?;
+        summary = ops::apply_stream(
+            &model,
+            Some(&file.coverage),
+            &mut reader,
+            &mut out,
+            shown_data,
+            &shown,
+            &progress,
+        )?;
         std::io::Write::flush(&mut out).map_err(|e| Error::io(&shown, e))?;
     } else {
         write_atomically(&a.output, |w| {
-            summary = ops::apply_stream(&model, &mut reader, w, shown_data, &shown, &progress)?;
+            summary = ops::apply_stream(
+                &model,
+                Some(&file.coverage),
+                &mut reader,
+                w,
+                shown_data,
+                &shown,
+                &progress,
+            )?;
             Ok(())
         })?;
     }
@@ -348,6 +364,14 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     // Readings in other units make the spread warning too; the units are what to fix.
     match mismatch.or_else(|| summary.warning(shown_data, training_rmse)) {
         Some(w) if summary.rows() > 0 => log.warn(&w),
+        // Rows in other units point anywhere; of a model of this sensor, where.
+        None => {
+            if let Some(w) =
+                ops::far_attitudes_warning(shown_data, summary.far_rows, summary.rows())
+            {
+                log.warn(&w);
+            }
+        }
         _ => {}
     }
     let spread = |s: &tamcal::metrics::RunningSpread| {
@@ -415,15 +439,23 @@ fn load_data(
     Ok(ds)
 }
 
-/// Warns where the rows `ds` are far from the magnitudes the model was fitted on.
-fn warn_magnitude_mismatch(log: &Log, ds: &Dataset, file: &ModelFile) {
-    if let (Some(range), Some(mean)) = (
+/// Warns where the rows `ds` are far from the magnitudes the model was fitted on, or
+/// else where they point far from its training attitudes (rows in other units point
+/// anywhere, and the units are what to fix).
+fn warn_attitudes(log: &Log, ds: &Dataset, file: &ModelFile) {
+    let mismatch = match (
         file.training.magnitude_range(),
         ops::mean_magnitude(&ds.readings),
     ) {
-        if let Some(w) = ops::magnitude_mismatch(&ds.path, mean, range) {
-            log.warn(&w);
-        }
+        (Some(range), Some(mean)) => ops::magnitude_mismatch(&ds.path, mean, range),
+        _ => None,
+    };
+    let far = || {
+        let far = file.coverage.far_readings(&ds.readings);
+        ops::far_attitudes_warning(&ds.path, far, ds.len())
+    };
+    if let Some(w) = mismatch.or_else(far) {
+        log.warn(&w);
     }
 }
 
@@ -454,7 +486,7 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
             significant(f, 8)
         ));
     }
-    warn_magnitude_mismatch(log, &ds, &file);
+    warn_attitudes(log, &ds, &file);
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
     if e.after.rmse > e.before.rmse {
         log.warn(&format!(
@@ -627,7 +659,7 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
         .columns
         .load(&a.data, &a.model, &file, &a.reference, log)?;
     let eval = ds.rows(a.rows)?;
-    warn_magnitude_mismatch(log, &eval, &file);
+    warn_attitudes(log, &eval, &file);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let trained = file.training.rows_in(&ds);
