@@ -916,7 +916,7 @@ pub fn far_attitudes_warning(data: &str, far: usize, rows: usize) -> Option<Stri
 pub fn far_attitudes(far: usize, rows: usize) -> Option<String> {
     (far > 0 && rows > 0).then(|| {
         format!(
-            "{far} of {rows} rows ({} %) point {:.0}° or more away from every attitude of the model's training rows: the correction is extrapolated there, and b_std holds the noise and the fitted parameters' error but not a sensor's departures from the model, which can be many times larger there; fit on readings that take in these attitudes too",
+            "{far} of {rows} rows ({} %) point {:.0}° or more away from every attitude of the training rows: the correction is extrapolated there, and b_std holds the noise and the fitted parameters' error but not a sensor's departures from the model, which can be many times larger there; fit on readings that take in these attitudes too",
             significant(100.0 * far as f64 / rows as f64, 2),
             crate::coverage::FAR_DEGREES
         )

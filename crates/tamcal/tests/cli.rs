@@ -1184,7 +1184,7 @@ fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report(
             .unwrap_or_else(|| panic!("no count in {err}"));
         let before = &err[..at];
         let from = before.rfind(' ').unwrap() + 1;
-        assert!(err.contains("point 30° or more away from every attitude of the model's training rows: the correction is extrapolated there"), "{err}");
+        assert!(err.contains("point 30° or more away from every attitude of the training rows: the correction is extrapolated there"), "{err}");
         before[from..].parse().unwrap()
     };
     let err = ok_stderr(&d, &["evaluate", "m.json", "lower.csv"]);
@@ -1201,6 +1201,9 @@ fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report(
         html.contains(&format!("<p>{k} of {rows} rows (")),
         "no far rows in the report"
     );
+    // compare says it of its test file.
+    let err = ok_stderr(&d, &["compare", "upper.csv", "--test-file", "lower.csv"]);
+    assert_eq!(counted(&err), k, "{err}");
     // Nothing is far on the attitudes the model was fitted on, nor on the whole sphere
     // fitted on the whole sphere.
     for (model, data) in [("m.json", "upper.csv"), ("all.json", "sim.csv")] {

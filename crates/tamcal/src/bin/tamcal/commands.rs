@@ -573,13 +573,22 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     if let Some(assumed) = &references.assumed {
         log.warn(&assumed.warning(&a.data, &test.path));
     }
-    if other.test_file.is_some() {
-        let range = ops::magnitude_range(&train.readings);
-        if let (Some(range), Some(mean)) = (range, ops::mean_magnitude(&test.readings)) {
-            if let Some(w) = ops::magnitude_mismatch(&test.path, mean, range) {
-                log.warn(&w);
-            }
+    let mismatch = match (
+        ops::magnitude_range(&train.readings),
+        ops::mean_magnitude(&test.readings),
+    ) {
+        (Some(range), Some(mean)) if other.test_file.is_some() => {
+            ops::magnitude_mismatch(&test.path, mean, range)
         }
+        _ => None,
+    };
+    // As evaluate says it of one model: the training rows' attitudes are every method's.
+    let far = || {
+        let far = tamcal::coverage::coverage(&train.readings, None).far_readings(&test.readings);
+        ops::far_attitudes_warning(&test.path, far, test.len())
+    };
+    if let Some(w) = mismatch.or_else(far) {
+        log.warn(&w);
     }
     let mut base = FitSpec::default();
     base.gp.restarts = a.search.restarts;
