@@ -27,7 +27,7 @@ pub struct LsqFit {
     /// The number of blocks `covariance` comes from, where it does.
     pub blocks: Option<usize>,
     /// Where `blocks` is given: what the fit misses on each block were it fitted without
-    /// it ([`held_out_block_rms`]).
+    /// it (`held_out_block_rms`).
     pub held_out_rms: Option<f64>,
     /// Residuals at the solution.
     pub residuals: Vec<f64>,
@@ -372,7 +372,7 @@ pub const BLOCK_ROWS: usize = 10;
 /// likelihood's noise best on three of six seeds, where the hybrid scored 21–22 % worse
 /// than the ellipsoid on independent rows. At most two blocks' rows either side, so that
 /// three quarters of the rows are left to predict each block from. The vector fits'
-/// held-out noise ([`held_out_block_rms`]) leaves out the same.
+/// held-out noise (`held_out_block_rms`) leaves out the same.
 pub fn block_margin(lag1: f64, n: usize) -> usize {
     let cap = 2 * (n / BLOCKS);
     if !(lag1 > 0.0) {

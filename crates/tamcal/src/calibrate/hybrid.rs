@@ -172,14 +172,14 @@ impl HybridModel {
     /// and the base's error: [`HybridModel::reading_noise`], of residuals that the base's
     /// p parameters, fitted on the GP's n rows, left smaller than the noise by (n − p)/n
     /// in variance, the degrees of freedom the fit used. `base` is this model's base, as
-    /// [`HybridModel::base_model`] gives it.
+    /// `HybridModel::base_model` gives it.
     pub fn reading_variance(&self, base: &Model) -> f64 {
         let n = self.gp.n_train() as f64;
         let p = parameter_count_of(base).unwrap_or(0) as f64;
         self.reading_noise().powi(2) * n / (n - p).max(1.0)
     }
 
-    /// The reading's leverage on the base ([`VectorModel::leverage`]): the variance of
+    /// The reading's leverage on the base ([`VectorModel::leverage`](super::VectorModel::leverage)): the variance of
     /// the base's relative magnitude at `reading` from the error of its fitted
     /// parameters, in units of [`HybridModel::reading_variance`]. It grows with the
     /// reading's distance from the training attitudes. (The noise in the base's own
@@ -370,10 +370,10 @@ pub fn covers_enough_for_cubic(coverage: &Coverage, rows: usize) -> bool {
 }
 
 /// The hybrid's GP noise chosen on held-out blocks of consecutive rows, where the base
-/// found its rows correlated and they are at least [`BLOCKS`] × [`NOISE_BLOCK_ROWS`].
+/// found its rows correlated and they are at least [`BLOCKS`] × `NOISE_BLOCK_ROWS`.
 ///
 /// The GP's training rows, in their order, are cut into [`BLOCKS`] runs. For σn² the
-/// likelihood's times [`NOISE_STEP`]^k, k = 0 … [`NOISE_STEPS`], each run's targets are
+/// likelihood's times `NOISE_STEP`^k, k = 0 … `NOISE_STEPS`, each run's targets are
 /// predicted from the rows outside it and its [`block_margin`] (in closed form, with the
 /// kernel as fitted), and the one-standard-error rule picks among them. A run's
 /// neighbours share its noise; rows recorded at other times do not, so what the GP learnt
@@ -395,7 +395,7 @@ pub fn covers_enough_for_cubic(coverage: &Coverage, rows: usize) -> bool {
 /// - K3 = 1e-3 with independent noise, whose unmodelled cubic alone makes the ellipsoid's
 ///   residuals correlated along the path: within 0.25 % of the likelihood's fit (0.8 %
 ///   on average at 80 rows, 0.1–0.2 % at 120–160).
-/// - Fewer rows: see [`NOISE_BLOCK_ROWS`].
+/// - Fewer rows: see `NOISE_BLOCK_ROWS`.
 ///
 /// On the HMC5883L recordings' held-out quarters (`real_holdout`) the hybrid went from
 /// 0.560 to 0.557 % on the full sphere, and from 1.030 to 1.038 % on the tilt file, the
@@ -604,7 +604,7 @@ pub enum HybridBase {
 /// The hybrid's base where it is chosen from the rows ([`HybridBase::Auto`]): `cubic`
 /// where its fit finds the sensor's cubic error ([`CubicModel::cubic_error`]: a strong F,
 /// and a quarter of linear9's residual taken) over most of the sphere
-/// ([`covers_enough_for_cubic`]), `ellipsoid` otherwise. With `--robust`, whose weights
+/// (`covers_enough_for_cubic`), `ellipsoid` otherwise. With `--robust`, whose weights
 /// give no F, a plain fit of the rows the robust cubic kept is judged.
 ///
 /// The GP on the ellipsoid learns a cubic error as a relative error by direction, which
