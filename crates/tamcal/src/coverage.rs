@@ -84,7 +84,7 @@ impl Coverage {
     /// For each cell, whether it is near none that holds a reading (any reading, not
     /// only the [`min_per_cell`] that make a cell covered). `None` for counts that are
     /// not [`CELLS`] long (an edited model file).
-    fn far_cells(&self) -> Option<[bool; CELLS]> {
+    pub fn far_cells(&self) -> Option<[bool; CELLS]> {
         (self.counts.len() == CELLS).then(|| {
             std::array::from_fn(|c| {
                 (0..CELLS).all(|other| self.counts[other] == 0 || !cells_near(c, other))

@@ -306,10 +306,17 @@ fn direction_dots(
         .collect()
 }
 
+/// The fill of the coverage figure's cells far from every reading (not a series colour).
+const FAR_TINT: RGBColor = RGBColor(245, 212, 200);
+
 /// The readings' directions on the sphere, each hemisphere in an equal-area projection,
-/// with the cells coverage counts (filled when covered). `which` says what the readings
-/// are, for the caption.
+/// with the cells of the training readings' `coverage` (filled when covered, tinted
+/// where far from every training reading). `which` says what the readings drawn are, for
+/// the caption.
 pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> Figure {
+    let far = coverage
+        .far_cells()
+        .unwrap_or([false; crate::coverage::CELLS]);
     let mut svg = String::new();
     let result = (|| -> Result<(), Box<dyn std::error::Error + '_>> {
         let root = SVGBackend::with_string(&mut svg, (900, 470)).into_drawing_area();
@@ -321,7 +328,7 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> F
         );
         let root = root.titled(&title, ("sans-serif", 18))?;
         let halves = root.split_evenly((1, 2));
-        let need = crate::coverage::min_per_cell(readings.len());
+        let need = crate::coverage::min_per_cell(coverage.counts.iter().sum());
         for (h, area) in halves.iter().enumerate() {
             let upper = h == 0;
             let r = 2f64.sqrt() * 1.05;
@@ -350,9 +357,8 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> F
                     -1.0 + band as f64 * 2.0 / BANDS as f64,
                     -1.0 + (band + 1) as f64 * 2.0 / BANDS as f64,
                 );
-                if ((z0 + z1) / 2.0 > 0.0) != upper
-                    || coverage.counts.get(cell).copied().unwrap_or(0) < need
-                {
+                let covered = coverage.counts.get(cell).copied().unwrap_or(0) >= need;
+                if ((z0 + z1) / 2.0 > 0.0) != upper || !(covered || far[cell]) {
                     continue;
                 }
                 let lon = |t: usize| {
@@ -367,10 +373,12 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> F
                             .map(|t| lambert(&on_sphere(z1, lon(t)), upper)),
                     )
                     .collect();
-                chart.draw_series(std::iter::once(Polygon::new(
-                    outline,
-                    RGBColor(190, 230, 215).filled(),
-                )))?;
+                let tint = if covered {
+                    RGBColor(190, 230, 215)
+                } else {
+                    FAR_TINT
+                };
+                chart.draw_series(std::iter::once(Polygon::new(outline, tint.filled())))?;
             }
             // Cell edges: band edges are circles, sector edges are rays.
             let half_bands = BANDS / 2;
@@ -398,10 +406,15 @@ pub fn coverage_figure(readings: &[Vec3], coverage: &Coverage, which: &str) -> F
         root.present()?;
         Ok(())
     })();
+    let far_caption = if far.contains(&true) {
+        format!("; cells tinted red lie {:.0}° or more from every training reading: a calibration is extrapolated there, and evaluate, apply and report say how many rows point there", crate::coverage::FAR_DEGREES)
+    } else {
+        String::new()
+    };
     Figure {
         name: "coverage".into(),
         caption: format!(
-            "Directions of the {which}, seen from the fitted centre, in Lambert equal-area projections of the two hemispheres. Lines mark the {} cells; shaded cells count as covered ({:.0} %).",
+            "Directions of the {which}, seen from the centre of the training readings, in Lambert equal-area projections of the two hemispheres. Lines mark the {} cells; shaded cells count as covered by the training readings ({:.0} %){far_caption}.",
             coverage.cells,
             100.0 * coverage.fraction
         ),
@@ -1286,8 +1299,9 @@ pub fn model_report(
             "evaluated readings (this file does not hold the model's training rows)",
         ),
     };
-    let cov = crate::coverage::coverage(train_readings, None);
-    let mut coverage_figures = vec![coverage_figure(train_readings, &cov, which)];
+    // The cells are the model's own (those of its training rows, and the ones far from
+    // them), whichever readings are drawn in them.
+    let mut coverage_figures = vec![coverage_figure(train_readings, &r.file.coverage, which)];
     // A hybrid's base, whose parameters' error the hybrid's b_std holds.
     let base = match r.model {
         crate::calibrate::Model::Hybrid(h) => Some(h.base_model()?),

@@ -1201,6 +1201,10 @@ fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report(
         html.contains(&format!("<p>{k} of {rows} rows (")),
         "no far rows in the report"
     );
+    // Its coverage figure tints the far cells: the 8 of the band z < −0.5.
+    let svg = std::fs::read_to_string(d.join("rep/coverage.svg")).unwrap();
+    assert_eq!(svg.matches("fill=\"#F5D4C8\"").count(), 8);
+    assert!(html.contains("cells tinted red lie 30° or more from every training reading"));
     // compare says it of its test file.
     let err = ok_stderr(&d, &["compare", "upper.csv", "--test-file", "lower.csv"]);
     assert_eq!(counted(&err), k, "{err}");
@@ -1216,6 +1220,9 @@ fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report(
         let err = ok_stderr(&d, &["evaluate", model, data]);
         assert!(!err.contains("or more away from every attitude"), "{err}");
     }
+    ok(&d, &["report", "all.json", "sim.csv", "-o", "all", "-q"]);
+    let svg = std::fs::read_to_string(d.join("all/coverage.svg")).unwrap();
+    assert!(!svg.contains("#F5D4C8"));
 }
 
 #[test]
