@@ -366,8 +366,11 @@ pub fn model_description(path: &str, file: &ModelFile, model: &Model) -> String 
         let more = file.rejected_rows.len().saturating_sub(10);
         let _ = writeln!(
             s,
-            "\n--robust set aside {} training rows (data rows, 0-based: {}{})",
-            file.rejected_rows.len(),
+            "\n--robust set aside {} (data rows, 0-based: {}{})",
+            match file.rejected_rows.len() {
+                1 => "1 training row".to_string(),
+                n => format!("{n} training rows"),
+            },
             shown.join(", "),
             if more > 0 {
                 format!(" and {more} more")

@@ -486,6 +486,11 @@ fn robust_fits_name_the_lines_they_set_aside_and_score_the_rows_kept() {
         read_json(d.join("m.json"))["rejected_rows"],
         serde_json::json!([40])
     );
+    let shown = ok(&d, &["show", "m.json"]);
+    assert!(
+        shown.contains("\n--robust set aside 1 training row (data rows, 0-based: 40)\n"),
+        "{shown}"
+    );
     // The score of the rows kept is what evaluate gives on the file without the spike.
     let kept = err
         .lines()
