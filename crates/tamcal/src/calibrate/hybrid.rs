@@ -256,15 +256,22 @@ impl Correction for HybridModel {
         let mut magnitude = Vec::with_capacity(vectors.len());
         let mut std = Vec::with_capacity(vectors.len());
         let mut vector = Vec::with_capacity(vectors.len());
+        // A reading's own noise is the sensor's, the same in any field: the relative
+        // variance, measured on rows in a field of about F, is F²× that in the data's
+        // units. Taken as relative, it shrank with the field: at 30 000 nT, of a model
+        // fitted at 45 000–55 000, 72.5 % of errors lay within ±2 b_std.
+        let noise_variance = reading_variance * field * field;
         for (i, (v, r)) in vectors.iter().zip(readings).enumerate() {
             let m = norm(v);
             let g = 1.0 + p.mean[i];
             let c = m / g;
             magnitude.push(c);
-            // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order.
-            let variance = var.get(i).copied().unwrap_or(0.0)
-                + reading_variance * (1.0 + self.base_leverage(&base_model, r));
-            std.push(m / (g * g) * variance.sqrt());
+            // d(m/g)/dê = −m/g²: the relative error's standard deviation, to first order,
+            // for the GP's error and the base's, which scale with the field.
+            let relative = var.get(i).copied().unwrap_or(0.0)
+                + reading_variance * self.base_leverage(&base_model, r);
+            let scale = m / (g * g);
+            std.push((scale * scale * relative + noise_variance / (g * g)).sqrt());
             vector.push(v.map(|x| x / g));
         }
         Ok(Corrected {
@@ -963,6 +970,49 @@ mod tests {
                     reference.is_some()
                 );
             }
+        }
+    }
+
+    #[test]
+    fn a_reading_s_noise_in_b_std_is_the_sensor_s_in_any_field() {
+        // The Table 1 sensor's noise is 1 nT on each axis in any field: fitted at
+        // 50 000 nT and applied to the same sensor at 25 000 nT, b_std keeps its noise
+        // (it halved when the relative noise was scaled by the corrected magnitude). The
+        // parameters' and the GP's parts, which do scale, are small beside it on 300
+        // rows (b_std at 25 000 nT is 0.987 of that at 50 000; it was 0.496); and the
+        // held-out errors lie within ±2 b_std as often as in the training field (seeds
+        // 1–3: 95–97 % at 50 000 nT; at 25 000, 95–97 %, where it was 70–71 %).
+        for seed in 1..=3 {
+            let sensor = Sensor::default();
+            let train = simulate(&sensor, Field::Constant(50_000.0), 300, seed);
+            let x: Vec<Vec3> = train.iter().map(|s| s.measured).collect();
+            let r: Vec<f64> = train.iter().map(|s| s.reference).collect();
+            let data = TrainingData {
+                readings: &x,
+                reference: Some(&r),
+            };
+            let model = HybridCalibrator::default().fit(&data).unwrap().model;
+            let mut shares = Vec::new();
+            let mut mean_std = Vec::new();
+            for field in [50_000.0, 25_000.0] {
+                let test = simulate(&sensor, Field::Constant(field), 400, seed + 100);
+                let readings: Vec<Vec3> = test.iter().map(|s| s.measured).collect();
+                let c = model.correct(&readings).unwrap();
+                let std = c.std.unwrap();
+                let within = test
+                    .iter()
+                    .zip(c.magnitude.iter().zip(&std))
+                    .filter(|(t, (m, s))| (*m - t.reference).abs() <= 2.0 * *s)
+                    .count();
+                shares.push(within as f64 / test.len() as f64);
+                mean_std.push(std.iter().sum::<f64>() / std.len() as f64);
+            }
+            let ratio = mean_std[1] / mean_std[0];
+            assert!(
+                (0.9..=1.0).contains(&ratio),
+                "seed {seed}: b_std ratio {ratio}"
+            );
+            assert!(shares.iter().all(|s| *s >= 0.9), "seed {seed}: {shares:?}");
         }
     }
 
