@@ -10,7 +10,10 @@ right) and the mean of ((b_corr - b_ref) / b_std)^2 (1 expected).
 
 TRAIN is a number of rows (the first TRAIN train, the rest are held out), or `pole:DEG`:
 the rows whose true field lies within DEG degrees of the +z axis train, and the rest of
-the sphere is held out, as where a sensor was turned through only part of it.
+the sphere is held out, as where a sensor was turned through only part of it. TRAIN@F
+scores the held-out rows as the same sensor reads them in a field of F (`simulate
+--field F` with the same seed: the same attitudes and noise), as a calibration carried
+to another place is used.
 
 The README's numbers, seeds 1-8: `300 gpr`, `300 hybrid`, `80 gpr`, `80 hybrid`, and each
 with `-- --nonlinear 1e-3`; `pole:60 hybrid`; and for the vector models, `300`, `80`, `40`
@@ -35,6 +38,7 @@ def run(*args):
 
 def main():
     train, method, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
+    train, _, test_field = train.partition("@")
     if train.startswith("pole:"):
         cos = math.cos(math.radians(float(train[5:])))
 
@@ -62,6 +66,10 @@ def main():
             training = d / "t.csv"
             training.write_text(lines[0] + "".join(l for l, h in zip(lines[1:], held_out) if not h))
             run("fit", training, "--method", method, *fit_options, "-o", model)
+            if test_field:
+                data = d / "elsewhere.csv"
+                field = ["--field", test_field]
+                run("simulate", "--samples", 600, "--seed", seed, *simulate_options, *field, "-o", data)
             run("apply", model, data, "-o", out)
             with open(out, newline="") as f:
                 rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
