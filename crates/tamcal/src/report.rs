@@ -785,10 +785,13 @@ pub fn parameter_rows(model: &crate::calibrate::Model) -> Vec<Vec<String>> {
                 ]);
                 // The GP's noise is then a smoothing parameter, and can exceed the field
                 // itself where the GP corrects nothing; b_std takes another.
+                let absolute = m.base_field().map_or(String::new(), |f| {
+                    format!(" ({} in the data's units)", num(m.reading_noise() * f))
+                });
                 rows.push(vec![
                     "a reading's relative noise in b_std".into(),
                     format!(
-                        "{}, what the GP missed on the held-out blocks (or the likelihood's noise, where more)",
+                        "{}{absolute}, what the GP missed on the held-out blocks (or the likelihood's noise, where more)",
                         num(m.reading_noise())
                     ),
                 ]);

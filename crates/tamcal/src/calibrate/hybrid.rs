@@ -257,9 +257,10 @@ impl Correction for HybridModel {
         let mut std = Vec::with_capacity(vectors.len());
         let mut vector = Vec::with_capacity(vectors.len());
         // A reading's own noise is the sensor's, the same in any field: the relative
-        // variance, measured on rows in a field of about F, is F²× that in the data's
-        // units. Taken as relative, it shrank with the field: at 30 000 nT, of a model
-        // fitted at 45 000–55 000, 72.5 % of errors lay within ±2 b_std.
+        // variance was measured on rows in a field of about F, so F² times it is the
+        // variance in the data's units. Taken as relative, it shrank with the field: at
+        // 30 000 nT, of a model fitted at 45 000–55 000, 72.5 % of errors lay within
+        // ±2 b_std.
         let noise_variance = reading_variance * field * field;
         for (i, (v, r)) in vectors.iter().zip(readings).enumerate() {
             let m = norm(v);
