@@ -257,16 +257,7 @@ impl Evaluation {
             rows: readings.len(),
             before: Metrics::of(&magnitudes(readings), reference),
             after: Metrics::of(&corrected.magnitude, reference),
-            within_two_std: corrected.std.as_ref().map(|std| {
-                let within = corrected
-                    .magnitude
-                    .iter()
-                    .zip(reference)
-                    .zip(std)
-                    .filter(|((m, r), s)| (*m - *r).abs() <= 2.0 * *s)
-                    .count();
-                within as f64 / readings.len().max(1) as f64
-            }),
+            within_two_std: corrected.share_within_two_std(reference),
         }
     }
 }
@@ -477,6 +468,10 @@ pub struct CompareResult {
     /// The corrected magnitude of every test row (for the figures; not in the JSON).
     #[serde(skip)]
     pub corrected: Vec<f64>,
+    /// Methods with a `b_std`: the share of test rows within ±2 `b_std` (not in the
+    /// JSON).
+    #[serde(skip)]
+    pub within_two_std: Option<f64>,
     /// What the fit warned of (as `fit` prints it; not in the JSON).
     #[serde(skip)]
     pub warnings: Vec<String>,
@@ -654,6 +649,7 @@ pub fn compare(
                     fit_seconds: secs,
                     lml: f.model.lml(),
                     base: f.model.base_method(),
+                    within_two_std: c.share_within_two_std(test_reference),
                     corrected: c.magnitude,
                     warnings: f.warnings,
                     notes: f.notes,

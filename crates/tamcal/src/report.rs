@@ -1213,6 +1213,7 @@ pub fn model_report(
             fit_seconds: 0.0,
             lml: r.model.lml(),
             base: own_base,
+            within_two_std: eval.within_two_std,
             corrected: c.magnitude.clone(),
             warnings: r.file.warnings.clone(),
             notes: Vec::new(),

@@ -428,10 +428,11 @@ pub fn comparison(c: &Comparison) -> String {
     );
     let _ = writeln!(
         s,
-        "{} {:>9} {:>12}",
+        "{} {:>9} {:>12} {:>8}",
         metrics_header(width, "method / kernel"),
         "fit s",
-        "LML"
+        "LML",
+        "±2σ %"
     );
     let _ = writeln!(
         s,
@@ -440,9 +441,12 @@ pub fn comparison(c: &Comparison) -> String {
     );
     for (r, label) in c.results.iter().zip(&labels) {
         let lml = r.lml.map_or("-".to_string(), |l| format!("{l:.2}"));
+        let within = r
+            .within_two_std
+            .map_or("-".to_string(), |w| format!("{:.1}", 100.0 * w));
         let _ = writeln!(
             s,
-            "{} {:>9.3} {:>12}",
+            "{} {:>9.3} {:>12} {within:>8}",
             metrics_line(width, label, &r.after),
             r.fit_seconds,
             lml
@@ -452,6 +456,12 @@ pub fn comparison(c: &Comparison) -> String {
         let _ = writeln!(
             s,
             "* the fit gave a warning (on stderr, unless --quiet): its scores may not mean what they seem"
+        );
+    }
+    if c.results.iter().any(|r| r.within_two_std.is_some()) {
+        let _ = writeln!(
+            s,
+            "±2σ %: the share of test rows whose reference lies within ±2 b_std of the corrected magnitude (about 95 where b_std is right)"
         );
     }
     // gpr's GP models the magnitude error, the hybrid's the relative one left by its base:

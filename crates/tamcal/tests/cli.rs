@@ -1376,6 +1376,32 @@ fn compare_lists_every_method_and_kernel() {
         err.contains("note: cubic: the cubic terms are not told from noise (F statistic "),
         "{err}"
     );
+    // The last column, the share of test rows within ±2 b_std, is what evaluate finds
+    // of the same fit on the same rows; a method without b_std has none.
+    let last = |label: &str| line(label).split_whitespace().last().unwrap().to_string();
+    ok(
+        &d,
+        &[
+            "fit",
+            "sim.csv",
+            "--method",
+            "ellipsoid",
+            "--rows",
+            ":80",
+            "-o",
+            "e.json",
+            "-q",
+        ],
+    );
+    let err = ok_stderr(&d, &["evaluate", "e.json", "sim.csv", "--rows", "80:"]);
+    let out = ok(&d, &["evaluate", "e.json", "sim.csv", "--rows", "80:"]);
+    let share = out
+        .split("corrected magnitude on ")
+        .nth(1)
+        .and_then(|r| r.split(" %").next())
+        .unwrap_or_else(|| panic!("no share in {out}{err}"));
+    assert_eq!(last("ellipsoid"), share, "{table}");
+    assert!(table.contains("±2σ %: the share of test rows"), "{table}");
     // Against another file: the same sensor in a 45 000 nT field.
     simulate_96_with(&d, 3, "f45.csv", &["--field", "45000"]);
     let c = compare_on_file(&d, "sim.csv", "f45.csv", &[]);

@@ -134,6 +134,20 @@ pub struct Corrected {
 }
 
 impl Corrected {
+    /// Where there is a `std`: the share of rows whose `reference` lies within ±2 `std`
+    /// of the corrected magnitude, which is about 95 % where `std` is right.
+    pub fn share_within_two_std(&self, reference: &[f64]) -> Option<f64> {
+        let std = self.std.as_ref()?;
+        let within = self
+            .magnitude
+            .iter()
+            .zip(reference)
+            .zip(std)
+            .filter(|((m, r), s)| (*m - *r).abs() <= 2.0 * *s)
+            .count();
+        Some(within as f64 / self.magnitude.len().max(1) as f64)
+    }
+
     /// A vector model's correction of `readings`: the corrected vectors, their lengths
     /// and, where the model holds its parameters' covariance, each length's standard
     /// deviation ([`VectorModel::magnitude_std`]).
