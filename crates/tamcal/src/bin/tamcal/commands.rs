@@ -440,18 +440,27 @@ fn load_data(
 }
 
 /// Warns where the rows `ds` are far from the magnitudes the model was fitted on, or
-/// else where they point far from its training attitudes (rows in other units point
-/// anywhere, and the units are what to fix).
+/// else where they point far from its training attitudes.
 fn warn_attitudes(log: &Log, ds: &Dataset, file: &ModelFile) {
-    let mismatch = match (
-        file.training.magnitude_range(),
-        ops::mean_magnitude(&ds.readings),
-    ) {
+    let range = file.training.magnitude_range();
+    warn_unlike_training(log, ds, range, &file.coverage);
+}
+
+/// Warns where the rows `ds` average a magnitude far from the training readings' `range`
+/// (where known), or else where they point far from the training readings' `coverage`:
+/// rows in other units point anywhere, and the units are what to fix.
+fn warn_unlike_training(
+    log: &Log,
+    ds: &Dataset,
+    range: Option<(f64, f64)>,
+    coverage: &tamcal::coverage::Coverage,
+) {
+    let mismatch = match (range, ops::mean_magnitude(&ds.readings)) {
         (Some(range), Some(mean)) => ops::magnitude_mismatch(&ds.path, mean, range),
         _ => None,
     };
     let far = || {
-        let far = file.coverage.far_readings(&ds.readings);
+        let far = coverage.far_readings(&ds.readings);
         ops::far_attitudes_warning(&ds.path, far, ds.len())
     };
     if let Some(w) = mismatch.or_else(far) {
@@ -573,23 +582,11 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     if let Some(assumed) = &references.assumed {
         log.warn(&assumed.warning(&a.data, &test.path));
     }
-    let mismatch = match (
-        ops::magnitude_range(&train.readings),
-        ops::mean_magnitude(&test.readings),
-    ) {
-        (Some(range), Some(mean)) if other.test_file.is_some() => {
-            ops::magnitude_mismatch(&test.path, mean, range)
-        }
-        _ => None,
-    };
-    // As evaluate says it of one model: the training rows' attitudes are every method's.
-    let far = || {
-        let far = tamcal::coverage::coverage(&train.readings, None).far_readings(&test.readings);
-        ops::far_attitudes_warning(&test.path, far, test.len())
-    };
-    if let Some(w) = mismatch.or_else(far) {
-        log.warn(&w);
-    }
+    // As evaluate says it of one model: the training rows are every method's. Rows of
+    // DATA itself are in its units.
+    let range = ops::magnitude_range(&train.readings).filter(|_| other.test_file.is_some());
+    let coverage = tamcal::coverage::coverage(&train.readings, None);
+    warn_unlike_training(log, &test, range, &coverage);
     let mut base = FitSpec::default();
     base.gp.restarts = a.search.restarts;
     base.gp.seed = a.search.seed;
