@@ -1226,11 +1226,21 @@ pub fn model_report(
             .iter()
             .map(|(label, x)| {
                 let mark = if x.warnings.is_empty() { "" } else { " *" };
-                metrics_row(&format!("{label}{mark}"), &x.after)
+                let mut row = metrics_row(&format!("{label}{mark}"), &x.after);
+                row.push(
+                    x.within_two_std
+                        .map_or("–".into(), |w| format!("{:.1} %", 100.0 * w)),
+                );
+                row
             })
             .collect();
+        let header: Vec<&str> = METRIC_HEADER
+            .iter()
+            .copied()
+            .chain(["within ±2σ"])
+            .collect();
         let mut note = format!(
-            "<p>The model as it was fitted, and every other method fitted with its defaults on the {} training rows, scored on the evaluated rows.",
+            "<p>The model as it was fitted, and every other method fitted with its defaults on the {} training rows, scored on the evaluated rows; the last column is the share of rows whose reference lies within ±2σ of the corrected magnitude, σ being the method's standard deviation of it (about 95 % where σ is right; – for a method without one).",
             train.len()
         );
         if train.len() > 1500 {
@@ -1269,7 +1279,7 @@ pub fn model_report(
         }
         sections.push(Section {
             heading: "All methods on the same rows (Table 3, Fig. 5)".into(),
-            html: note + &table(&METRIC_HEADER, &rows) + &warned,
+            html: note + &table(&header, &rows) + &warned,
             figures: vec![comparison_figure(
                 &labelled,
                 r.eval_reference,

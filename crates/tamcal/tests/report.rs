@@ -112,10 +112,16 @@ fn model_report_figures_and_tables() {
     assert_row_shows(&html, "gpr rbf (this model) *", &e["after"]);
     assert!(!table.contains("<tr><td>gpr rbf *</td>"), "{table}");
     assert!(table.contains("<tr><td>gpr matern32 *</td>"), "{table}");
-    // And how often the reference lies within the band of the error figure.
-    assert!(
-        html.contains("The reference lies within ±2 b_std of the corrected magnitude on "),
-        "{html}"
+    // And how often the reference lies within the band of the error figure, which its
+    // row of the comparison repeats.
+    let share = html
+        .split("The reference lies within ±2 b_std of the corrected magnitude on ")
+        .nth(1)
+        .and_then(|r| r.split(" %").next())
+        .unwrap_or_else(|| panic!("no share in {html}"));
+    assert_eq!(
+        table_row(&html, "gpr rbf (this model) *").last().unwrap(),
+        &format!("{share} %")
     );
     // The GP's hyperparameters are said to be those of its scaled problem.
     assert!(html.contains("targets normalised to zero mean and unit variance"));
