@@ -902,8 +902,8 @@ pub fn magnitude_mismatch(data: &str, mean: f64, training: (f64, f64)) -> Option
 /// ([`crate::coverage::Coverage::far_readings`]), if any do. A calibration is fitted
 /// where its rows were; elsewhere it extrapolates, and `b_std` holds the noise and the
 /// parameters' error there, not what the model gets wrong of the sensor: fitted within
-/// 60° of a pole, on a sensor with a cubic error, 3–9 % of the other rows' errors lay
-/// within ±2 `b_std` (README, the pole case).
+/// 60° of a pole, on a sensor with a cubic error, 2–7 % of the other rows' errors lay
+/// within ±2 `b_std` for the hybrid and 3–9 % for the ellipsoid (README, the pole case).
 pub fn far_attitudes_warning(data: &str, far: usize, rows: usize) -> Option<String> {
     far_attitudes(far, rows).map(|text| format!("{data}: {text}"))
 }
