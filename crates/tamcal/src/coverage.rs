@@ -92,6 +92,19 @@ impl Coverage {
         })
     }
 
+    /// Whether `reading`, seen from this coverage's centre, points into a cell that held
+    /// a training reading: where a calibration fitted on them describes the sensor, not
+    /// extrapolates.
+    pub fn in_training_cell(&self, reading: &Vec3) -> bool {
+        let d = sub(reading, &self.centre);
+        let n = norm(&d);
+        n > 0.0
+            && self
+                .counts
+                .get(cell_of(&d.map(|c| c / n)))
+                .is_some_and(|&c| c > 0)
+    }
+
     /// How many of `readings`, seen from this coverage's centre, point at least
     /// [`FAR_DEGREES`] away from every reading it counted: where a calibration fitted
     /// on those readings extrapolates.
@@ -329,6 +342,11 @@ mod tests {
         assert_eq!(cap.far_readings(&below), below.len());
         let near: Vec<Vec3> = lattice.iter().copied().filter(|u| u[2] >= 0.0).collect();
         assert_eq!(cap.far_readings(&near), 0);
+        // Only the cap's own band holds training readings: the band below is near but
+        // not a training cell.
+        for u in &lattice {
+            assert_eq!(cap.in_training_cell(u), u[2] >= 0.5, "{u:?}");
+        }
         // Nothing is far from readings over the whole sphere, nor from an edited file's
         // counts of another length.
         let full = coverage(&lattice, Some(centre));

@@ -49,6 +49,11 @@ impl TrainingSummary {
         Some((self.magnitude_min?, self.magnitude_max?))
     }
 
+    /// `(reference_min, reference_max)`, where the model was fitted against a reference.
+    pub fn reference_range(&self) -> Option<(f64, f64)> {
+        Some((self.reference_min?, self.reference_max?))
+    }
+
     /// Where the model's training rows are in `ds`: at `row_range`, if the readings
     /// there are the ones the model was fitted on. A file without a digest falls back
     /// on the file's name, as typed.

@@ -828,6 +828,9 @@ pub struct ApplySummary {
     /// Rows [`crate::coverage::FAR_DEGREES`] or more from every training attitude,
     /// where the model's coverage was given.
     pub far_rows: usize,
+    /// The field strength the rows were recorded in, as a `gpr` model's field gauge reads
+    /// it ([`gauged_field`]); empty for the other methods, and without the coverage.
+    pub gauged: RunningSpread,
 }
 
 impl ApplySummary {
@@ -895,6 +898,90 @@ pub fn magnitude_mismatch(data: &str, mean: f64, training: (f64, f64)) -> Option
             significant(hi, 5),
         )
     })
+}
+
+/// Adds to `gauged` the field strength of each of `readings` that points into a cell
+/// of the training `coverage`, as `model`'s field gauge reads it (its corrected
+/// magnitude; [`crate::calibrate::Model::field_gauge`]), if it has one. Elsewhere the
+/// gauge extrapolates: fitted within 60° of a pole of a sensor with a cubic error
+/// (K3 = 1e-3, seeds 3–5), it read the rows in the training field 81–89 misfits low on
+/// average, and 11–12 those of them in cells next to the cap's.
+pub fn gauged_field(
+    model: &Model,
+    coverage: &crate::coverage::Coverage,
+    readings: &[Vec3],
+    gauged: &mut RunningSpread,
+) {
+    if let Some(gauge) = model.field_gauge() {
+        for r in readings.iter().filter(|r| coverage.in_training_cell(r)) {
+            gauged.push(norm(&gauge.apply(r)));
+        }
+    }
+}
+
+/// How far the field its gauge reads from rows may lie outside the training reference
+/// before the rows count as recorded in another field: in misfits of the gauge to that
+/// reference, or in the standard deviations of what it read over the rows where that is
+/// more. The mean over rows in the training field misses the reference by the gauge's
+/// misfit averaged over their attitudes: by its noise over the root of their count, and,
+/// on a sensor with an error the ellipsoid cannot describe, by up to about the misfit
+/// itself for rows at one attitude. Over 2 000 attitudes of simulated sensors one
+/// reading missed by at most 3.3 misfits with a cubic error (K3 = 1e-3 and 5e-3,
+/// seeds 1–3), and 4.1 from the noise alone. The gauge's spread over the rows is the
+/// scale where it describes them worse than on average, which a field the same for every
+/// row does not add to: fitted within 45° of a pole (K3 = 1e-3), it read the rows of the
+/// training cells outside the cap 1.8 misfits low, and within 75° 4.5.
+pub const FIELD_SHIFT_SCALES: f64 = 5.0;
+
+/// Why a `gpr` model's corrections of rows are not to be trusted, where the field its
+/// gauge reads from them (`gauged`, over the rows in training cells, [`gauged_field`];
+/// with its RMS `misfit` on the training rows) lies outside the training rows'
+/// `reference` range by more than [`FIELD_SHIFT_SCALES`]. `gpr`'s target |Bs| − b_ref is
+/// a function of the reading learnt in the training field, so in another it pulls
+/// readings toward that field. A field gauge, not the corrected magnitudes, is what can
+/// tell: `gpr`'s mean stays near the rows' field (48 997.8 for rows at 49 000 nT of a
+/// model fitted at 50 000, seed 1) while its errors grow, and a collapsed fit answers the
+/// training field whatever the field.
+pub fn field_shift(gauged: &RunningSpread, misfit: f64, reference: (f64, f64)) -> Option<String> {
+    let (lo, hi) = reference;
+    let field = gauged.mean();
+    // The relative margin keeps a noiseless gauge from flagging rounding.
+    let margin = FIELD_SHIFT_SCALES * misfit.max(gauged.sd()) + 1e-9 * hi.abs();
+    let outside = gauged.count() > 0 && (field < lo - margin || field > hi + margin);
+    let training = if constant_value(&[lo, hi]).is_some() {
+        format!("the training rows' reference was {}", significant(lo, 6))
+    } else {
+        format!(
+            "the training rows' reference ran from {} to {}",
+            significant(lo, 6),
+            significant(hi, 6)
+        )
+    };
+    let rows = match gauged.count() {
+        1 => "the one row at an attitude those took in was".to_string(),
+        n => format!("the {n} rows at attitudes those took in were"),
+    };
+    outside.then(|| {
+        format!(
+            "read by the ellipsoid fitted beside the GP on its training rows, {rows} recorded in a field of {} (standard deviation {}), where {training}: gpr learnt its correction as a function of the reading there and pulls readings toward the training field, so its errors here are many times its training ones and b_std covers them only in part (on the paper's protocol, trained at 50 000 nT: a median RMSE of 6.3 nT at 49 000 and 29 at 45 000, against 1.3 in its own field); fit ellipsoid, linear9, cubic or hybrid, which carry to another field strength, or fit gpr on readings recorded in this field",
+            significant(field, 6),
+            significant(gauged.sd(), 3),
+        )
+    })
+}
+
+/// [`field_shift`] of the rows `readings`, for a `model` fitted against the reference
+/// range `reference` on rows of `coverage`; `None` for models without a field gauge.
+pub fn rows_field_shift(
+    model: &Model,
+    coverage: &crate::coverage::Coverage,
+    reference: Option<(f64, f64)>,
+    readings: &[Vec3],
+) -> Option<String> {
+    let gauge = model.field_gauge()?;
+    let mut gauged = RunningSpread::default();
+    gauged_field(model, coverage, readings, &mut gauged);
+    field_shift(&gauged, gauge.residual_rms, reference?)
 }
 
 /// Why the rows scored or corrected are not vouched for where `far` of their `rows`
@@ -994,6 +1081,7 @@ pub fn apply_stream<R: std::io::BufRead + Send, W: std::io::Write>(
                     }
                     if let Some(cov) = coverage {
                         summary.far_rows += cov.far_readings(&vecs);
+                        gauged_field(model, cov, &vecs, &mut summary.gauged);
                     }
                     let recs = batch.records();
                     if decimal_comma.is_none() {
@@ -1107,6 +1195,36 @@ mod tests {
         assert_eq!(magnitude_range(&rows), Some((5.0, 10.0)));
         assert_eq!(mean_magnitude(&rows), Some(7.5));
         assert_eq!((magnitude_range(&[]), mean_magnitude(&[])), (None, None));
+    }
+
+    #[test]
+    fn a_field_more_than_five_gauge_scales_outside_the_training_reference_is_another() {
+        let gauged = |values: &[f64]| {
+            let mut g = RunningSpread::default();
+            values.iter().for_each(|&v| g.push(v));
+            g
+        };
+        let said = |values: &[f64], reference| field_shift(&gauged(values), 1.0, reference);
+        // Misfit 1, spread 0.5: the margin is 5 (and 5e-5 of the field for rounding).
+        let constant = (50_000.0, 50_000.0);
+        assert!(said(&[50_004.4, 50_005.4], constant).is_none());
+        assert!(said(&[49_995.6, 49_994.6], constant).is_none());
+        assert!(said(&[50_004.6, 50_005.6], constant).is_some());
+        assert!(said(&[49_995.4, 49_994.4], constant).is_some());
+        // Spread 2 over the rows: the margin is 10.
+        assert!(said(&[50_007.5, 50_011.5], constant).is_none());
+        assert!(said(&[50_008.1, 50_012.1], constant).is_some());
+        // A range of training fields: within it and the margin either side, not another.
+        let survey = (45_000.0, 55_000.0);
+        for v in [45_000.0, 50_000.0, 54_996.0, 44_996.0] {
+            assert!(said(&[v], survey).is_none(), "{v}");
+        }
+        let w = said(&[55_006.0], survey).unwrap();
+        assert!(w.starts_with("read by the ellipsoid fitted beside the GP on its training rows, the one row at an attitude those took in was recorded in a field of 55006.0 (standard deviation 0), where the training rows' reference ran from 45000.0 to 55000.0: gpr"), "{w}");
+        let w = said(&[49_000.0, 49_001.0], constant).unwrap();
+        assert!(w.contains("the 2 rows at attitudes those took in were recorded in a field of 49000.5 (standard deviation 0.500), where the training rows' reference was 50000.0:"), "{w}");
+        // No rows in a training cell: nothing to read.
+        assert!(said(&[], constant).is_none());
     }
 
     #[test]

@@ -1308,11 +1308,34 @@ pub fn model_report(
         }
         format!("<p>Error after calibration by reference field (quarters of the evaluated rows).</p>\n{}", table(&["reference field", "rows", "RMSE", "MAE"], &rows))
     } else {
-        "<p>The reference is constant over the evaluated rows, so how the calibration transfers to another field strength cannot be measured here: evaluate on a file recorded in another field, or see <code>tamcal paper</code>.</p>\n".to_string()
+        match r.file.training.reference_range() {
+            // A single field, but another than the training one: the scores above are
+            // the transfer.
+            Some((train_lo, train_hi)) if lo < train_lo || lo > train_hi => format!(
+                "<p>The reference is constant over the evaluated rows, at {}, outside the training rows' reference of {}: the scores above measure how the calibration transfers to that field strength.</p>\n",
+                num(lo),
+                if train_hi > train_lo { format!("{}–{}", num(train_lo), num(train_hi)) } else { num(train_lo) }
+            ),
+            _ => "<p>The reference is constant over the evaluated rows, so how the calibration transfers to another field strength cannot be measured here: evaluate on a file recorded in another field, or see <code>tamcal paper</code>.</p>\n".to_string(),
+        }
     };
+    // gpr's own field gauge says where the rows' field is not the training one.
+    let shift = crate::ops::rows_field_shift(
+        r.model,
+        &r.file.coverage,
+        r.file.training.reference_range(),
+        &r.eval.readings,
+    )
+    .map_or(String::new(), |t| {
+        format!(
+            "<p><strong>Another field:</strong> {}.</p>
+",
+            escape(&upper_first(&t))
+        )
+    });
     sections.push(Section {
         heading: "Transfer to other field strengths".into(),
-        html: transfer_html,
+        html: transfer_html + &shift,
         figures: vec![],
     });
     let (train_readings, which) = match &r.train {

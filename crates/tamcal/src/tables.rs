@@ -315,6 +315,13 @@ pub fn model_description(path: &str, file: &ModelFile, model: &Model) -> String 
             significant(most, 5)
         );
     }
+    if let Some(gauge) = model.field_gauge() {
+        let _ = writeln!(
+            s,
+            "field gauge: an ellipsoid fitted on the training rows, misfit {} RMS, by which apply, evaluate and report read the field of the rows they correct and warn where it is not the training one",
+            significant(gauge.residual_rms, 5)
+        );
+    }
     if let Some(lml) = file.log_marginal_likelihood {
         let _ = writeln!(
             s,

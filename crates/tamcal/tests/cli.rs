@@ -1119,6 +1119,17 @@ fn show_prints_what_a_model_file_holds() {
         );
     }
     assert!(out.contains("noise bound σ"), "{out}");
+    // Its field gauge, with the misfit the file holds.
+    let gauge = "field gauge: an ellipsoid fitted on the training rows, misfit ";
+    let at = out.find(gauge).unwrap_or_else(|| panic!("{out}")) + gauge.len();
+    let shown: f64 = out[at..].split(' ').next().unwrap().parse().unwrap();
+    let misfit = read_json(d.join("g.json"))["params"]["field_gauge"]["residual_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (shown / misfit - 1.0).abs() < 1e-4,
+        "{shown} against {misfit}"
+    );
 
     // What is not a model file is refused as `apply` refuses it.
     let o = run(&d, &["show", "sim.csv"]);
@@ -1228,6 +1239,70 @@ fn rows_far_from_every_training_attitude_are_named_by_evaluate_apply_and_report(
     ok(&d, &["report", "all.json", "sim.csv", "-o", "all", "-q"]);
     let svg = std::fs::read_to_string(d.join("all/coverage.svg")).unwrap();
     assert!(!svg.contains("#F5D4C8"));
+}
+
+#[test]
+fn a_gpr_model_applied_in_another_field_is_named_by_its_field_gauge() {
+    // The same sensor and attitudes in the training field and at 49 000 nT. The gauge's
+    // reading of the field is checked against the simulator's, which knows it.
+    let d = scratch("field_shift");
+    simulate_96(&d, 1, "at50.csv");
+    simulate_96_with(&d, 1, "at49.csv", &["--field", "49000"]);
+    let fit = |method: &str, model: &str| {
+        ok(
+            &d,
+            &[
+                "fit", "at50.csv", "--method", method, "--rows", ":80", "-o", model, "-q",
+            ],
+        );
+    };
+    fit("gpr", "g.json");
+    let misfit = read_json(d.join("g.json"))["params"]["field_gauge"]["residual_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(misfit > 0.5 && misfit < 2.0, "{misfit}");
+    let named = "rows at attitudes those took in were recorded in a field of";
+    let read_field = |err: &str| -> f64 {
+        let at = err
+            .find(named)
+            .unwrap_or_else(|| panic!("no field in {err}"))
+            + named.len();
+        err[at..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    // The held-out rows in the training field: quiet.
+    let err = ok_stderr(&d, &["evaluate", "g.json", "at50.csv", "--rows", "80:"]);
+    assert!(!err.contains(named), "{err}");
+    // At 49 000: evaluate, apply and report name it, and read the field within the
+    // margin of the simulator's.
+    let err = ok_stderr(&d, &["evaluate", "g.json", "at49.csv", "--rows", "80:"]);
+    assert!((read_field(&err) - 49_000.0).abs() < 5.0 * misfit, "{err}");
+    assert!(err.contains("where the training rows' reference was 50000.0: gpr learnt its correction as a function of the reading there"), "{err}");
+    let err = ok_stderr(&d, &["apply", "g.json", "at49.csv", "-o", "out.csv"]);
+    assert!((read_field(&err) - 49_000.0).abs() < 5.0 * misfit, "{err}");
+    ok(
+        &d,
+        &[
+            "report", "g.json", "at49.csv", "--rows", "80:", "-o", "rep", "-q",
+        ],
+    );
+    let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
+    assert!(html.contains("<p><strong>Another field:</strong> Read by the ellipsoid"));
+    assert!(html.contains("at 49000.0, outside the training rows' reference of 50000.0: the scores above measure how the calibration transfers"));
+    // The methods that carry to another field have no gauge and say nothing; nor does a
+    // gpr model file written before gauges were.
+    fit("hybrid", "h.json");
+    let err = ok_stderr(&d, &["apply", "h.json", "at49.csv", "-o", "out.csv"]);
+    assert!(!err.contains(named), "{err}");
+    let mut old = read_json(d.join("g.json"));
+    old["params"].as_object_mut().unwrap().remove("field_gauge");
+    std::fs::write(d.join("old.json"), old.to_string()).unwrap();
+    let err = ok_stderr(&d, &["apply", "old.json", "at49.csv", "-o", "out.csv"]);
+    assert!(!err.contains(named), "{err}");
 }
 
 #[test]

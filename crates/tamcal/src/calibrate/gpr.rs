@@ -16,7 +16,7 @@ use gp::{
 };
 use serde::{Deserialize, Serialize};
 
-use super::ellipsoid::fit_ellipsoid;
+use super::ellipsoid::{fit_ellipsoid, EllipsoidModel};
 use super::hybrid::{relative_noise_gain, HybridBase, HybridCalibrator};
 use super::{
     check_training, constant_value, magnitude_noise_gains, magnitudes, Calibrator, Corrected,
@@ -318,6 +318,13 @@ pub struct GprModel {
     /// the GP counts once (see [`super::distinct_rows`]).
     #[serde(default)]
     pub repeated_rows: usize,
+    /// The ellipsoid fitted on the same training rows against their reference, which reads
+    /// the field strength of rows the GP corrects: the GP cannot, since it learnt its
+    /// correction as a function of the reading in the training field and pulls readings
+    /// toward it ([`crate::ops::field_shift`]). Absent below 12 training rows, and in
+    /// files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_gauge: Option<Box<EllipsoidModel>>,
     pub gp: FittedGp,
 }
 
@@ -526,6 +533,9 @@ pub(crate) struct NoiseEstimate {
     estimate: Option<f64>,
     source: SensorNoiseSource,
     ellipsoid_residual: Option<f64>,
+    /// The ellipsoid the residual is of, without its standard errors: the model's
+    /// [`GprModel::field_gauge`].
+    gauge: Option<Box<EllipsoidModel>>,
     /// What it was made from, to catch a use on other rows.
     rows: usize,
     robust: bool,
@@ -557,17 +567,26 @@ impl GprCalibrator {
         // corrected magnitude, the noise of the readings times the fit's gain at each
         // (`magnitude_noise_gains`); the GP's target moves with |Bs|, whose noise is the
         // readings' own.
-        let ellipsoid_residual = if data.readings.len() >= 12 {
+        let gauge = if data.readings.len() >= 12 {
             fit_ellipsoid(data.readings, Some(reference), false, o.robust)
                 .ok()
-                .and_then(|f| {
-                    let gains = magnitude_noise_gains(&f.model, data.readings).ok()?;
-                    Some(f.model.residual_rms / rms(&gains))
+                .map(|f| {
+                    Box::new(EllipsoidModel {
+                        stderr: None,
+                        covariance: None,
+                        ..f.model
+                    })
                 })
-                .filter(|s| s.is_finite() && *s > 0.0)
         } else {
             None
         };
+        let ellipsoid_residual = gauge
+            .as_ref()
+            .and_then(|g| {
+                let gains = magnitude_noise_gains(g.as_ref(), data.readings).ok()?;
+                Some(g.residual_rms / rms(&gains))
+            })
+            .filter(|s| s.is_finite() && *s > 0.0);
         let (estimate, source) = match residual_by_direction(data.readings, reference, o) {
             Some(s) => (Some(s), SensorNoiseSource::ResidualByDirection),
             None => (ellipsoid_residual, SensorNoiseSource::EllipsoidResidual),
@@ -576,6 +595,7 @@ impl GprCalibrator {
             estimate,
             source,
             ellipsoid_residual,
+            gauge,
             rows: data.readings.len(),
             robust: o.robust,
         })
@@ -603,6 +623,7 @@ impl GprCalibrator {
             ellipsoid_residual,
             ..
         } = *noise;
+        let field_gauge = noise.gauge.clone();
         let mut rejected_rows = Vec::new();
         let mut keep: Vec<usize> = (0..data.readings.len()).collect();
         if o.robust {
@@ -685,6 +706,7 @@ impl GprCalibrator {
             at_bounds,
             jitter: gp.jitter(),
             repeated_rows,
+            field_gauge,
             gp,
         };
         let corrected = model.correct(&readings)?.magnitude;

@@ -288,6 +288,15 @@ impl Model {
         }
     }
 
+    /// `gpr`'s field gauge ([`GprModel::field_gauge`]), where it has one: the other
+    /// methods' corrected magnitudes read the field themselves.
+    pub fn field_gauge(&self) -> Option<&EllipsoidModel> {
+        match self {
+            Model::Gpr(m) => m.field_gauge.as_deref(),
+            _ => None,
+        }
+    }
+
     /// Whether the model gives its corrected magnitudes' standard deviation (`b_std`):
     /// the GP methods, and the vector models that hold their parameters' covariance.
     pub fn has_std(&self) -> bool {

@@ -364,11 +364,18 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
     // Readings in other units make the spread warning too; the units are what to fix.
     match mismatch.or_else(|| summary.warning(shown_data, training_rmse)) {
         Some(w) if summary.rows() > 0 => log.warn(&w),
-        // Rows in other units point anywhere; of a model of this sensor, where.
+        // Rows in other units point anywhere; of a model of this sensor, where, and in
+        // what field.
         None => {
-            if let Some(w) =
-                ops::far_attitudes_warning(shown_data, summary.far_rows, summary.rows())
-            {
+            let shift = match (model.field_gauge(), file.training.reference_range()) {
+                (Some(gauge), Some(reference)) => {
+                    ops::field_shift(&summary.gauged, gauge.residual_rms, reference)
+                        .map(|text| format!("{shown_data}: {text}"))
+                }
+                _ => None,
+            };
+            let far = ops::far_attitudes_warning(shown_data, summary.far_rows, summary.rows());
+            for w in [shift, far].into_iter().flatten() {
                 log.warn(&w);
             }
         }
@@ -439,31 +446,41 @@ fn load_data(
     Ok(ds)
 }
 
-/// Warns where the rows `ds` are far from the magnitudes the model was fitted on, or
-/// else where they point far from its training attitudes.
-fn warn_attitudes(log: &Log, ds: &Dataset, file: &ModelFile) {
+/// Warns where the rows `ds` are far from the magnitudes `model` was fitted on, or else
+/// where a `gpr` model reads them as recorded in another field, and where they point far
+/// from its training attitudes.
+fn warn_attitudes(log: &Log, ds: &Dataset, file: &ModelFile, model: &Model) {
     let range = file.training.magnitude_range();
-    warn_unlike_training(log, ds, range, &file.coverage);
+    let shift = || {
+        let reference = file.training.reference_range();
+        ops::rows_field_shift(model, &file.coverage, reference, &ds.readings)
+            .map(|text| format!("{}: {text}", ds.path))
+    };
+    warn_unlike_training(log, ds, range, &file.coverage, shift);
 }
 
 /// Warns where the rows `ds` average a magnitude far from the training readings' `range`
-/// (where known), or else where they point far from the training readings' `coverage`:
-/// rows in other units point anywhere, and the units are what to fix.
+/// (where known), or else of what `field_shift` says and where they point far from the
+/// training readings' `coverage`: rows in other units point anywhere, and the units are
+/// what to fix.
 fn warn_unlike_training(
     log: &Log,
     ds: &Dataset,
     range: Option<(f64, f64)>,
     coverage: &tamcal::coverage::Coverage,
+    field_shift: impl Fn() -> Option<String>,
 ) {
     let mismatch = match (range, ops::mean_magnitude(&ds.readings)) {
         (Some(range), Some(mean)) => ops::magnitude_mismatch(&ds.path, mean, range),
         _ => None,
     };
-    let far = || {
-        let far = coverage.far_readings(&ds.readings);
-        ops::far_attitudes_warning(&ds.path, far, ds.len())
-    };
-    if let Some(w) = mismatch.or_else(far) {
+    if let Some(w) = mismatch {
+        log.warn(&w);
+        return;
+    }
+    let far = coverage.far_readings(&ds.readings);
+    let far = ops::far_attitudes_warning(&ds.path, far, ds.len());
+    for w in [field_shift(), far].into_iter().flatten() {
         log.warn(&w);
     }
 }
@@ -495,7 +512,7 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
             significant(f, 8)
         ));
     }
-    warn_attitudes(log, &ds, &file);
+    warn_attitudes(log, &ds, &file, &model);
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
     if e.after.rmse > e.before.rmse {
         log.warn(&format!(
@@ -586,7 +603,7 @@ pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     // DATA itself are in its units.
     let range = ops::magnitude_range(&train.readings).filter(|_| other.test_file.is_some());
     let coverage = tamcal::coverage::coverage(&train.readings, None);
-    warn_unlike_training(log, &test, range, &coverage);
+    warn_unlike_training(log, &test, range, &coverage, || None);
     let mut base = FitSpec::default();
     base.gp.restarts = a.search.restarts;
     base.gp.seed = a.search.seed;
@@ -665,7 +682,7 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
         .columns
         .load(&a.data, &a.model, &file, &a.reference, log)?;
     let eval = ds.rows(a.rows)?;
-    warn_attitudes(log, &eval, &file);
+    warn_attitudes(log, &eval, &file, &model);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let trained = file.training.rows_in(&ds);
