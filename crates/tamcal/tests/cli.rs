@@ -1284,6 +1284,11 @@ fn a_gpr_model_applied_in_another_field_is_named_by_its_field_gauge() {
     assert!(err.contains("where the training rows' reference was 50000.0: gpr learnt its correction as a function of the reading there"), "{err}");
     let err = ok_stderr(&d, &["apply", "g.json", "at49.csv", "-o", "out.csv"]);
     assert!((read_field(&err) - 49_000.0).abs() < 5.0 * misfit, "{err}");
+    // Its summary gives what the gauge read beside the corrected magnitude.
+    let gauged = "\n  field gauge:       mean ";
+    let at = err.find(gauged).unwrap_or_else(|| panic!("{err}")) + gauged.len();
+    let mean: f64 = err[at..].split(',').next().unwrap().parse().unwrap();
+    assert!((mean - read_field(&err)).abs() < 0.1, "{err}");
     ok(
         &d,
         &[
@@ -1297,7 +1302,10 @@ fn a_gpr_model_applied_in_another_field_is_named_by_its_field_gauge() {
     // gpr model file written before gauges were.
     fit("hybrid", "h.json");
     let err = ok_stderr(&d, &["apply", "h.json", "at49.csv", "-o", "out.csv"]);
-    assert!(!err.contains(named), "{err}");
+    assert!(
+        !err.contains(named) && !err.contains("field gauge"),
+        "{err}"
+    );
     let mut old = read_json(d.join("g.json"));
     old["params"].as_object_mut().unwrap().remove("field_gauge");
     std::fs::write(d.join("old.json"), old.to_string()).unwrap();

@@ -388,8 +388,19 @@ pub fn cmd_apply(a: &ApplyArgs, log: &Log) -> Result<()> {
             significant(s.sd(), 5)
         )
     };
+    // gpr's corrected mean stays near the rows' field even where its errors grow; what
+    // the gauge reads is the field.
+    let gauged = if summary.gauged.count() > 0 {
+        format!(
+            "\n  field gauge:       {} (the {} rows at training attitudes)",
+            spread(&summary.gauged),
+            summary.gauged.count()
+        )
+    } else {
+        String::new()
+    };
     log.info(&format!(
-        "corrected {} rows with the {} model; wrote {shown}\n  magnitude as read: {}\n  corrected:         {}",
+        "corrected {} rows with the {} model; wrote {shown}\n  magnitude as read: {}\n  corrected:         {}{gauged}",
         summary.rows(),
         file.method.name(),
         spread(&summary.raw),
