@@ -135,6 +135,11 @@ pub struct MethodSummary {
     /// Median after-RMSE on the same held-out attitudes of the same sensor simulated in
     /// each of [`TRANSFER_FIELDS`].
     pub transfer_rmse: Vec<(f64, f64)>,
+    /// In each of [`TRANSFER_FIELDS`], on how many seeds the model's field gauge read
+    /// those rows as recorded in another field than the training one, as `apply` warns
+    /// of it ([`crate::ops::rows_field_shift`]); empty for methods without a gauge.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub transfer_gauge_warned: Vec<(f64, usize)>,
 }
 
 /// Log likelihoods closer than this are one optimum: the optimiser stops within about
@@ -221,8 +226,15 @@ pub struct PaperResults {
 }
 
 /// Per method, over seeds: held-out metrics, likelihoods, RMSE in each transfer field,
-/// and Σ error·noise and Σ noise² over the held-out rows ([`noise_kept`]).
-type PerMethod = (Vec<Metrics>, Vec<f64>, Vec<Vec<f64>>, (f64, f64));
+/// Σ error·noise and Σ noise² over the held-out rows ([`noise_kept`]), and in each
+/// transfer field the seeds the field gauge warned on (`None` without a gauge).
+type PerMethod = (
+    Vec<Metrics>,
+    Vec<f64>,
+    Vec<Vec<f64>>,
+    (f64, f64),
+    Option<Vec<usize>>,
+);
 
 /// What each reading's noise did to its magnitude, for `rows` of `samples`, which
 /// `simulate(sensor, Field::Constant(FIELD), samples.len(), seed)` made: |Bs| less the
@@ -323,6 +335,7 @@ pub fn run(
                 Vec::new(),
                 vec![Vec::new(); TRANSFER_FIELDS.len()],
                 (0.0, 0.0),
+                None,
             )
         })
         .collect();
@@ -355,6 +368,7 @@ pub fn run(
                 (x, r)
             })
             .collect();
+        let coverage = crate::coverage::coverage(xtr, None);
         let mut lmls = [f64::NAN; 2];
         let mut models = Vec::new();
         for (k, (_, spec)) in labels.iter().enumerate() {
@@ -374,6 +388,14 @@ pub fn run(
             }
             for (j, (xf, rf)) in elsewhere.iter().enumerate() {
                 per_method[k].2[j].push(score(&model, xf, rf)?.rmse);
+                if model.field_gauge().is_some() {
+                    let shift =
+                        crate::ops::rows_field_shift(&model, &coverage, Some((FIELD, FIELD)), xf);
+                    let warned = per_method[k]
+                        .4
+                        .get_or_insert_with(|| vec![0; TRANSFER_FIELDS.len()]);
+                    warned[j] += usize::from(shift.is_some());
+                }
             }
             models.push(model);
         }
@@ -417,7 +439,7 @@ pub fn run(
         methods: labels
             .iter()
             .zip(&per_method)
-            .map(|((label, _), (m, l, t, kept))| MethodSummary {
+            .map(|((label, _), (m, l, t, kept, warned))| MethodSummary {
                 method: label.to_string(),
                 median_rmse: median(&m.iter().map(|m| m.rmse).collect::<Vec<_>>()),
                 median_p2p: median(&m.iter().map(|m| m.p2p).collect::<Vec<_>>()),
@@ -429,6 +451,10 @@ pub fn run(
                     .iter()
                     .zip(t)
                     .map(|(f, v)| (*f, median(v)))
+                    .collect(),
+                transfer_gauge_warned: warned
+                    .iter()
+                    .flat_map(|w| TRANSFER_FIELDS.iter().copied().zip(w.iter().copied()))
                     .collect(),
             })
             .collect(),

@@ -955,6 +955,21 @@ pub fn paper_report(p: &crate::paper::PaperResults) -> crate::Result<(String, Ve
         r.extend(m.transfer_rmse.iter().map(|(_, v)| num(*v)));
         trows.push(r);
     }
+    // Where gpr's field gauge would warn of another field, beside what gpr scores there.
+    let n_seeds = pr.seeds.len();
+    for m in pr
+        .methods
+        .iter()
+        .filter(|m| !m.transfer_gauge_warned.is_empty())
+    {
+        let mut r = vec![format!("{}: field gauge warned", m.method)];
+        r.extend(
+            m.transfer_gauge_warned
+                .iter()
+                .map(|(_, k)| format!("{k} of {n_seeds} seeds")),
+        );
+        trows.push(r);
+    }
     let fields: Vec<String> = pr.methods[0]
         .transfer_rmse
         .iter()

@@ -568,6 +568,21 @@ pub fn paper(p: &PaperResults) -> String {
         }
         let _ = writeln!(s);
     }
+    let gauged: Vec<_> = pr
+        .methods
+        .iter()
+        .filter(|m| !m.transfer_gauge_warned.is_empty())
+        .collect();
+    if !gauged.is_empty() {
+        let _ = writeln!(s, "seeds of {} on whose held-out rows gpr's field gauge warns of another field, as apply, evaluate and report do", pr.seeds.len());
+        for m in gauged {
+            let _ = write!(s, "{:<20}", m.method);
+            for (_, k) in &m.transfer_gauge_warned {
+                let _ = write!(s, " {k:>10}");
+            }
+            let _ = writeln!(s);
+        }
+    }
     let ts = &p.training_size;
     let _ = writeln!(
         s,

@@ -133,6 +133,18 @@ fn paper_protocol_transfer_and_survey() {
     let gpr = get("gpr");
     let at = |f: f64| gpr.transfer_rmse.iter().find(|(x, _)| *x == f).unwrap().1;
     assert!(at(49_000.0) > 3.0 * at(50_000.0) && at(45_000.0) > 10.0 * at(50_000.0));
+    // Its field gauge names every one of those fields, on every seed, and none of the
+    // held-out rows in the training field; the other methods carry no gauge.
+    let seeds = p.seeds.len();
+    for m in ["gpr", "gpr-unconstrained"] {
+        let warned: Vec<(f64, usize)> = get(m).transfer_gauge_warned.clone();
+        let expected: Vec<(f64, usize)> = paper::TRANSFER_FIELDS
+            .iter()
+            .map(|&f| (f, if f == 50_000.0 { 0 } else { seeds }))
+            .collect();
+        assert_eq!(warned, expected, "{m}");
+    }
+    assert!(get("hybrid").transfer_gauge_warned.is_empty());
 
     // A non-linear sensor where the field varies: the hybrid beats both.
     let survey = |m: &str| r.survey.methods.iter().find(|(n, ..)| n == m).unwrap().1;
