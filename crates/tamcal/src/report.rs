@@ -1343,8 +1343,7 @@ pub fn model_report(
     )
     .map_or(String::new(), |t| {
         format!(
-            "<p><strong>Another field:</strong> {}.</p>
-",
+            "<p><strong>Another field:</strong> {}.</p>\n",
             escape(&upper_first(&t))
         )
     });
