@@ -904,8 +904,8 @@ pub fn magnitude_mismatch(data: &str, mean: f64, training: (f64, f64)) -> Option
 /// of the training `coverage`, as `model`'s field gauge reads it (its corrected
 /// magnitude; [`crate::calibrate::Model::field_gauge`]), if it has one. Elsewhere the
 /// gauge extrapolates: fitted within 60° of a pole of a sensor with a cubic error
-/// (K3 = 1e-3, seeds 3–5), it read the rows in the training field 81–89 misfits low on
-/// average, and 11–12 those of them in cells next to the cap's.
+/// (K3 = 1e-3, seeds 3–5), it read the other rows in the training field 78–118 misfits
+/// low on average, and 10–17 those of them in cells next to the cap's.
 pub fn gauged_field(
     model: &Model,
     coverage: &crate::coverage::Coverage,
@@ -926,11 +926,12 @@ pub fn gauged_field(
 /// misfit averaged over their attitudes: by its noise over the root of their count, and,
 /// on a sensor with an error the ellipsoid cannot describe, by up to about the misfit
 /// itself for rows at one attitude. Over 2 000 attitudes of simulated sensors one
-/// reading missed by at most 3.3 misfits with a cubic error (K3 = 1e-3 and 5e-3,
+/// reading missed by at most 3.2 misfits with a cubic error (K3 = 1e-3 and 5e-3,
 /// seeds 1–3), and 4.1 from the noise alone. The gauge's spread over the rows is the
 /// scale where it describes them worse than on average, which a field the same for every
-/// row does not add to: fitted within 45° of a pole (K3 = 1e-3), it read the rows of the
-/// training cells outside the cap 1.8 misfits low, and within 75° 4.5.
+/// row does not add to: fitted within 45° and within 75° of a pole (K3 = 1e-3, seeds
+/// 3–5), it read the rows of the training cells outside the cap 1.3–6.0 misfits low, with
+/// a spread over them of 2.8–3.9: at most 1.8 spreads.
 pub const FIELD_SHIFT_SCALES: f64 = 5.0;
 
 /// Why a `gpr` model's corrections of rows are not to be trusted, where the field its

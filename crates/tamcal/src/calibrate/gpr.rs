@@ -567,26 +567,34 @@ impl GprCalibrator {
         // corrected magnitude, the noise of the readings times the fit's gain at each
         // (`magnitude_noise_gains`); the GP's target moves with |Bs|, whose noise is the
         // readings' own.
-        let gauge = if data.readings.len() >= 12 {
-            fit_ellipsoid(data.readings, Some(reference), false, o.robust)
-                .ok()
-                .map(|f| {
-                    Box::new(EllipsoidModel {
-                        stderr: None,
-                        covariance: None,
-                        ..f.model
-                    })
+        let fit = |robust| {
+            (data.readings.len() >= 12)
+                .then(|| fit_ellipsoid(data.readings, Some(reference), false, robust).ok())
+                .flatten()
+                .map(|f| EllipsoidModel {
+                    stderr: None,
+                    covariance: None,
+                    ..f.model
                 })
-        } else {
-            None
         };
-        let ellipsoid_residual = gauge
+        let ellipsoid = fit(o.robust);
+        let ellipsoid_residual = ellipsoid
             .as_ref()
-            .and_then(|g| {
-                let gains = magnitude_noise_gains(g.as_ref(), data.readings).ok()?;
-                Some(g.residual_rms / rms(&gains))
+            .and_then(|e| {
+                let gains = magnitude_noise_gains(e, data.readings).ok()?;
+                Some(e.residual_rms / rms(&gains))
             })
             .filter(|s| s.is_finite() && *s > 0.0);
+        // The gauge reads the field of other rows. Two spikes among 80 training rows
+        // (seeds 1 and 3) made a plain fit read rows at 49 000 nT as 49 954, and on seed 2
+        // the plain fit failed; so it is fitted robustly whatever `--robust` says, at a
+        // fraction of the GP's cost (0.3 s on 100 000 rows, whose sparse fit takes 13 s).
+        let gauge = if o.robust {
+            ellipsoid
+        } else {
+            fit(true).or(ellipsoid)
+        }
+        .map(Box::new);
         let (estimate, source) = match residual_by_direction(data.readings, reference, o) {
             Some(s) => (Some(s), SensorNoiseSource::ResidualByDirection),
             None => (ellipsoid_residual, SensorNoiseSource::EllipsoidResidual),
@@ -791,6 +799,47 @@ mod tests {
         assert_eq!(starts(Some(0.0), None), 2 + DEFAULT_RESTARTS);
         // A sparse fit makes its one start, bounded or not.
         assert_eq!(starts(Some(0.0), Some(16)), 1);
+    }
+
+    #[test]
+    fn spikes_in_the_training_rows_do_not_move_the_field_gauge() {
+        // Two of 80 training readings ten and minus eight times too large on x and y. The
+        // gauge must still read the same sensor's rows at 49 000 nT (attitudes and noise
+        // of the same seed) within its margin of the simulator's field; a plain ellipsoid
+        // fit read them as 49 954 on seeds 1 and 3, and failed on seed 2.
+        use crate::simulate::{simulate, Field, Sensor};
+        let sensor = Sensor::default();
+        for seed in 1..=3 {
+            let rows = simulate(&sensor, Field::Constant(50_000.0), 80, seed);
+            let mut readings: Vec<Vec3> = rows.iter().map(|p| p.measured).collect();
+            let reference: Vec<f64> = rows.iter().map(|p| p.reference).collect();
+            for k in [10, 40] {
+                readings[k][0] *= 10.0;
+                readings[k][1] *= -8.0;
+            }
+            let data = TrainingData {
+                readings: &readings,
+                reference: Some(&reference),
+            };
+            let calibrator = GprCalibrator::default();
+            let Model::Gpr(m) = calibrator.fit(&data).unwrap().model else {
+                unreachable!("gpr fits a gpr model")
+            };
+            let gauge = m.field_gauge.expect("a gauge from 80 rows");
+            let elsewhere = simulate(&sensor, Field::Constant(49_000.0), 80, seed);
+            let read: Vec<f64> = elsewhere
+                .iter()
+                .map(|p| crate::linalg::norm(&gauge.apply(&p.measured)))
+                .collect();
+            let mean = read.iter().sum::<f64>() / read.len() as f64;
+            let margin = crate::ops::FIELD_SHIFT_SCALES * gauge.residual_rms;
+            assert!(
+                gauge.residual_rms < 2.0,
+                "seed {seed}: {}",
+                gauge.residual_rms
+            );
+            assert!((mean - 49_000.0).abs() < margin, "seed {seed}: {mean}");
+        }
     }
 
     #[test]
