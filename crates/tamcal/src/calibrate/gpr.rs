@@ -318,11 +318,12 @@ pub struct GprModel {
     /// the GP counts once (see [`super::distinct_rows`]).
     #[serde(default)]
     pub repeated_rows: usize,
-    /// The ellipsoid fitted on the same training rows against their reference, which reads
-    /// the field strength of rows the GP corrects: the GP cannot, since it learnt its
-    /// correction as a function of the reading in the training field and pulls readings
-    /// toward it ([`crate::ops::field_shift`]). Absent below 12 training rows, and in
-    /// files written before it.
+    /// An ellipsoid fitted robustly on the same training rows against their reference
+    /// (whatever `--robust` says), which reads the field strength of rows the GP
+    /// corrects: the GP cannot, since it learnt its correction as a function of the
+    /// reading in the training field and pulls readings toward it
+    /// ([`crate::ops::field_shift`]). Absent below 12 training rows, and in files written
+    /// before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub field_gauge: Option<Box<EllipsoidModel>>,
     pub gp: FittedGp,
@@ -533,8 +534,8 @@ pub(crate) struct NoiseEstimate {
     estimate: Option<f64>,
     source: SensorNoiseSource,
     ellipsoid_residual: Option<f64>,
-    /// The ellipsoid the residual is of, without its standard errors: the model's
-    /// [`GprModel::field_gauge`].
+    /// An ellipsoid fitted robustly on the same rows, without its standard errors: the
+    /// model's [`GprModel::field_gauge`] (the one the residual is of under `--robust`).
     gauge: Option<Box<EllipsoidModel>>,
     /// What it was made from, to catch a use on other rows.
     rows: usize,
