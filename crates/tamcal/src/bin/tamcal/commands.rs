@@ -460,7 +460,7 @@ fn load_data(
 /// Warns where the rows `ds` are far from the magnitudes `model` was fitted on, or else
 /// where a `gpr` model reads them as recorded in another field, and where they point far
 /// from its training attitudes.
-fn warn_attitudes(log: &Log, ds: &Dataset, file: &ModelFile, model: &Model) {
+fn warn_rows_unlike_model(log: &Log, ds: &Dataset, file: &ModelFile, model: &Model) {
     let range = file.training.magnitude_range();
     let shift = || {
         let reference = file.training.reference_range();
@@ -523,7 +523,7 @@ pub fn cmd_evaluate(a: &EvaluateArgs, log: &Log) -> Result<()> {
             significant(f, 8)
         ));
     }
-    warn_attitudes(log, &ds, &file, &model);
+    warn_rows_unlike_model(log, &ds, &file, &model);
     let e = ops::evaluate(&model, &ds, a.reference.field)?;
     if e.after.rmse > e.before.rmse {
         log.warn(&format!(
@@ -693,7 +693,7 @@ pub fn cmd_report(a: &ReportArgs, log: &Log) -> Result<()> {
         .columns
         .load(&a.data, &a.model, &file, &a.reference, log)?;
     let eval = ds.rows(a.rows)?;
-    warn_attitudes(log, &eval, &file, &model);
+    warn_rows_unlike_model(log, &eval, &file, &model);
     let field = a.reference.field;
     let eval_reference = ops::evaluation_reference(&eval, field, &model)?;
     let trained = file.training.rows_in(&ds);
