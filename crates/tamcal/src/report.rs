@@ -1323,30 +1323,44 @@ pub fn model_report(
         }
         format!("<p>Error after calibration by reference field (quarters of the evaluated rows).</p>\n{}", table(&["reference field", "rows", "RMSE", "MAE"], &rows))
     } else {
+        // `lo` is padded for a figure's axis; the field itself is the rows' mean.
+        let field = r.eval_reference.iter().sum::<f64>() / r.eval_reference.len().max(1) as f64;
+        let rounding = |train: f64| 1e-9 * train.abs();
         match r.file.training.reference_range() {
             // A single field, but another than the training one: the scores above are
             // the transfer.
-            Some((train_lo, train_hi)) if lo < train_lo || lo > train_hi => format!(
+            Some((train_lo, train_hi))
+                if field < train_lo - rounding(train_lo) || field > train_hi + rounding(train_hi) =>
+            format!(
                 "<p>The reference is constant over the evaluated rows, at {}, outside the training rows' reference of {}: the scores above measure how the calibration transfers to that field strength.</p>\n",
-                num(lo),
+                num(field),
                 if train_hi > train_lo { format!("{}–{}", num(train_lo), num(train_hi)) } else { num(train_lo) }
             ),
             _ => "<p>The reference is constant over the evaluated rows, so how the calibration transfers to another field strength cannot be measured here: evaluate on a file recorded in another field, or see <code>tamcal paper</code>.</p>\n".to_string(),
         }
     };
-    // gpr's own field gauge says where the rows' field is not the training one.
-    let shift = crate::ops::rows_field_shift(
-        r.model,
-        &r.file.coverage,
-        r.file.training.reference_range(),
-        &r.eval.readings,
-    )
-    .map_or(String::new(), |t| {
-        format!(
-            "<p><strong>Another field:</strong> {}.</p>\n",
-            escape(&upper_first(&t))
-        )
-    });
+    // gpr's own field gauge says in what field the rows were recorded, which gpr's
+    // corrected magnitudes do not.
+    let shift = match (r.model.field_gauge(), r.file.training.reference_range()) {
+        (Some(gauge), Some(reference)) => {
+            let mut gauged = crate::metrics::RunningSpread::default();
+            crate::ops::gauged_field(r.model, &r.file.coverage, &r.eval.readings, &mut gauged);
+            match crate::ops::field_shift(&gauged, gauge.residual_rms, reference) {
+                Some(t) => format!(
+                    "<p><strong>Another field:</strong> {}.</p>\n",
+                    escape(&upper_first(&t))
+                ),
+                None if gauged.count() > 0 => format!(
+                    "<p>The model's field gauge, an ellipsoid fitted on its training rows, read the {} evaluated rows at training attitudes as recorded in a field of {} (standard deviation {}): within its margin of the training reference, so in the field gpr was trained in.</p>\n",
+                    gauged.count(),
+                    num(gauged.mean()),
+                    num(gauged.sd())
+                ),
+                None => String::new(),
+            }
+        }
+        _ => String::new(),
+    };
     sections.push(Section {
         heading: "Transfer to other field strengths".into(),
         html: transfer_html + &shift,

@@ -1298,6 +1298,21 @@ fn a_gpr_model_applied_in_another_field_is_named_by_its_field_gauge() {
     let html = std::fs::read_to_string(d.join("rep/report.html")).unwrap();
     assert!(html.contains("<p><strong>Another field:</strong> Read by the ellipsoid"));
     assert!(html.contains("at 49000.0, outside the training rows' reference of 50000.0: the scores above measure how the calibration transfers"));
+    // In the training field the report says what the gauge read, and no transfer.
+    ok(
+        &d,
+        &[
+            "report", "g.json", "at50.csv", "--rows", "80:", "-o", "own", "-q",
+        ],
+    );
+    let html = std::fs::read_to_string(d.join("own/report.html")).unwrap();
+    assert!(html.contains(
+        "within its margin of the training reference, so in the field gpr was trained in"
+    ));
+    assert!(
+        !html.contains("Another field") && !html.contains("outside the training rows' reference")
+    );
+    assert!(html.contains("cannot be measured here"));
     // The methods that carry to another field have no gauge and say nothing; nor does a
     // gpr model file written before gauges were.
     fit("hybrid", "h.json");
