@@ -971,6 +971,20 @@ pub fn field_shift(gauged: &RunningSpread, misfit: f64, reference: (f64, f64)) -
     })
 }
 
+/// What `model`'s field gauge reads of the rows `readings` ([`gauged_field`], for a model
+/// fitted on rows of `coverage`), with the gauge's RMS misfit on its training rows;
+/// `None` for models without a gauge.
+pub fn gauge_reading(
+    model: &Model,
+    coverage: &crate::coverage::Coverage,
+    readings: &[Vec3],
+) -> Option<(RunningSpread, f64)> {
+    let gauge = model.field_gauge()?;
+    let mut gauged = RunningSpread::default();
+    gauged_field(model, coverage, readings, &mut gauged);
+    Some((gauged, gauge.residual_rms))
+}
+
 /// [`field_shift`] of the rows `readings`, for a `model` fitted against the reference
 /// range `reference` on rows of `coverage`; `None` for models without a field gauge.
 pub fn rows_field_shift(
@@ -979,10 +993,8 @@ pub fn rows_field_shift(
     reference: Option<(f64, f64)>,
     readings: &[Vec3],
 ) -> Option<String> {
-    let gauge = model.field_gauge()?;
-    let mut gauged = RunningSpread::default();
-    gauged_field(model, coverage, readings, &mut gauged);
-    field_shift(&gauged, gauge.residual_rms, reference?)
+    let (gauged, misfit) = gauge_reading(model, coverage, readings)?;
+    field_shift(&gauged, misfit, reference?)
 }
 
 /// Why the rows scored or corrected are not vouched for where `far` of their `rows`

@@ -1341,11 +1341,10 @@ pub fn model_report(
     };
     // gpr's own field gauge says in what field the rows were recorded, which gpr's
     // corrected magnitudes do not.
-    let shift = match (r.model.field_gauge(), r.file.training.reference_range()) {
-        (Some(gauge), Some(reference)) => {
-            let mut gauged = crate::metrics::RunningSpread::default();
-            crate::ops::gauged_field(r.model, &r.file.coverage, &r.eval.readings, &mut gauged);
-            match crate::ops::field_shift(&gauged, gauge.residual_rms, reference) {
+    let reading = crate::ops::gauge_reading(r.model, &r.file.coverage, &r.eval.readings);
+    let shift = match (reading, r.file.training.reference_range()) {
+        (Some((gauged, misfit)), Some(reference)) => {
+            match crate::ops::field_shift(&gauged, misfit, reference) {
                 Some(t) => format!(
                     "<p><strong>Another field:</strong> {}.</p>\n",
                     escape(&upper_first(&t))
