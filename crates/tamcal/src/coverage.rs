@@ -80,7 +80,19 @@ pub fn even_directions(n: usize) -> impl Iterator<Item = Vec3> {
     })
 }
 
+/// The unit direction of `reading` seen from `centre`; `None` at the centre itself.
+fn direction_from(centre: &Vec3, reading: &Vec3) -> Option<Vec3> {
+    let d = sub(reading, centre);
+    let n = norm(&d);
+    (n > 0.0).then(|| d.map(|c| c / n))
+}
+
 impl Coverage {
+    /// The cell `reading` points into, seen from this coverage's centre.
+    fn cell_of_reading(&self, reading: &Vec3) -> Option<usize> {
+        direction_from(&self.centre, reading).map(|u| cell_of(&u))
+    }
+
     /// For each cell, whether it is near none that holds a reading (any reading, not
     /// only the [`min_per_cell`] that make a cell covered). `None` for counts that are
     /// not [`CELLS`] long (an edited model file).
@@ -96,13 +108,9 @@ impl Coverage {
     /// a training reading: where a calibration fitted on them describes the sensor, not
     /// extrapolates.
     pub fn in_training_cell(&self, reading: &Vec3) -> bool {
-        let d = sub(reading, &self.centre);
-        let n = norm(&d);
-        n > 0.0
-            && self
-                .counts
-                .get(cell_of(&d.map(|c| c / n)))
-                .is_some_and(|&c| c > 0)
+        self.cell_of_reading(reading)
+            .and_then(|c| self.counts.get(c))
+            .is_some_and(|&c| c > 0)
     }
 
     /// How many of `readings`, seen from this coverage's centre, point at least
@@ -116,11 +124,7 @@ impl Coverage {
         };
         readings
             .iter()
-            .filter(|r| {
-                let d = sub(r, &self.centre);
-                let n = norm(&d);
-                n > 0.0 && far[cell_of(&d.map(|c| c / n))]
-            })
+            .filter(|r| self.cell_of_reading(r).is_some_and(|c| far[c]))
             .count()
     }
 }
@@ -215,14 +219,9 @@ pub fn coverage(readings: &[Vec3], centre: Option<Vec3>) -> Coverage {
     let mut counts = [0usize; CELLS];
     let mut scatter = [[0.0; 3]; 3];
     let mut dirs = Vec::with_capacity(readings.len());
-    for r in readings {
-        let d = sub(r, &centre);
-        let n = norm(&d);
-        if n > 0.0 {
-            let u = d.map(|c| c / n);
-            counts[cell_of(&u)] += 1;
-            dirs.push(u);
-        }
+    for u in readings.iter().filter_map(|r| direction_from(&centre, r)) {
+        counts[cell_of(&u)] += 1;
+        dirs.push(u);
     }
     let m = dirs.len().max(1) as f64;
     let mean: Vec3 = std::array::from_fn(|i| dirs.iter().map(|u| u[i]).sum::<f64>() / m);
