@@ -998,14 +998,10 @@ mod tests {
             for field in [50_000.0, 25_000.0] {
                 let test = simulate(&sensor, Field::Constant(field), 400, seed + 100);
                 let readings: Vec<Vec3> = test.iter().map(|s| s.measured).collect();
+                let reference: Vec<f64> = test.iter().map(|s| s.reference).collect();
                 let c = model.correct(&readings).unwrap();
+                shares.push(c.share_within_two_std(&reference).unwrap());
                 let std = c.std.unwrap();
-                let within = test
-                    .iter()
-                    .zip(c.magnitude.iter().zip(&std))
-                    .filter(|(t, (m, s))| (*m - t.reference).abs() <= 2.0 * *s)
-                    .count();
-                shares.push(within as f64 / test.len() as f64);
                 mean_std.push(std.iter().sum::<f64>() / std.len() as f64);
             }
             let ratio = mean_std[1] / mean_std[0];
