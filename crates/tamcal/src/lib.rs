@@ -27,6 +27,7 @@ pub mod calibrate;
 pub mod coverage;
 pub mod dataset;
 pub mod error;
+pub mod geomag;
 pub mod io;
 pub mod linalg;
 pub mod lsq;

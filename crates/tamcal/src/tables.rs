@@ -3,6 +3,7 @@
 use std::fmt::Write;
 
 use crate::calibrate::{EllipsoidMode, Model, VectorModel};
+use crate::geomag::FluxUnit;
 use crate::linalg::Mat3;
 use crate::metrics::{significant, Metrics};
 use crate::model_file::ModelFile;
@@ -638,5 +639,51 @@ pub fn paper(p: &PaperResults) -> String {
     for (m, v, _) in &sv.methods {
         let _ = writeln!(s, "{m:<20} {v:>10.3}");
     }
+    s
+}
+
+/// What `tamcal field` prints: the model's field at the site, and how to use it.
+pub fn main_field_description(field: &crate::geomag::MainField, unit: FluxUnit) -> String {
+    let d = unit.decimals();
+    let u = unit.symbol();
+    let hemisphere = |v: f64, plus: &str, minus: &str| {
+        format!("{:.4}° {}", v.abs(), if v < 0.0 { minus } else { plus })
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} at {}, {}, {} m above the WGS 84 ellipsoid, on {}:",
+        field.model,
+        hemisphere(field.latitude, "N", "S"),
+        hemisphere(field.longitude, "E", "W"),
+        field.height_m,
+        field.date
+    );
+    let _ = writeln!(
+        s,
+        "  total intensity F   {:.d$} {u}  (± {:.d$} {u}: the model's global 1σ; local fields of the crust and of nearby iron come on top)",
+        field.total, field.total_uncertainty
+    );
+    let _ = writeln!(s, "  horizontal H        {:.d$} {u}", field.horizontal);
+    let _ = writeln!(
+        s,
+        "  north, east, down   {:.d$}, {:.d$}, {:.d$} {u}",
+        field.north, field.east, field.down
+    );
+    let _ = writeln!(
+        s,
+        "  declination         {:.2}°  (± {:.2}°), east of true north positive",
+        field.declination_deg, field.declination_uncertainty_deg
+    );
+    let _ = writeln!(
+        s,
+        "  inclination         {:.2}°  (± {:.2}°), below the horizontal positive",
+        field.inclination_deg, field.inclination_uncertainty_deg
+    );
+    let _ = writeln!(
+        s,
+        "For data in {u} recorded there: --field {:.d$}",
+        field.total
+    );
     s
 }

@@ -1900,9 +1900,14 @@ fn the_readme_s_worked_example_runs_as_written() {
     let d = scratch("readme_example");
     let readme =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
-    // The README's `tamcal …` lines, each with what its comment promises.
-    let commands: Vec<(Vec<&str>, &str)> = readme
+    // The `tamcal …` lines of the README's worked example, each with what its comment
+    // promises: the code block after "A worked example".
+    let example = &readme[readme.find("A worked example").expect("the worked example")..];
+    let commands: Vec<(Vec<&str>, &str)> = example
         .lines()
+        .skip(1)
+        .skip_while(|l| l.trim().is_empty())
+        .take_while(|l| l.starts_with("    ") || l.trim().is_empty())
         .filter_map(|l| l.strip_prefix("    tamcal "))
         .map(|l| {
             let (command, comment) = l.split_once('#').unwrap_or((l, ""));
@@ -2331,4 +2336,97 @@ fn bench_times_the_fit_scikit_learn_makes() {
     assert!(v
         .iter()
         .all(|t| t["n"] == 300 && t["seconds"].as_f64().unwrap() > 0.0));
+}
+
+#[test]
+fn field_gives_the_world_magnetic_models_field_in_the_datas_unit_for_field() {
+    let d = scratch("field");
+    let natick = [
+        "field",
+        "--lat",
+        "42.283",
+        "--lon",
+        "-71.35",
+        "--height",
+        "1000",
+        "--date",
+        "2028-07-04",
+    ];
+    let with = |extra: &[&'static str]| [&natick[..], extra].concat();
+    // MATLAB's `wrldmagm` documentation, the same place and day: F = 5.0940e+04 nT,
+    // declination −13.6891°, inclination 65.9899°.
+    let j = json(&d, &with(&["--json", "--unit", "uT"]));
+    assert_eq!(j["model"], "WMM2025");
+    assert_eq!(j["unit"], "uT");
+    assert_eq!(j["date"], "2028-07-04");
+    let total = j["total"].as_f64().unwrap();
+    assert!((total - 50.940).abs() < 0.0005, "{j}");
+    assert!((j["declination_deg"].as_f64().unwrap() + 13.6891).abs() < 0.001);
+    assert!((j["inclination_deg"].as_f64().unwrap() - 65.9899).abs() < 0.001);
+    let value = ok(&d, &with(&["--unit", "uT", "--value"]));
+    assert_eq!(value, format!("{total:.4}\n"));
+    let text = ok(&d, &with(&[]));
+    assert!(text.contains("--field 50939.8"), "{text}");
+
+    // What it is for: an ellipsoid fitted on raw counts against it brings the corrected
+    // magnitudes to that field, in µT. Their mean lies within a few standard errors of
+    // it (RMSE ≈ 1.05 over 347 rows: 0.06); 0.25 is 0.5 % of the field.
+    let counts = real("ellipsoid-fit-python-counts.csv");
+    let field = value.trim();
+    ok(
+        &d,
+        &[
+            "fit",
+            &counts,
+            "--method",
+            "ellipsoid",
+            "--field",
+            field,
+            "-o",
+            "m.json",
+            "-q",
+        ],
+    );
+    ok(&d, &["apply", "m.json", &counts, "-o", "out.csv", "-q"]);
+    let out = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    let b_corr: Vec<f64> = out
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(b_corr.len(), 347);
+    let mean = b_corr.iter().sum::<f64>() / b_corr.len() as f64;
+    assert!((mean - total).abs() < 0.25, "mean {mean} against {total}");
+
+    // Out of the model's reach: the error names the option and what holds.
+    for (extra, needles) in [
+        (&["--lat", "91"][..], &["--lat 91", "-90"][..]),
+        (&["--date", "2031-01-01"], &["2029-12-31", "--field"]),
+        (&["--date", "2028-02-30"], &["February 2028 has no day 30"]),
+        (&["--unit", "counts"], &["nT, uT, mG or G"]),
+        (&["--height", "-2000"], &["-1000 to 850000 m"]),
+    ] {
+        let mut args = replace_options(&natick, extra);
+        args.push("--json");
+        let o = run(&d, &args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(o.stdout.is_empty(), "{args:?}");
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+        }
+    }
+}
+
+/// `args` with each option of `extra` (pairs of name and value) set to its value there,
+/// added where `args` lacks it.
+fn replace_options<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+    let mut out = args.to_vec();
+    for pair in extra.chunks(2) {
+        match out.iter().position(|a| *a == pair[0]) {
+            Some(i) => out[i + 1] = pair[1],
+            None => out.extend_from_slice(pair),
+        }
+    }
+    out
 }

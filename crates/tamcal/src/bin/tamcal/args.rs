@@ -79,6 +79,15 @@ pub enum Command {
     ///
     /// Example: tamcal report model.json data.csv --rows 80: --out report
     Report(ReportArgs),
+    /// The Earth's main field at a place and date (World Magnetic Model), to give as
+    /// --field where no scalar magnetometer measured it.
+    ///
+    /// Its total intensity is known to about 138 nT (the model's global 1σ); the crust,
+    /// buildings and vehicles add fields of their own, which only a measurement on the
+    /// site shows. It sets the level the corrected magnitude is brought to, not its spread.
+    ///
+    /// Example: tamcal fit log.csv --method ellipsoid --field "$(tamcal field --lat 52.21 --lon 0.09 --unit uT --value)" -o model.json
+    Field(FieldArgs),
 }
 
 #[derive(Args)]
@@ -357,6 +366,33 @@ pub struct EvaluateArgs {
     /// Print {"rows", "before", "after"} as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args)]
+pub struct FieldArgs {
+    /// Latitude in degrees, north positive (WGS 84).
+    #[arg(long, allow_hyphen_values = true)]
+    pub lat: f64,
+    /// Longitude in degrees, east positive (-180 to 180, or 0 to 360).
+    #[arg(long, allow_hyphen_values = true)]
+    pub lon: f64,
+    /// Height above the WGS 84 ellipsoid, in metres (about the height above sea level:
+    /// the two differ by at most ~100 m, which moves the field by ~0.1 %).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub height: f64,
+    /// The day of the recording, as YYYY-MM-DD or a decimal year (2026.5); today (UTC)
+    /// by default.
+    #[arg(long)]
+    pub date: Option<String>,
+    /// The unit of the data the field will be the reference of: nT, uT, mG or G.
+    #[arg(long, default_value = "nT")]
+    pub unit: tamcal::geomag::FluxUnit,
+    /// Print the field as JSON.
+    #[arg(long, conflicts_with = "value")]
+    pub json: bool,
+    /// Print the total intensity alone, for --field "$(tamcal field … --value)".
+    #[arg(long)]
+    pub value: bool,
 }
 
 #[derive(Args)]

@@ -546,6 +546,27 @@ pub fn cmd_show(a: &ShowArgs) -> Result<()> {
     print_out(&tamcal::tables::model_description(&a.model, &file, &model))
 }
 
+pub fn cmd_field(a: &FieldArgs) -> Result<()> {
+    use tamcal::geomag;
+    let date = match &a.date {
+        Some(text) => geomag::parse_date(text)?,
+        None => geomag::today_utc()?,
+    };
+    let site = geomag::Site {
+        latitude: a.lat,
+        longitude: a.lon,
+        height_m: a.height,
+    };
+    let field = geomag::main_field(&site, date, a.unit)?;
+    if a.json {
+        print_json(&field)
+    } else if a.value {
+        print_out(&format!("{:.*}\n", a.unit.decimals(), field.total))
+    } else {
+        print_out(&tamcal::tables::main_field_description(&field, a.unit))
+    }
+}
+
 pub fn cmd_compare(a: &CompareArgs, log: &Log) -> Result<()> {
     let ds = a.data_args.load(&a.data, log)?;
     let trained = a

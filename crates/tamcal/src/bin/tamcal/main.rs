@@ -11,8 +11,8 @@ use clap::Parser;
 
 use args::{Cli, Command};
 use commands::{
-    cmd_apply, cmd_bench, cmd_compare, cmd_evaluate, cmd_fit, cmd_paper, cmd_report, cmd_show,
-    cmd_simulate,
+    cmd_apply, cmd_bench, cmd_compare, cmd_evaluate, cmd_field, cmd_fit, cmd_paper, cmd_report,
+    cmd_show, cmd_simulate,
 };
 use log::Log;
 
@@ -32,6 +32,7 @@ fn main() -> ExitCode {
         Command::Paper(a) => cmd_paper(a, &log),
         Command::Report(a) => cmd_report(a, &log),
         Command::Bench(a) => cmd_bench(a, &log),
+        Command::Field(a) => cmd_field(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
