@@ -206,7 +206,7 @@ pub fn vector_parameters(model: &Model) -> Vec<String> {
             if m.mode == EllipsoidMode::UnknownField {
                 let se = m.stderr.as_ref().and_then(|s| s.field);
                 lines.push(format!(
-                    "field strength fitted: {}{} (det A = 1)",
+                    "field strength fitted: {}{} (det A = 1, so in the sensor's own gain; --field F calibrates to F, which `tamcal field` gives for a place and date)",
                     significant(m.field, 6),
                     se.map_or(String::new(), |s| format!(" ± {}", significant(s, 2)))
                 ));

@@ -376,8 +376,9 @@ pub struct FieldArgs {
     /// Longitude in degrees, east positive (-180 to 180, or 0 to 360).
     #[arg(long, allow_hyphen_values = true)]
     pub lon: f64,
-    /// Height above the WGS 84 ellipsoid, in metres (about the height above sea level:
-    /// the two differ by at most ~100 m, which moves the field by ~0.1 %).
+    /// Height above the WGS 84 ellipsoid, in metres. The height above sea level will do:
+    /// the two differ by at most ~110 m, which moves the field by ~3 nT (a dipole field
+    /// falls as 1/r³: 3 · 110 m / 6 371 km of it).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub height: f64,
     /// The day of the recording, as YYYY-MM-DD or a decimal year (2026.5); today (UTC)
