@@ -123,8 +123,11 @@ impl Covariance {
 
     /// gᵀ·C·g: to first order, the variance of a function of the parameters whose
     /// gradient is g.
+    ///
+    /// `apply` calls it for every row; summed as Σᵢ gᵢ (Cg)ᵢ without forming Cg, it
+    /// allocates nothing and rounds as `dot(g, C·g)` does.
     pub fn variance_along(&self, g: &[f64]) -> f64 {
-        dot(g, &self.times(g))
+        self.0.iter().zip(g).map(|(row, gi)| gi * dot(row, g)).sum()
     }
 
     /// The standard errors, √ of the diagonal.

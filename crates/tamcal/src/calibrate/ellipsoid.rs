@@ -123,11 +123,15 @@ impl VectorModel for EllipsoidModel {
         let c = self.covariance.as_ref()?;
         let (m, g) = self.magnitude_gradient(r);
         let f = self.field;
-        let mut g: Vec<f64> = g.iter().map(|v| v / f).collect();
-        if c.0.len() == 10 {
-            g.push(-m / (f * f));
+        // On the stack: this runs for every row `apply` corrects.
+        let mut relative = [0.0; 10];
+        for (to, v) in relative.iter_mut().zip(g) {
+            *to = v / f;
         }
-        Some(c.variance_along(&g))
+        relative[9] = -m / (f * f);
+        // The tenth, the field strength, is a parameter only where it was fitted.
+        let p = c.0.len().min(relative.len());
+        Some(c.variance_along(&relative[..p]))
     }
 
     fn correct_vectors(&self, readings: &[Vec3]) -> Vec<Vec3> {
