@@ -81,6 +81,13 @@ impl FluxUnit {
     }
 }
 
+/// As its symbol (`"uT"`), the form `--unit` takes.
+impl Serialize for FluxUnit {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.symbol())
+    }
+}
+
 impl fmt::Display for FluxUnit {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.symbol())
@@ -113,7 +120,7 @@ pub struct MainField {
     pub latitude: f64,
     pub longitude: f64,
     pub height_m: f64,
-    pub unit: String,
+    pub unit: FluxUnit,
     /// Total intensity F.
     pub total: f64,
     /// The model's global RMS (1σ) error of F; local fields come on top.
@@ -192,7 +199,7 @@ pub fn main_field(site: &Site, date: Date, unit: FluxUnit) -> Result<MainField> 
         latitude,
         longitude,
         height_m,
-        unit: unit.symbol().to_string(),
+        unit,
         total: nt(field.f()),
         total_uncertainty: nt(field.f_uncertainty()),
         horizontal: nt(field.h()),
@@ -349,7 +356,8 @@ mod tests {
         };
         let date = parse_date("2028-07-04").unwrap();
         let gauss = main_field(&site, date, FluxUnit::Gauss).unwrap();
-        assert_eq!(gauss.unit, "G");
+        assert_eq!(gauss.unit, FluxUnit::Gauss);
+        assert_eq!(serde_json::to_value(&gauss).unwrap()["unit"], "G");
         assert!((gauss.total * 1e5 - natick.total).abs() < 1e-6);
         let micro = main_field(&site, date, FluxUnit::Microtesla).unwrap();
         assert!((micro.total * 1e3 - natick.total).abs() < 1e-6);

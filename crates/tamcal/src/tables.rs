@@ -3,7 +3,7 @@
 use std::fmt::Write;
 
 use crate::calibrate::{EllipsoidMode, Model, VectorModel};
-use crate::geomag::FluxUnit;
+use crate::geomag::MainField;
 use crate::linalg::Mat3;
 use crate::metrics::{significant, Metrics};
 use crate::model_file::ModelFile;
@@ -643,9 +643,9 @@ pub fn paper(p: &PaperResults) -> String {
 }
 
 /// What `tamcal field` prints: the model's field at the site, and how to use it.
-pub fn main_field_description(field: &crate::geomag::MainField, unit: FluxUnit) -> String {
-    let d = unit.decimals();
-    let u = unit.symbol();
+pub fn main_field_description(field: &MainField) -> String {
+    let d = field.unit.decimals();
+    let u = field.unit.symbol();
     let hemisphere = |v: f64, plus: &str, minus: &str| {
         format!("{:.4}° {}", v.abs(), if v < 0.0 { minus } else { plus })
     };

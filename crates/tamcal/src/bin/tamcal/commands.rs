@@ -561,9 +561,9 @@ pub fn cmd_field(a: &FieldArgs) -> Result<()> {
     if a.json {
         print_json(&field)
     } else if a.value {
-        print_out(&format!("{:.*}\n", a.unit.decimals(), field.total))
+        print_out(&format!("{:.*}\n", field.unit.decimals(), field.total))
     } else {
-        print_out(&tamcal::tables::main_field_description(&field, a.unit))
+        print_out(&tamcal::tables::main_field_description(&field))
     }
 }
 
