@@ -22,7 +22,6 @@
 //! # Ok::<(), tamcal::Error>(())
 //! ```
 
-use std::fmt;
 use std::str::FromStr;
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -85,12 +84,6 @@ impl FluxUnit {
 impl Serialize for FluxUnit {
     fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
         s.serialize_str(self.symbol())
-    }
-}
-
-impl fmt::Display for FluxUnit {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.symbol())
     }
 }
 
